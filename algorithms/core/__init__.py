@@ -1,0 +1,105 @@
+"""The JAX GP / belief core of fpilco (names per CONTRACT.md), re-exported flat.
+
+All functions are pure, jit-able and differentiable in their float arguments; arrays are
+float64 (``import algorithms`` enables x64). State order ``[x_c, theta, xdot_c, thetadot]``,
+``theta = 0`` upright. ``C`` is always ``Sigma_in^{-1} Cov[in, out]`` in closed form.
+"""
+
+import algorithms  # noqa: F401  (enables float64 before any array is made)
+from algorithms.core.belief import (
+    belief_observation_joint,
+    belief_update,
+    filter_predict,
+    filter_step,
+    filter_update,
+)
+from algorithms.core.cost import cartpole_cost, cartpole_cost_moments
+from algorithms.core.direct import direct_nll, direct_nll_batch
+from algorithms.core.gp import (
+    GPModel,
+    exact_nlml,
+    fitc_nlml,
+    gp_exact,
+    gp_fitc,
+    gp_predict,
+    se_kernel,
+)
+from algorithms.core.moments import gp_moments, gp_moments_hierarchical, se_network_moments
+from algorithms.core.policy import (
+    LinearPolicy,
+    RBFPolicy,
+    augment,
+    policy_action,
+    policy_moments,
+    squash,
+    squash_moments,
+    trig_moments,
+)
+from algorithms.core.prediction import (
+    FilteredStepParts,
+    filtered_step,
+    filtered_step_parts,
+    map_step,
+    unfiltered_step,
+)
+from algorithms.core.rollout import (
+    FilteredRollout,
+    MapRollout,
+    UnfilteredRollout,
+    expected_cost_filtered,
+    expected_cost_unfiltered,
+    rollout_filtered,
+    rollout_map,
+    rollout_unfiltered,
+    total_cost_map,
+    value_and_grad_filtered,
+    value_and_grad_map,
+    value_and_grad_unfiltered,
+)
+
+__all__ = [
+    "FilteredRollout",
+    "FilteredStepParts",
+    "GPModel",
+    "LinearPolicy",
+    "MapRollout",
+    "RBFPolicy",
+    "UnfilteredRollout",
+    "augment",
+    "belief_observation_joint",
+    "belief_update",
+    "cartpole_cost",
+    "cartpole_cost_moments",
+    "direct_nll",
+    "direct_nll_batch",
+    "exact_nlml",
+    "expected_cost_filtered",
+    "expected_cost_unfiltered",
+    "filter_predict",
+    "filter_step",
+    "filter_update",
+    "filtered_step",
+    "filtered_step_parts",
+    "fitc_nlml",
+    "gp_exact",
+    "gp_fitc",
+    "gp_moments",
+    "gp_moments_hierarchical",
+    "gp_predict",
+    "map_step",
+    "policy_action",
+    "policy_moments",
+    "rollout_filtered",
+    "rollout_map",
+    "rollout_unfiltered",
+    "se_kernel",
+    "se_network_moments",
+    "squash",
+    "squash_moments",
+    "total_cost_map",
+    "trig_moments",
+    "unfiltered_step",
+    "value_and_grad_filtered",
+    "value_and_grad_map",
+    "value_and_grad_unfiltered",
+]

@@ -1,0 +1,78 @@
+"""Bayes filtering of beliefs: the execution filter (SPEC §5) and the prediction-phase update
+of a distribution over beliefs (SPEC §6.2)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from algorithms.core.gp import GPModel
+from algorithms.core.linalg import spd_solve, symmetrize
+from algorithms.core.moments import gp_moments
+from algorithms.core.policy import RBFPolicy, policy_action
+
+
+def filter_update(m: jax.Array, V: jax.Array, z: jax.Array, Seps: jax.Array):
+    """Bayes update of ``N(m, V)`` with the observation ``z = x + eps``, ``eps ~ N(0, Seps)``.
+
+    ``m_post = W_m m + W_z z``, ``V_post = W_m V`` (SPEC §5), computed as
+    ``m + V (V + Seps)^{-1} (z - m)`` and ``V - V (V + Seps)^{-1} V`` with one SPD solve.
+
+    Args: m ``(D,)``, V ``(D, D)``, z ``(D,)``, Seps ``(D, D)``.
+    Returns: ``m_post (D,)``, ``V_post (D, D)``.
+    """
+    gain_t = spd_solve(V + Seps, V)  # W_z^T = (V + Seps)^{-1} V
+    m_post = m + gain_t.T @ (z - m)
+    V_post = V - V @ gain_t
+    return m_post, symmetrize(V_post)
+
+
+def filter_predict(model: GPModel, m: jax.Array, V: jax.Array, u: jax.Array, Sw: jax.Array):
+    """Execution-filter prediction through the GP at ``N([m; u], blkdiag(V, 0))`` (SPEC §5).
+
+    Returns: ``m_next (D,)``, ``V_next (D, D)`` including the process noise ``Sw``.
+    """
+    D, F = m.shape[0], u.shape[0]
+    V_joint = jnp.zeros((D + F, D + F)).at[:D, :D].set(V)
+    m_next, V_next, _ = gp_moments(model, jnp.concatenate([m, u]), V_joint)
+    return m_next, symmetrize(V_next + Sw)
+
+
+def filter_step(
+    model: GPModel,
+    policy: RBFPolicy,
+    m_prior: jax.Array,
+    V_prior: jax.Array,
+    z: jax.Array,
+    Seps: jax.Array,
+    Sw: jax.Array,
+):
+    """One step of filtered execution: update with ``z_t``, act on ``m_{t|t}``, predict.
+
+    Returns: ``u_t (F,)``, ``m_{t|t}``, ``V_{t|t}``, ``m_{t+1|t}``, ``V_{t+1|t}``. Vmap it over
+    executions (beliefs and observations batched, model and policy shared).
+    """
+    m_post, V_post = filter_update(m_prior, V_prior, z, Seps)
+    u = policy_action(policy, m_post)
+    m_next, V_next = filter_predict(model, m_post, V_post, u, Sw)
+    return u, m_post, V_post, m_next, V_next
+
+
+def belief_observation_joint(Sig_m: jax.Array, Vbar: jax.Array, Seps: jax.Array) -> jax.Array:
+    """Covariance ``(2D, 2D)`` of ``[M_{t|t-1}; Z_t]`` (SPEC §6.2; means are both ``mu^m``)."""
+    Sigma_z = Sig_m + Vbar + Seps
+    return jnp.block([[Sig_m, Sig_m], [Sig_m, Sigma_z]])
+
+
+def belief_update(mu_m: jax.Array, Sig_m: jax.Array, Vbar: jax.Array, Seps: jax.Array):
+    """Update of a distribution over beliefs with a random future observation (SPEC §6.2).
+
+    ``mu^m`` is unchanged, ``Sigma^m += Vbar (Vbar + Seps)^{-1} Vbar``, ``Vbar -= the same``:
+    the latent marginal ``Sigma^m + Vbar`` is conserved (the erratum's four-term form).
+
+    Args: mu_m ``(D,)``, Sig_m ``(D, D)``, Vbar ``(D, D)``, Seps ``(D, D)`` (all at ``t|t-1``).
+    Returns: ``mu_m``, ``Sig_m``, ``Vbar`` at ``t|t``.
+    """
+    moved = Vbar @ spd_solve(Vbar + Seps, Vbar)
+    moved = symmetrize(moved)
+    return mu_m, symmetrize(Sig_m + moved), symmetrize(Vbar - moved)

@@ -1,0 +1,60 @@
+"""The cartpole saturating cost in the paper's convention (SPEC §4).
+
+``theta = 0`` upright, tip at ``(x_c - l sin theta, l cos theta)``, goal ``(0, l)``,
+``c = 1 - exp(-d^2 / (2 sigma_c^2))``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from algorithms.core.linalg import cho_solve, logdet_from_cholesky, safe_cholesky
+from algorithms.core.policy import trig_moments
+
+POLE_LENGTH = 0.2
+COST_WIDTH = 0.25
+
+
+def cartpole_cost(x: jax.Array, l: float = POLE_LENGTH, sigma_c: float = COST_WIDTH) -> jax.Array:
+    """Point cost of states ``x (..., 4)`` (paper order), in ``[0, 1]``, shape ``(...)``."""
+    x = jnp.asarray(x, dtype=jnp.float64)
+    dx = x[..., 0] - l * jnp.sin(x[..., 1])
+    dy = l - l * jnp.cos(x[..., 1])
+    return 1.0 - jnp.exp(-0.5 * (dx * dx + dy * dy) / sigma_c**2)
+
+
+def _scaled_offset_moments(m, S, l, sigma_c):
+    """Moments of ``z = [x_c - l sin th, l (cos th - 1)] / sigma_c``, ``|z|^2 = d^2 / sigma_c^2``.
+
+    This is SPEC §4's ``y = [x_c, sin th, cos th]`` with ``W = B B^T`` factored (``W`` has rank 2),
+    which keeps every matrix symmetric positive definite.
+    """
+    M_t, V_t, _ = trig_moments(m, S, (1,))
+    e_sin, e_cos = M_t[0], M_t[1]
+    mean_y = jnp.array([m[0], e_sin, e_cos])
+    cov_xc_trig = S[0, 1] * jnp.array([e_cos, -e_sin])  # Stein: Cov[x_c, sin], Cov[x_c, cos]
+    cov_y = jnp.block([[S[0:1, 0:1], cov_xc_trig[None, :]], [cov_xc_trig[:, None], V_t]])
+    B = jnp.array([[1.0, 0.0], [-l, 0.0], [0.0, l]]) / sigma_c
+    goal = jnp.array([0.0, 0.0, 1.0])
+    return B.T @ (mean_y - goal), B.T @ cov_y @ B
+
+
+def _gaussian_exp_moment(mean: jax.Array, cov: jax.Array, scale: float) -> jax.Array:
+    """``E[exp(-scale/2 |z|^2)]`` for ``z ~ N(mean, cov)``."""
+    A = jnp.eye(mean.shape[0]) + scale * cov
+    L = safe_cholesky(A)
+    return jnp.exp(-0.5 * logdet_from_cholesky(L) - 0.5 * scale * mean @ cho_solve(L, mean))
+
+
+def cartpole_cost_moments(
+    m: jax.Array, S: jax.Array, l: float = POLE_LENGTH, sigma_c: float = COST_WIDTH
+):
+    """Mean and variance of the cost at ``x ~ N(m, S)`` via trig moment matching (SPEC §4).
+
+    Returns: ``E`` and ``Var`` (scalars).
+    """
+    mean_z, cov_z = _scaled_offset_moments(m, S, l, sigma_c)
+    first = _gaussian_exp_moment(mean_z, cov_z, 1.0)
+    second = _gaussian_exp_moment(mean_z, cov_z, 2.0)
+    return 1.0 - first, second - first**2

@@ -1,0 +1,57 @@
+"""The Direct method's objective (McHutchon 2014 §3.5; SPEC §8).
+
+The dynamics GP is parametric (conditioned on pseudo-data, a :class:`GPModel` whose inputs are
+the pseudo-inputs) and the approximate ``-log p(z_{1:T} | u)`` comes from one moment-matched
+forward filter per trajectory.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from algorithms.core.belief import filter_predict
+from algorithms.core.gp import GPModel
+from algorithms.core.linalg import cho_solve, logdet_from_cholesky, safe_cholesky, symmetrize
+
+
+def direct_nll(model: GPModel, Z, U, m0, S0, Sw, Seps):
+    """Forward-filter negative log likelihood of one noisy trajectory (SPEC §8).
+
+    Args:
+        model: the (pseudo-data) dynamics GP on ``d = D + F`` inputs, ``E = D`` outputs.
+        Z: ``(T, D)`` observations ``z_1..z_T``. U: ``(T-1, F)`` actions ``u_1..u_{T-1}``.
+        m0, S0: prior ``N(m0, S0)`` on ``x_1``. Sw, Seps: ``(D, D)`` process / observation noise.
+    Returns: ``nll`` (scalar) and the per-step ``terms (T,)``.
+    """
+    D = Z.shape[1]
+    log_2pi = jnp.log(2.0 * jnp.pi)
+
+    def observe(m, S, z):
+        Sz = S + Seps
+        L = safe_cholesky(Sz)
+        resid = z - m
+        term = 0.5 * (D * log_2pi + logdet_from_cholesky(L) + resid @ cho_solve(L, resid))
+        m_post = m + S @ cho_solve(L, resid)
+        S_post = Seps - Seps @ cho_solve(L, Seps)  # == S - S Sz^{-1} S, better conditioned
+        return m_post, symmetrize(S_post), term
+
+    m, S, first = observe(m0, S0, Z[0])
+
+    def step(carry, inputs):
+        m, S = carry
+        u, z = inputs
+        m_pred, S_pred = filter_predict(model, m, S, u, Sw)
+        m_post, S_post, term = observe(m_pred, S_pred, z)
+        return (m_post, S_post), term
+
+    _, rest = lax.scan(step, (m, S), (U, Z[1:]))
+    terms = jnp.concatenate([first[None], rest])
+    return jnp.sum(terms), terms
+
+
+def direct_nll_batch(model: GPModel, Z, U, m0, S0, Sw, Seps):
+    """Sum of :func:`direct_nll` over trajectories ``Z (R, T, D)``, ``U (R, T-1, F)`` (vmapped)."""
+    nll, _ = jax.vmap(lambda z, u: direct_nll(model, z, u, m0, S0, Sw, Seps))(Z, U)
+    return jnp.sum(nll)

@@ -1,0 +1,410 @@
+"""Training the Direct method (McHutchon 2014 §3.5; SPEC §8): a parametric pseudo-data GP
+dynamics model and the observation / process noise, learnt from noisy observations alone.
+
+The objective is :func:`algorithms.core.direct.direct_nll_batch` (one moment-matched forward
+filter per trajectory) plus the soft signal-to-noise barrier of SPEC §8; it is minimised with
+scipy's L-BFGS-B on a jitted JAX value-and-gradient of the flattened free parameters.
+
+Parameterisation (SPEC §8): ``theta = {beta (E, Nbar), log ell (E, d), log s (E),
+log sigma_bar (E), phi (E, d), b (E), log sigma_eps (D), log sigma_w (D)}`` with the pseudo-inputs
+``Xbar (Nbar, d)`` fixed by default (as the authors' ``trainDirect.m``). ``beta`` is a parameter
+itself; the variance matrix is ``G_a = (Kbar_a + sigma_bar_a^2 I)^{-1}`` through a Cholesky
+factor, so the learnt model is an ordinary :class:`GPModel` usable by every prediction mode.
+
+Initialisation (SPEC §8, authors' code): an autoregressive FITC GP ``(z_t, u_t) -> z_{t+1}``
+trained by :func:`algorithms.core.train.train_gp` on the absolute next observation with the fixed
+difference-form linear mean ``phi = [I_D, 0]``, ``b = 0`` (SPEC §1.5: the same model as PILCO's
+difference targets). Its inducing inputs become ``Xbar``, its predictive means at ``Xbar`` the
+pseudo-targets (giving ``beta``), its noise variance is split equally between observation and
+process noise and ``log sigma_bar = log s - log 300``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.optimize
+from jax.flatten_util import ravel_pytree
+
+from algorithms.core.direct import direct_nll_batch
+from algorithms.core.gp import GPModel, gp_predict, se_kernel
+from algorithms.core.linalg import cho_solve, safe_cholesky, symmetrize
+from algorithms.core.train import GPTrainConfig, train_gp
+
+_LINEAR_MEAN_FIELDS = ("phi", "b")
+
+
+@dataclass(frozen=True)
+class DirectConfig:
+    """Configuration of :func:`train_direct` (defaults: SPEC §8 and the paper's sizes).
+
+    Attributes:
+        max_iterations: L-BFGS-B iterations on the Direct objective.
+        snr_limit: the barrier's signal-to-noise constant (SPEC §8: 2000).
+        snr_power: the barrier's power (SPEC §8: 30).
+        pseudo_noise_ratio: initial ``s_a / sigma_bar_a`` (SPEC §8 step 4: 300).
+        learn_pseudo_inputs: also optimise ``Xbar`` (default False, as ``trainDirect.m``).
+        learn_linear_mean: optimise ``phi`` and ``b`` (default True); otherwise they stay at their
+            initial values (the difference form ``phi = [I, 0]``, ``b = 0`` from the AR GP).
+        ar_config: configuration of the autoregressive FITC GP of the initialisation; its
+            ``num_inducing`` is the number of pseudo-inputs ``Nbar`` (paper: M = 50).
+        tolerance: L-BFGS-B ``ftol`` (relative change of the loss that stops the optimiser).
+    """
+
+    max_iterations: int = 300
+    snr_limit: float = 2000.0
+    snr_power: float = 30.0
+    pseudo_noise_ratio: float = 300.0
+    learn_pseudo_inputs: bool = False
+    learn_linear_mean: bool = True
+    ar_config: GPTrainConfig = field(
+        default_factory=lambda: GPTrainConfig(kind="fitc", num_inducing=50)
+    )
+    tolerance: float = 1e-10
+
+    def __post_init__(self) -> None:
+        if self.max_iterations < 0:
+            raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations}")
+        for name in ("snr_limit", "snr_power", "pseudo_noise_ratio", "tolerance"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a positive finite number, got {value}")
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class DirectParams:
+    """The Direct method's parameters ``theta`` (SPEC §8); logs are of standard deviations.
+
+    Attributes:
+        beta: ``(E, Nbar)`` posterior-mean weights on the pseudo-inputs.
+        log_lengthscales: ``(E, d)`` ``log ell``.
+        log_signal_std: ``(E,)`` ``log s``.
+        log_pseudo_noise_std: ``(E,)`` ``log sigma_bar`` (noise of the pseudo-targets).
+        phi: ``(E, d)`` linear-mean slopes. b: ``(E,)`` linear-mean offsets.
+        log_obs_noise_std: ``(D,)`` ``log sigma_eps`` (diagonal observation noise).
+        log_process_noise_std: ``(D,)`` ``log sigma_w`` (diagonal process noise).
+    """
+
+    beta: jax.Array
+    log_lengthscales: jax.Array
+    log_signal_std: jax.Array
+    log_pseudo_noise_std: jax.Array
+    phi: jax.Array
+    b: jax.Array
+    log_obs_noise_std: jax.Array
+    log_process_noise_std: jax.Array
+
+
+@dataclass(frozen=True)
+class DirectResult:
+    """Outcome of :func:`train_direct`.
+
+    Attributes:
+        model: the learnt dynamics :class:`GPModel` (inputs = pseudo-inputs ``(Nbar, d)``;
+            ``noise_var`` holds the process-noise variances ``sigma_w^2``).
+        params: the learnt :class:`DirectParams`. pseudo_inputs: ``(Nbar, d)``.
+        Seps: ``(D, D)`` diagonal observation-noise covariance. Sw: ``(D, D)`` process noise.
+        obs_noise_std: ``(D,)`` ``sigma_eps``. process_noise_std: ``(D,)`` ``sigma_w``.
+        m0, S0: the prior ``N(m0, S0)`` on ``x_1`` that was used.
+        ar_model: the autoregressive FITC GP of the initialisation (None with ``init_model``).
+        initial_params: the :class:`DirectParams` the optimiser started from.
+        loss_history: ``(iterations + 1,)`` loss at the start and after each L-BFGS iteration.
+        iterations: L-BFGS-B iterations run. message: the optimiser's termination message.
+        init_time_s: seconds spent in the initialisation (AR GP fit included).
+        wall_time_s: seconds of the whole call (compilation, initialisation and optimisation).
+    """
+
+    model: GPModel
+    params: DirectParams
+    pseudo_inputs: np.ndarray
+    Seps: np.ndarray
+    Sw: np.ndarray
+    obs_noise_std: np.ndarray
+    process_noise_std: np.ndarray
+    m0: np.ndarray
+    S0: np.ndarray
+    ar_model: GPModel | None
+    initial_params: DirectParams
+    loss_history: np.ndarray
+    iterations: int
+    message: str
+    init_time_s: float
+    wall_time_s: float
+
+    @property
+    def final_loss(self) -> float:
+        return float(self.loss_history[-1])
+
+
+def direct_model(params: DirectParams, pseudo_inputs: jax.Array) -> GPModel:
+    """The pseudo-data GP of ``params`` on ``pseudo_inputs (Nbar, d)`` (SPEC §8).
+
+    ``G_a = (Kbar_a + sigma_bar_a^2 I)^{-1}`` by Cholesky; ``noise_var`` is ``sigma_w^2``.
+    """
+    lengthscales = jnp.exp(params.log_lengthscales)
+    signal_var = jnp.exp(2.0 * params.log_signal_std)
+    pseudo_noise_var = jnp.exp(2.0 * params.log_pseudo_noise_std)
+    eye = jnp.eye(pseudo_inputs.shape[0])
+
+    def variance_matrix(ell, sf2, sn2):
+        K = se_kernel(pseudo_inputs, pseudo_inputs, ell, sf2) + sn2 * eye
+        return symmetrize(cho_solve(safe_cholesky(K), eye))
+
+    G = jax.vmap(variance_matrix)(lengthscales, signal_var, pseudo_noise_var)
+    return GPModel(
+        inputs=pseudo_inputs,
+        beta=params.beta,
+        variance_matrix=G,
+        lengthscales=lengthscales,
+        signal_var=signal_var,
+        noise_var=jnp.exp(2.0 * params.log_process_noise_std),
+        phi=params.phi,
+        b=params.b,
+    )
+
+
+def noise_covariances(params: DirectParams) -> tuple[jax.Array, jax.Array]:
+    """Diagonal ``Seps (D, D)`` and ``Sw (D, D)`` of ``params``."""
+    return (
+        jnp.diag(jnp.exp(2.0 * params.log_obs_noise_std)),
+        jnp.diag(jnp.exp(2.0 * params.log_process_noise_std)),
+    )
+
+
+def snr_barrier(params: DirectParams, snr_limit: float = 2000.0, snr_power: float = 30.0):
+    """``sum_a sum_sig (s_a / sig / snr_limit)^snr_power`` over ``sig`` in
+    ``{sigma_bar_a, sigma_eps_a, sigma_w_a}`` (SPEC §8), evaluated in log space."""
+    log_s = params.log_signal_std
+    log_noises = jnp.stack(
+        [params.log_pseudo_noise_std, params.log_obs_noise_std, params.log_process_noise_std]
+    )
+    return jnp.sum(jnp.exp(snr_power * (log_s[None, :] - log_noises - jnp.log(snr_limit))))
+
+
+def direct_loss(
+    params: DirectParams,
+    pseudo_inputs: jax.Array,
+    Z: jax.Array,
+    U: jax.Array,
+    m0: jax.Array,
+    S0: jax.Array,
+    snr_limit: float = 2000.0,
+    snr_power: float = 30.0,
+) -> jax.Array:
+    """The Direct objective: summed forward-filter NLL plus the SNR barrier (SPEC §8).
+
+    Args: pseudo_inputs ``(Nbar, d)``, Z ``(R, T, D)``, U ``(R, T-1, F)``, m0 ``(D,)``,
+        S0 ``(D, D)`` prior on ``x_1``. Returns a scalar.
+    """
+    Seps, Sw = noise_covariances(params)
+    nll = direct_nll_batch(direct_model(params, pseudo_inputs), Z, U, m0, S0, Sw, Seps)
+    return nll + snr_barrier(params, snr_limit, snr_power)
+
+
+def params_from_model(
+    model: GPModel, obs_noise_var, process_noise_var, pseudo_noise_ratio: float = 300.0
+) -> DirectParams:
+    """Initial :class:`DirectParams` from a GP on ``(x_t, u_t) -> x_{t+1}`` (SPEC §8 steps 2-4).
+
+    The pseudo-targets are the model's predictive means at its own inputs, ``beta`` is
+    re-solved with the pseudo-noise ``sigma_bar_a = s_a / pseudo_noise_ratio``.
+    Args: obs_noise_var, process_noise_var ``(D,)``.
+    """
+    X = jnp.asarray(model.inputs)
+    y_bar, _ = gp_predict(model, X)  # (Nbar, E)
+    log_signal_std = 0.5 * jnp.log(model.signal_var)
+    log_pseudo = log_signal_std - jnp.log(pseudo_noise_ratio)
+    residual = (y_bar - X @ model.phi.T - model.b).T  # (E, Nbar)
+    eye = jnp.eye(X.shape[0])
+
+    def solve(ell, sf2, sn2, r):
+        return cho_solve(safe_cholesky(se_kernel(X, X, ell, sf2) + sn2 * eye), r)
+
+    beta = jax.vmap(solve)(model.lengthscales, model.signal_var, jnp.exp(2 * log_pseudo), residual)
+    return DirectParams(
+        beta=beta,
+        log_lengthscales=jnp.log(model.lengthscales),
+        log_signal_std=log_signal_std,
+        log_pseudo_noise_std=log_pseudo,
+        phi=jnp.asarray(model.phi),
+        b=jnp.asarray(model.b),
+        log_obs_noise_std=0.5 * jnp.log(jnp.asarray(obs_noise_var, dtype=jnp.float64)),
+        log_process_noise_std=0.5 * jnp.log(jnp.asarray(process_noise_var, dtype=jnp.float64)),
+    )
+
+
+def autoregressive_data(Z: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``([z_t, u_t], z_{t+1})`` of all trajectories: ``X (R(T-1), D+F)``, ``Y (R(T-1), D)``."""
+    R, T, D = Z.shape
+    X = np.concatenate([Z[:, :-1], U], axis=2).reshape(R * (T - 1), -1)
+    return X, Z[:, 1:].reshape(R * (T - 1), D)
+
+
+def default_prior(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Default prior on ``x_1``: ``N(mean_r z_1, I)`` (SPEC §8's ``N(0, I)`` centred on the data)."""
+    return Z[:, 0].mean(axis=0), np.eye(Z.shape[2])
+
+
+def _validate_data(Z, U, m0, S0):
+    Z = np.asarray(Z, dtype=np.float64)
+    U = np.asarray(U, dtype=np.float64)
+    if Z.ndim != 3 or U.ndim != 3:
+        raise ValueError(f"Z must be (R, T, D) and U (R, T-1, F); got {Z.shape}, {U.shape}")
+    R, T, D = Z.shape
+    if T < 2 or U.shape[:2] != (R, T - 1):
+        raise ValueError(f"U must be (R, T-1, F) = ({R}, {T - 1}, F) for Z {Z.shape}; got {U.shape}")
+    if m0 is None and S0 is None:
+        m0, S0 = default_prior(Z)
+    elif m0 is None or S0 is None:
+        raise ValueError("pass both m0 and S0 (the prior on x_1) or neither")
+    m0 = np.asarray(m0, dtype=np.float64)
+    S0 = np.asarray(S0, dtype=np.float64)
+    if m0.shape != (D,) or S0.shape != (D, D):
+        raise ValueError(f"m0 must be ({D},) and S0 ({D}, {D}); got {m0.shape}, {S0.shape}")
+    for name, value in (("Z", Z), ("U", U), ("m0", m0), ("S0", S0)):
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{name} contains NaN or inf")
+    if np.any(np.linalg.eigvalsh(0.5 * (S0 + S0.T)) <= 0):
+        raise ValueError("S0 must be symmetric positive definite")
+    return Z, U, m0, S0
+
+
+def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel | None):
+    """Initial parameters, pseudo-inputs and the AR GP (SPEC §8 initialisation)."""
+    D = Z.shape[2]
+    d = D + U.shape[2]
+    ar_model = None
+    if init_model is None:
+        X, Y = autoregressive_data(Z, U)
+        phi = np.hstack([np.eye(D), np.zeros((D, d - D))])
+        ar_model, _ = train_gp(X, Y, config.ar_config, phi=phi, b=np.zeros(D), seed=seed)
+        model = ar_model
+    else:
+        model = init_model
+    if model.inputs.shape[1] != d or model.beta.shape[0] != D:
+        raise ValueError(
+            f"the initial model must map d = {d} inputs to E = D = {D} outputs; got inputs "
+            f"{model.inputs.shape} and beta {model.beta.shape}"
+        )
+    half_noise = 0.5 * np.asarray(model.noise_var, dtype=np.float64)  # sigma_AR^2 / 2 each
+    params = params_from_model(model, half_noise, half_noise, config.pseudo_noise_ratio)
+    return params, jnp.asarray(model.inputs), ar_model
+
+
+def _check_finite_params(name: str, params: DirectParams) -> None:
+    for f in fields(params):
+        if not bool(jnp.all(jnp.isfinite(getattr(params, f.name)))):
+            raise ValueError(f"{name}: parameter {f.name} is not finite")
+
+
+def train_direct(
+    Z,
+    U,
+    config: DirectConfig | None = None,
+    *,
+    m0=None,
+    S0=None,
+    seed: int = 0,
+    init_model: GPModel | None = None,
+) -> DirectResult:
+    """Learn the dynamics GP and the noise of noisy trajectories by the Direct method (SPEC §8).
+
+    Args:
+        Z: ``(R, T, D)`` observations ``z_1..z_T`` of ``R`` trajectories (equal lengths).
+        U: ``(R, T-1, F)`` actions ``u_1..u_{T-1}``.
+        config: :class:`DirectConfig` (defaults if None).
+        m0, S0: ``(D,)``, ``(D, D)`` prior on ``x_1``; default :func:`default_prior`.
+        seed: seed of the AR GP fit (inducing-input selection and restarts).
+        init_model: a GP on ``(x_t, u_t) -> x_{t+1}`` to initialise from instead of fitting
+            the AR FITC GP: its inputs become the pseudo-inputs and its ``noise_var`` is split
+            equally between observation and process noise.
+    Returns: a :class:`DirectResult`.
+    Raises: ValueError for mismatched shapes, non-finite data or a non-finite loss.
+    """
+    start = time.perf_counter()
+    config = DirectConfig() if config is None else config
+    Z, U, m0, S0 = _validate_data(Z, U, m0, S0)
+    params0, pseudo_inputs0, ar_model = _initial_params(Z, U, config, seed, init_model)
+    _check_finite_params("initialisation", params0)
+    init_time = time.perf_counter() - start
+
+    free_names = [
+        f.name
+        for f in fields(DirectParams)
+        if config.learn_linear_mean or f.name not in _LINEAR_MEAN_FIELDS
+    ]
+    free0 = {name: getattr(params0, name) for name in free_names}
+    fixed = {
+        f.name: getattr(params0, f.name) for f in fields(DirectParams) if f.name not in free_names
+    }
+    if config.learn_pseudo_inputs:
+        free0["pseudo_inputs"] = pseudo_inputs0
+    else:
+        fixed["pseudo_inputs"] = pseudo_inputs0
+    flat0, unravel = ravel_pytree(free0)
+
+    def split(flat, fixed_values):
+        values = {**fixed_values, **unravel(flat)}
+        inputs = values.pop("pseudo_inputs")
+        return DirectParams(**values), inputs
+
+    def flat_loss(flat, fixed_values, Z, U, m0, S0):
+        params, inputs = split(flat, fixed_values)
+        return direct_loss(params, inputs, Z, U, m0, S0, config.snr_limit, config.snr_power)
+
+    value_and_grad = jax.jit(jax.value_and_grad(flat_loss))
+    data = tuple(jnp.asarray(a) for a in (Z, U, m0, S0))
+
+    def objective(x):
+        value, grad = value_and_grad(jnp.asarray(x), fixed, *data)
+        value = float(value)
+        grad = np.asarray(grad, dtype=np.float64)
+        if not (np.isfinite(value) and np.all(np.isfinite(grad))):
+            # Push the line search back from a region where the filter breaks down.
+            return 1e20, np.zeros_like(grad)
+        return value, grad
+
+    initial_value, _ = objective(np.asarray(flat0))
+    if initial_value >= 1e20:
+        raise ValueError("the Direct loss is not finite at the initialisation")
+    history = [initial_value]
+
+    def record(intermediate_result):
+        history.append(float(intermediate_result.fun))
+
+    result = scipy.optimize.minimize(
+        objective,
+        np.asarray(flat0, dtype=np.float64),
+        jac=True,
+        method="L-BFGS-B",
+        callback=record,
+        options={"maxiter": config.max_iterations, "ftol": config.tolerance, "gtol": 1e-9},
+    )
+    if not np.isfinite(result.fun) or result.fun >= 1e20:
+        raise ValueError(f"the Direct loss became non-finite: {result.message}")
+    params, pseudo_inputs = split(jnp.asarray(result.x), fixed)
+    _check_finite_params("train_direct", params)
+    Seps, Sw = noise_covariances(params)
+    return DirectResult(
+        model=direct_model(params, pseudo_inputs),
+        params=params,
+        pseudo_inputs=np.asarray(pseudo_inputs),
+        Seps=np.asarray(Seps),
+        Sw=np.asarray(Sw),
+        obs_noise_std=np.exp(np.asarray(params.log_obs_noise_std)),
+        process_noise_std=np.exp(np.asarray(params.log_process_noise_std)),
+        m0=m0,
+        S0=S0,
+        ar_model=ar_model,
+        initial_params=params0,
+        loss_history=np.asarray(history),
+        iterations=int(result.nit),
+        message=str(result.message),
+        init_time_s=init_time,
+        wall_time_s=time.perf_counter() - start,
+    )

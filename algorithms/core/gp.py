@@ -1,0 +1,237 @@
+"""SE-ARD Gaussian-process dynamics models with a linear prior mean (SPEC §1.1, §2).
+
+A model is a :class:`GPModel` pytree holding everything the moment-matching formulas need:
+the "training" inputs (data for the full GP, inducing inputs for FITC, pseudo-inputs for the
+Direct method), posterior-mean weights ``beta`` and the "variance matrix" ``G``. All prediction
+code works on this one form, so full, FITC and Direct models are interchangeable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from algorithms.core.linalg import (
+    check_finite,
+    cho_solve,
+    is_traced,
+    logdet_from_cholesky,
+    safe_cholesky,
+    symmetrize,
+    tri_solve,
+)
+
+# Relative jitter on K_uu of a FITC model (CONTRACT: 1e-8 * signal_var).
+FITC_JITTER = 1e-8
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class GPModel:
+    """``E`` independent SE-ARD GPs on ``d`` inputs with linear prior means.
+
+    Attributes:
+        inputs: ``(N, d)`` training / inducing / pseudo inputs.
+        beta: ``(E, N)`` posterior-mean weights.
+        variance_matrix: ``(E, N, N)`` ``G_a``: ``(K+s_n^2 I)^{-1}`` (full),
+            ``K_uu^{-1} - Sigma_F`` (FITC), zero for a deterministic RBF network.
+        lengthscales: ``(E, d)`` ARD length-scales (not squared).
+        signal_var: ``(E,)`` signal variances ``s_a^2``.
+        noise_var: ``(E,)`` GP noise variances ``sigma_a^2`` (kept for reference; the moment
+            formulas are latent).
+        phi: ``(E, d)`` linear-mean slopes.
+        b: ``(E,)`` linear-mean offsets.
+    """
+
+    inputs: jax.Array
+    beta: jax.Array
+    variance_matrix: jax.Array
+    lengthscales: jax.Array
+    signal_var: jax.Array
+    noise_var: jax.Array
+    phi: jax.Array
+    b: jax.Array
+
+    @property
+    def num_outputs(self) -> int:
+        return self.beta.shape[0]
+
+    @property
+    def input_dim(self) -> int:
+        return self.inputs.shape[1]
+
+
+def se_kernel(X1: jax.Array, X2: jax.Array, lengthscales: jax.Array, signal_var) -> jax.Array:
+    """SE kernel ``s^2 exp(-0.5 |(x - x') / ell|^2)``.
+
+    Args: X1 ``(n, d)``, X2 ``(m, d)``, lengthscales ``(d,)``. Returns ``(n, m)``.
+    """
+    A = X1 / lengthscales
+    B = X2 / lengthscales
+    sq = (
+        jnp.sum(A * A, axis=1)[:, None]
+        + jnp.sum(B * B, axis=1)[None, :]
+        - 2.0 * A @ B.T
+    )
+    return signal_var * jnp.exp(-0.5 * jnp.maximum(sq, 0.0))
+
+
+def _validate(X, Y, lengthscales, signal_var, noise_var, phi, b):
+    X = jnp.asarray(X, dtype=jnp.float64)
+    Y = jnp.asarray(Y, dtype=jnp.float64)
+    if X.ndim != 2 or Y.ndim != 2 or X.shape[0] != Y.shape[0]:
+        raise ValueError(f"X must be (N, d) and Y (N, E) with the same N; got {X.shape}, {Y.shape}")
+    d = X.shape[1]
+    E = Y.shape[1]
+    lengthscales = jnp.asarray(lengthscales, dtype=jnp.float64)
+    signal_var = jnp.asarray(signal_var, dtype=jnp.float64)
+    noise_var = jnp.asarray(noise_var, dtype=jnp.float64)
+    phi = jnp.zeros((E, d)) if phi is None else jnp.asarray(phi, dtype=jnp.float64)
+    b = jnp.zeros((E,)) if b is None else jnp.asarray(b, dtype=jnp.float64)
+    expected = {
+        "lengthscales": (lengthscales, (E, d)),
+        "signal_var": (signal_var, (E,)),
+        "noise_var": (noise_var, (E,)),
+        "phi": (phi, (E, d)),
+        "b": (b, (E,)),
+    }
+    for name, (value, shape) in expected.items():
+        if value.shape != shape:
+            raise ValueError(f"{name} must have shape {shape} for d={d}, E={E}; got {value.shape}")
+    if not is_traced(X, Y, lengthscales, signal_var, noise_var, phi, b):
+        for name, value in (("X", X), ("Y", Y), ("lengthscales", lengthscales),
+                            ("signal_var", signal_var), ("noise_var", noise_var),
+                            ("phi", phi), ("b", b)):
+            if not bool(jnp.all(jnp.isfinite(value))):
+                raise ValueError(f"{name} contains NaN or inf")
+        if bool(jnp.any(lengthscales <= 0)) or bool(jnp.any(signal_var <= 0)):
+            raise ValueError("lengthscales and signal_var must be positive")
+        if bool(jnp.any(noise_var < 0)):
+            raise ValueError("noise_var must be non-negative")
+    return X, Y, lengthscales, signal_var, noise_var, phi, b
+
+
+def residuals(X: jax.Array, Y: jax.Array, phi: jax.Array, b: jax.Array) -> jax.Array:
+    """Targets minus the linear prior mean, ``(E, N)`` (SPEC §1.4 item 1)."""
+    return (Y - X @ phi.T - b).T
+
+
+def gp_exact(X, Y, lengthscales, signal_var, noise_var, phi=None, b=None) -> GPModel:
+    """Full GP posterior (SPEC §1.1).
+
+    Args:
+        X: ``(N, d)`` inputs. Y: ``(N, E)`` targets. lengthscales: ``(E, d)``.
+        signal_var, noise_var: ``(E,)``. phi: ``(E, d)`` or None (zero mean). b: ``(E,)`` or None.
+    """
+    X, Y, lengthscales, signal_var, noise_var, phi, b = _validate(
+        X, Y, lengthscales, signal_var, noise_var, phi, b
+    )
+    r = residuals(X, Y, phi, b)
+    eye = jnp.eye(X.shape[0])
+
+    def one_output(ell, sf2, sn2, r_a):
+        K = se_kernel(X, X, ell, sf2) + sn2 * eye
+        L = safe_cholesky(K)
+        return cho_solve(L, r_a), symmetrize(cho_solve(L, eye))
+
+    beta, G = jax.vmap(one_output)(lengthscales, signal_var, noise_var, r)
+    check_finite("gp_exact", beta, G)
+    return GPModel(X, beta, G, lengthscales, signal_var, noise_var, phi, b)
+
+
+def _fitc_factors(X, Xu, ell, sf2, sn2, r_a):
+    """Stable FITC quantities for one output (SPEC §2): returns beta_u, G, nlml."""
+    N, M = X.shape[0], Xu.shape[0]
+    Kuu = se_kernel(Xu, Xu, ell, sf2) + FITC_JITTER * sf2 * jnp.eye(M)
+    Kuf = se_kernel(Xu, X, ell, sf2)
+    Lu = safe_cholesky(Kuu)
+    V = tri_solve(Lu, Kuf)  # (M, N)
+    lam = sf2 - jnp.sum(V * V, axis=0) + sn2  # diag(K_ff - Q_ff) + sn2, (N,)
+    lam = jnp.maximum(lam, sn2 + 1e-12 * sf2)
+    inv_sqrt_lam = 1.0 / jnp.sqrt(lam)
+    V_tilde = V * inv_sqrt_lam
+    A = jnp.eye(M) + V_tilde @ V_tilde.T
+    LA = safe_cholesky(A)
+    scaled_r = r_a * inv_sqrt_lam
+    w = tri_solve(LA, V_tilde @ scaled_r)  # L_A^{-1} V~ Lambda^{-1/2} r
+    beta_u = jax.scipy.linalg.solve_triangular(Lu.T, cho_solve(LA, V_tilde @ scaled_r), lower=False)
+    Lu_inv = tri_solve(Lu, jnp.eye(M))
+    G = Lu_inv.T @ (jnp.eye(M) - cho_solve(LA, jnp.eye(M))) @ Lu_inv
+    nlml = (
+        0.5 * jnp.sum(jnp.log(lam))
+        + 0.5 * logdet_from_cholesky(LA)
+        + 0.5 * (jnp.sum(scaled_r**2) - jnp.sum(w**2))
+        + 0.5 * N * jnp.log(2.0 * jnp.pi)
+    )
+    return beta_u, symmetrize(G), nlml
+
+
+def gp_fitc(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None) -> GPModel:
+    """FITC sparse GP posterior in the M-form of SPEC §2 (the model's inputs are ``Xu``).
+
+    Args: as :func:`gp_exact` plus ``Xu (M, d)`` inducing inputs; jitter ``1e-8 s^2`` on K_uu.
+    """
+    X, Y, lengthscales, signal_var, noise_var, phi, b = _validate(
+        X, Y, lengthscales, signal_var, noise_var, phi, b
+    )
+    Xu = jnp.asarray(Xu, dtype=jnp.float64)
+    if Xu.ndim != 2 or Xu.shape[1] != X.shape[1]:
+        raise ValueError(f"Xu must be (M, {X.shape[1]}); got {Xu.shape}")
+    r = residuals(X, Y, phi, b)
+    beta, G, _ = jax.vmap(lambda ell, sf2, sn2, r_a: _fitc_factors(X, Xu, ell, sf2, sn2, r_a))(
+        lengthscales, signal_var, noise_var, r
+    )
+    check_finite("gp_fitc", beta, G)
+    return GPModel(Xu, beta, G, lengthscales, signal_var, noise_var, phi, b)
+
+
+def fitc_nlml(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None) -> jax.Array:
+    """FITC negative log marginal likelihood per output, ``(E,)`` (SPEC §2)."""
+    X = jnp.asarray(X)
+    Y = jnp.asarray(Y)
+    E, d = lengthscales.shape
+    phi = jnp.zeros((E, d)) if phi is None else phi
+    b = jnp.zeros((E,)) if b is None else b
+    r = residuals(X, Y, phi, b)
+    return jax.vmap(lambda ell, sf2, sn2, r_a: _fitc_factors(X, Xu, ell, sf2, sn2, r_a)[2])(
+        lengthscales, signal_var, noise_var, r
+    )
+
+
+def exact_nlml(X, Y, lengthscales, signal_var, noise_var, phi=None, b=None) -> jax.Array:
+    """Full-GP negative log marginal likelihood per output, ``(E,)``."""
+    X = jnp.asarray(X)
+    Y = jnp.asarray(Y)
+    E, d = lengthscales.shape
+    phi = jnp.zeros((E, d)) if phi is None else phi
+    b = jnp.zeros((E,)) if b is None else b
+    r = residuals(X, Y, phi, b)
+    N = X.shape[0]
+
+    def one_output(ell, sf2, sn2, r_a):
+        L = safe_cholesky(se_kernel(X, X, ell, sf2) + sn2 * jnp.eye(N))
+        alpha = tri_solve(L, r_a)
+        return 0.5 * jnp.sum(alpha**2) + 0.5 * logdet_from_cholesky(L) + 0.5 * N * jnp.log(
+            2.0 * jnp.pi
+        )
+
+    return jax.vmap(one_output)(lengthscales, signal_var, noise_var, r)
+
+
+def gp_predict(model: GPModel, Xs: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Posterior mean ``(n, E)`` and latent variance ``(n, E)`` at points ``Xs (n, d)``."""
+    Xs = jnp.atleast_2d(jnp.asarray(Xs, dtype=jnp.float64))
+    if Xs.shape[1] != model.input_dim:
+        raise ValueError(f"Xs must have {model.input_dim} columns; got shape {Xs.shape}")
+
+    def one_output(ell, sf2, beta_a, G_a):
+        k = se_kernel(Xs, model.inputs, ell, sf2)  # (n, N)
+        return k @ beta_a, sf2 - jnp.sum((k @ G_a) * k, axis=1)
+
+    mean_gp, var = jax.vmap(one_output)(
+        model.lengthscales, model.signal_var, model.beta, model.variance_matrix
+    )
+    mean = mean_gp.T + Xs @ model.phi.T + model.b
+    return mean, var.T

@@ -1,0 +1,182 @@
+"""RBF policies with trigonometric input augmentation and sine squashing (SPEC §3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from algorithms.core.linalg import symmetrize
+from algorithms.core.moments import se_network_moments
+
+
+def static_indices(idx) -> tuple[int, ...]:
+    """Index arguments are static (they fix shapes): any int sequence becomes a tuple."""
+    return tuple(int(i) for i in np.atleast_1d(np.asarray(idx)))
+
+
+def trig_moments(m: jax.Array, v: jax.Array, idx):
+    """Moments of ``[sin x_i, cos x_i]`` for the angle indices ``idx`` (SPEC §3.2).
+
+    Args: m ``(D,)``, v ``(D, D)``, idx ``(k,)`` static angle indices.
+    Returns: ``M (2k,)``, ``V (2k, 2k)``, ``C (D, 2k)`` with ``Cov[x, trig] = v C``; order
+        ``[sin x_i1, cos x_i1, sin x_i2, ...]``. ``C`` is sparse (angle rows only), by Stein.
+    """
+    idx = static_indices(idx)
+    D = m.shape[0]
+    k = len(idx)
+    mu = m[jnp.array(idx)]
+    var = jnp.diagonal(v)[jnp.array(idx)]
+    cov = v[jnp.ix_(jnp.array(idx), jnp.array(idx))]
+    damp = jnp.exp(-0.5 * var)
+    e_sin = damp * jnp.sin(mu)
+    e_cos = damp * jnp.cos(mu)
+    alpha = 0.5 * jnp.exp(-0.5 * (var[:, None] + var[None, :]))
+    p = jnp.expm1(cov)
+    n = jnp.expm1(-cov)
+    diff = mu[:, None] - mu[None, :]
+    total = mu[:, None] + mu[None, :]
+    ss = alpha * (p * jnp.cos(diff) - n * jnp.cos(total))
+    cc = alpha * (p * jnp.cos(diff) + n * jnp.cos(total))
+    sc = alpha * (p * jnp.sin(diff) + n * jnp.sin(total))  # Cov[sin_i, cos_j]
+    M = jnp.stack([e_sin, e_cos], axis=1).reshape(2 * k)
+    V = jnp.stack(
+        [jnp.stack([ss, sc], axis=-1), jnp.stack([sc.T, cc], axis=-1)], axis=1
+    ).reshape(2 * k, 2 * k)
+    rows = jnp.array(idx)
+    C = jnp.zeros((D, 2 * k))
+    C = C.at[rows, 2 * jnp.arange(k)].set(e_cos).at[rows, 2 * jnp.arange(k) + 1].set(-e_sin)
+    return M, symmetrize(V), C
+
+
+def squash_moments(m: jax.Array, S: jax.Array, umax: jax.Array):
+    """Moments of ``u = umax (9 sin r + sin 3r) / 8`` for ``r ~ N(m, S)`` (SPEC §3.3).
+
+    Args: m ``(F,)``, S ``(F, F)``, umax ``(F,)``.
+    Returns: ``M (F,)``, ``S (F, F)``, ``C (F, F)`` (diagonal) with ``Cov[r, u] = S C``.
+    """
+    F = m.shape[0]
+    m2 = jnp.concatenate([m, 3.0 * m])
+    S2 = jnp.block([[S, 3.0 * S], [3.0 * S, 9.0 * S]])
+    e = jnp.concatenate([9.0 / 8.0 * umax, 1.0 / 8.0 * umax])
+    var2 = jnp.diagonal(S2)
+    mean_parts = e * jnp.exp(-0.5 * var2) * jnp.sin(m2)
+    cov_parts = (
+        0.5
+        * jnp.outer(e, e)
+        * jnp.exp(-0.5 * (var2[:, None] + var2[None, :]))
+        * (
+            jnp.expm1(S2) * jnp.cos(m2[:, None] - m2[None, :])
+            - jnp.expm1(-S2) * jnp.cos(m2[:, None] + m2[None, :])
+        )
+    )
+    M = mean_parts[:F] + mean_parts[F:]
+    cov = cov_parts[:F, :F] + cov_parts[:F, F:] + cov_parts[F:, :F] + cov_parts[F:, F:]
+    var = jnp.diagonal(S)
+    C = jnp.diag(
+        umax / 8.0 * (9.0 * jnp.exp(-0.5 * var) * jnp.cos(m) + 3.0 * jnp.exp(-4.5 * var) *
+                      jnp.cos(3.0 * m))
+    )
+    return M, symmetrize(cov), C
+
+
+def squash(r: jax.Array, umax: jax.Array) -> jax.Array:
+    """Sine squashing ``umax (9 sin r + sin 3r) / 8`` in ``[-umax, umax]``."""
+    return umax * (9.0 * jnp.sin(r) + jnp.sin(3.0 * r)) / 8.0
+
+
+@dataclass(frozen=True)
+class RBFPolicy:
+    """RBF policy ``pi(x) = umax squash(sum_p w_fp exp(-0.5 |(y - c_p) / ell_f|^2))``.
+
+    The policy inputs are ``y = aug(x)[input_idx]``.
+
+    Attributes:
+        centers: ``(P, p)`` RBF centres in policy-input space.
+        weights: ``(F, P)`` output weights.
+        lengthscales: ``(F, p)`` RBF length-scales (not squared).
+        umax: ``(F,)`` action bounds.
+        angle_idx: static state indices that are angles (augmented by sin, cos).
+        input_idx: static indices into ``aug(x) = [x, sin x_a1, cos x_a1, ...]``.
+    """
+
+    centers: jax.Array
+    weights: jax.Array
+    lengthscales: jax.Array
+    umax: jax.Array
+    angle_idx: tuple[int, ...] = (1,)
+    input_idx: tuple[int, ...] = (0, 2, 3, 4, 5)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "angle_idx", static_indices(self.angle_idx))
+        object.__setattr__(self, "input_idx", static_indices(self.input_idx))
+
+
+jax.tree_util.register_dataclass(
+    RBFPolicy,
+    data_fields=["centers", "weights", "lengthscales", "umax"],
+    meta_fields=["angle_idx", "input_idx"],
+)
+
+
+@dataclass(frozen=True)
+class LinearPolicy:
+    """Unsquashed affine policy ``u = W x + c`` (exact moments; for tests and baselines).
+
+    Attributes: W ``(F, D)``, offset ``(F,)``.
+    """
+
+    W: jax.Array
+    offset: jax.Array
+
+
+jax.tree_util.register_dataclass(LinearPolicy, data_fields=["W", "offset"], meta_fields=[])
+
+
+def augment(x: jax.Array, angle_idx: tuple[int, ...]) -> jax.Array:
+    """``aug(x) = [x, sin x_a1, cos x_a1, ...]`` for points ``x (..., D)``."""
+    angles = x[..., jnp.array(angle_idx)]
+    trig = jnp.stack([jnp.sin(angles), jnp.cos(angles)], axis=-1)
+    return jnp.concatenate([x, trig.reshape(*x.shape[:-1], 2 * len(angle_idx))], axis=-1)
+
+
+def policy_action(policy: RBFPolicy | LinearPolicy, x: jax.Array) -> jax.Array:
+    """Deterministic action ``u (F,)`` for ``x (D,)``, or ``(n, F)`` for ``x (n, D)``."""
+    x = jnp.asarray(x, dtype=jnp.float64)
+    if isinstance(policy, LinearPolicy):
+        return x @ policy.W.T + policy.offset
+    y = augment(x, policy.angle_idx)[..., jnp.array(policy.input_idx)]
+    scaled = (y[..., None, None, :] - policy.centers) / policy.lengthscales[:, None, :]
+    # scaled: (..., F, P, p)
+    activation = jnp.exp(-0.5 * jnp.sum(scaled * scaled, axis=-1))
+    r = jnp.sum(policy.weights * activation, axis=-1)
+    return squash(r, policy.umax)
+
+
+def augmented_moments(m: jax.Array, S: jax.Array, angle_idx, input_idx):
+    """Gaussian moments of ``y = aug(x)[input_idx]`` and ``C_xy`` with ``Cov[x, y] = S C_xy``."""
+    M_t, V_t, C_t = trig_moments(m, S, tuple(angle_idx))
+    D = m.shape[0]
+    cross = S @ C_t
+    mean = jnp.concatenate([m, M_t])
+    cov = jnp.block([[S, cross], [cross.T, V_t]])
+    C_full = jnp.concatenate([jnp.eye(D), C_t], axis=1)
+    sel = jnp.array(input_idx)
+    return mean[sel], cov[jnp.ix_(sel, sel)], C_full[:, sel]
+
+
+def policy_moments(policy: RBFPolicy | LinearPolicy, m: jax.Array, S: jax.Array):
+    """Chained moments of the action at ``x ~ N(m, S)`` (SPEC §3.4).
+
+    Returns: ``M (F,)``, ``S (F, F)``, ``C (D, F)`` with ``Cov[x, u] = S C``.
+    """
+    if isinstance(policy, LinearPolicy):
+        return policy.W @ m + policy.offset, symmetrize(policy.W @ S @ policy.W.T), policy.W.T
+    mu_y, S_y, C_xy = augmented_moments(m, S, policy.angle_idx, policy.input_idx)
+    mean_r, cov_r, C_yr, _ = se_network_moments(
+        policy.centers, policy.weights, policy.lengthscales, mu_y, S_y
+    )
+    M_u, S_u, C_ru = squash_moments(mean_r, cov_r, policy.umax)
+    return M_u, S_u, C_xy @ C_yr @ C_ru

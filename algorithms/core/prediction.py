@@ -1,0 +1,92 @@
+"""One-step predictions of the three prediction modes (SPEC §6.5, §7.1, §7.2)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from algorithms.core.belief import belief_update
+from algorithms.core.gp import GPModel, gp_predict
+from algorithms.core.linalg import symmetrize
+from algorithms.core.moments import gp_moments, gp_moments_hierarchical
+from algorithms.core.policy import RBFPolicy, policy_action, policy_moments
+
+
+def joint_with_action(mu: jax.Array, Sigma: jax.Array, policy_input_cov: jax.Array, policy):
+    """Moment-matched joint of ``[x; u]`` where ``Cov[x, u] = Sigma C``.
+
+    ``C`` comes from the policy at ``N(mu, policy_input_cov)``. Returns ``mu~ (d,)``,
+    ``Sigma~ (d, d)`` and the policy's ``(M_u, S_u, C)``.
+    """
+    M_u, S_u, C = policy_moments(policy, mu, policy_input_cov)
+    cross = Sigma @ C
+    mu_tilde = jnp.concatenate([mu, M_u])
+    Sigma_tilde = jnp.block([[Sigma, cross], [cross.T, S_u]])
+    return mu_tilde, symmetrize(Sigma_tilde), (M_u, S_u, C)
+
+
+def unfiltered_step(model: GPModel, policy: RBFPolicy, mu_x, Sig_x, Seps, Sw):
+    """PILCO / Deisenroth-Peters prediction step (SPEC §7.2).
+
+    The policy sees ``Z_t ~ N(mu_x, Sig_x + Seps)`` and ``Cov[X, U] = Sig_x C^{zu}``.
+
+    Args: model, policy, mu_x ``(D,)``, Sig_x ``(D, D)``, Seps, Sw ``(D, D)``.
+    Returns: ``mu_x (D,)``, ``Sig_x (D, D)`` at ``t+1`` (with ``Sw``).
+    """
+    mu_tilde, Sigma_tilde, _ = joint_with_action(mu_x, Sig_x, Sig_x + Seps, policy)
+    mu_next, Sig_next, _ = gp_moments(model, mu_tilde, Sigma_tilde)
+    return mu_next, symmetrize(Sig_next + Sw)
+
+
+class FilteredStepParts(NamedTuple):
+    """Every intermediate of one filtered prediction step (SPEC §6.5), for tests and plots."""
+
+    mu_u: jax.Array  # mu^m_{t|t} (D,)
+    Sig_u: jax.Array  # Sigma^m_{t|t} (D, D)
+    V_u: jax.Array  # Vbar_{t|t} (D, D)
+    Mu: jax.Array  # action mean (F,)
+    Su: jax.Array  # action covariance (F, F)
+    Cmu: jax.Array  # Sigma^{-1} Cov[M, U] (D, F)
+    mu_tilde: jax.Array  # (d,)
+    Sig_tilde: jax.Array  # (d, d)
+    V_tilde: jax.Array  # (d, d), zero action block
+    C: jax.Array  # GP input-output term (d, E)
+    mu_next: jax.Array  # mu^m_{t+1|t}
+    Sig_next: jax.Array  # Sigma^m_{t+1|t}
+    V_next: jax.Array  # Vbar_{t+1|t} including Sw
+
+
+def filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw) -> FilteredStepParts:
+    """:func:`filtered_step` returning all intermediates."""
+    mu_u, Sig_u, V_u = belief_update(mu_m, Sig_m, Vbar, Seps)
+    # SPEC §6.3: the policy sees the belief mean only, so its input covariance is Sigma^m_{t|t}.
+    mu_tilde, Sig_tilde, (Mu, Su, Cmu) = joint_with_action(mu_u, Sig_u, Sig_u, policy)
+    D, F = mu_m.shape[0], Mu.shape[0]
+    V_tilde = jnp.zeros((D + F, D + F)).at[:D, :D].set(V_u)
+    mu_next, Sig_next, V_next, C = gp_moments_hierarchical(model, mu_tilde, Sig_tilde, V_tilde)
+    return FilteredStepParts(
+        mu_u, Sig_u, V_u, Mu, Su, Cmu, mu_tilde, Sig_tilde, V_tilde, C,
+        mu_next, Sig_next, symmetrize(V_next + Sw),
+    )
+
+
+def filtered_step(model: GPModel, policy: RBFPolicy, mu_m, Sig_m, Vbar, Seps, Sw):
+    """Filtered PILCO prediction step (SPEC §6.5): update, policy on the belief mean, §6.4.
+
+    Args: all at ``t|t-1``: mu_m ``(D,)``, Sig_m, Vbar, Seps, Sw ``(D, D)``.
+    Returns: ``mu_m, Sig_m, Vbar`` at ``t+1|t`` (``Vbar`` includes ``Sw``).
+    """
+    parts = filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw)
+    return parts.mu_next, parts.Sig_next, parts.V_next
+
+
+def map_step(model: GPModel, policy: RBFPolicy, m: jax.Array):
+    """Dallaire-style MAP prediction step (SPEC §7.1): ``m_{t+1} = E_f f([m; pi(m)])``.
+
+    Returns: ``m_next (D,)``, ``u (F,)``.
+    """
+    u = policy_action(policy, m)
+    mean, _ = gp_predict(model, jnp.concatenate([m, u])[None, :])
+    return mean[0], u

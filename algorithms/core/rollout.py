@@ -1,0 +1,160 @@
+"""Multi-step trajectory predictions and their expected costs (SPEC §4, §6.6–6.7, §7).
+
+Each rollout is one ``lax.scan`` over ``horizon`` steps with static shapes, so one compiled
+function serves a whole learning run. Rows are ``t = 0 .. horizon`` (``horizon + 1`` rows): the
+state distribution before the action at ``t`` and its cost. The objective is the sum of the
+expected costs over all rows (``gamma = 1``; the ``t = 0`` row is policy-independent).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from algorithms.core.cost import COST_WIDTH, POLE_LENGTH, cartpole_cost, cartpole_cost_moments
+from algorithms.core.gp import GPModel
+from algorithms.core.policy import RBFPolicy
+from algorithms.core.prediction import filtered_step, map_step, unfiltered_step
+
+
+class UnfilteredRollout(NamedTuple):
+    """PILCO prediction: ``X_t ~ N(mean_t, cov_t)``."""
+
+    mean: jax.Array  # (H+1, D)
+    cov: jax.Array  # (H+1, D, D)
+    cost_mean: jax.Array  # (H+1,)
+    cost_var: jax.Array  # (H+1,)
+
+
+class FilteredRollout(NamedTuple):
+    """Filtered PILCO prediction at ``t|t-1``: ``M ~ N(mu_m, Sig_m)``, beliefs ``N(M, Vbar)``.
+
+    The implied latent state is ``N(mu_m, Sig_m + Vbar)`` (SPEC §6.6), on which the cost is taken.
+    """
+
+    mu_m: jax.Array  # (H+1, D)
+    Sig_m: jax.Array  # (H+1, D, D)
+    Vbar: jax.Array  # (H+1, D, D)
+    cost_mean: jax.Array  # (H+1,)
+    cost_var: jax.Array  # (H+1,)
+
+
+class MapRollout(NamedTuple):
+    """Dallaire MAP prediction: a deterministic state sequence with point costs."""
+
+    mean: jax.Array  # (H+1, D)
+    action: jax.Array  # (H+1, F), action at each row (the last one is never applied)
+    cost: jax.Array  # (H+1,)
+
+
+def _stack_first(first, rest):
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b], axis=0), first, rest)
+
+
+@partial(jax.jit, static_argnames=("horizon",))
+def rollout_unfiltered(
+    model: GPModel,
+    policy: RBFPolicy,
+    mu0: jax.Array,
+    V0: jax.Array,
+    Seps: jax.Array,
+    Sw: jax.Array,
+    horizon: int,
+    l: float = POLE_LENGTH,
+    sigma_c: float = COST_WIDTH,
+) -> UnfilteredRollout:
+    """Unfiltered (PILCO, Deisenroth-Peters) prediction from ``X_0 ~ N(mu0, V0)`` (SPEC §7.2)."""
+
+    def step(carry, _):
+        mu, Sig = unfiltered_step(model, policy, carry[0], carry[1], Seps, Sw)
+        return (mu, Sig), (mu, Sig)
+
+    _, (means, covs) = lax.scan(step, (mu0, V0), None, length=horizon)
+    means, covs = _stack_first((mu0, V0), (means, covs))
+    cost_mean, cost_var = jax.vmap(lambda m, S: cartpole_cost_moments(m, S, l, sigma_c))(
+        means, covs
+    )
+    return UnfilteredRollout(means, covs, cost_mean, cost_var)
+
+
+@partial(jax.jit, static_argnames=("horizon",))
+def rollout_filtered(
+    model: GPModel,
+    policy: RBFPolicy,
+    mu0: jax.Array,
+    V0: jax.Array,
+    Seps: jax.Array,
+    Sw: jax.Array,
+    horizon: int,
+    l: float = POLE_LENGTH,
+    sigma_c: float = COST_WIDTH,
+) -> FilteredRollout:
+    """Filtered PILCO prediction, timeline choice (B) of SPEC §6.7.
+
+    Starts from ``(mu^m, Sigma^m, Vbar)_{0|-1} = (mu0, 0, V0)``; each step is update, policy,
+    hierarchical GP step. The cost is taken on ``N(mu^m, Sigma^m + Vbar)`` at ``t|t-1``.
+    """
+
+    def step(carry, _):
+        nxt = filtered_step(model, policy, *carry, Seps, Sw)
+        return nxt, nxt
+
+    start = (mu0, jnp.zeros_like(V0), V0)
+    _, rest = lax.scan(step, start, None, length=horizon)
+    mu_m, Sig_m, Vbar = _stack_first(start, rest)
+    cost_mean, cost_var = jax.vmap(lambda m, S: cartpole_cost_moments(m, S, l, sigma_c))(
+        mu_m, Sig_m + Vbar
+    )
+    return FilteredRollout(mu_m, Sig_m, Vbar, cost_mean, cost_var)
+
+
+@partial(jax.jit, static_argnames=("horizon",))
+def rollout_map(
+    model: GPModel,
+    policy: RBFPolicy,
+    mu0: jax.Array,
+    horizon: int,
+    l: float = POLE_LENGTH,
+    sigma_c: float = COST_WIDTH,
+) -> MapRollout:
+    """Deterministic MAP rollout (SPEC §7.1) with point costs ``c(m_t)``."""
+
+    def step(m, _):
+        m_next, u = map_step(model, policy, m)
+        return m_next, (m_next, u)
+
+    last, (means, actions) = lax.scan(step, mu0, None, length=horizon)
+    means = jnp.concatenate([mu0[None], means], axis=0)
+    _, last_action = map_step(model, policy, last)
+    actions = jnp.concatenate([actions, last_action[None]], axis=0)
+    return MapRollout(means, actions, cartpole_cost(means, l, sigma_c))
+
+
+def expected_cost_unfiltered(policy, model, mu0, V0, Seps, Sw, horizon: int, **cost_kw):
+    """Total expected cost ``sum_t E[c(X_t)]`` of the unfiltered prediction (a scalar)."""
+    return jnp.sum(rollout_unfiltered(model, policy, mu0, V0, Seps, Sw, horizon, **cost_kw)
+                   .cost_mean)
+
+
+def expected_cost_filtered(policy, model, mu0, V0, Seps, Sw, horizon: int, **cost_kw):
+    """Total expected cost of the filtered prediction (a scalar)."""
+    return jnp.sum(rollout_filtered(model, policy, mu0, V0, Seps, Sw, horizon, **cost_kw)
+                   .cost_mean)
+
+
+def total_cost_map(policy, model, mu0, horizon: int, **cost_kw):
+    """Total (deterministic) cost of the MAP prediction (a scalar)."""
+    return jnp.sum(rollout_map(model, policy, mu0, horizon, **cost_kw).cost)
+
+
+value_and_grad_unfiltered = jax.jit(
+    jax.value_and_grad(expected_cost_unfiltered), static_argnames=("horizon",)
+)
+value_and_grad_filtered = jax.jit(
+    jax.value_and_grad(expected_cost_filtered), static_argnames=("horizon",)
+)
+value_and_grad_map = jax.jit(jax.value_and_grad(total_cost_map), static_argnames=("horizon",))

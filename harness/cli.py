@@ -1,0 +1,130 @@
+"""The ``fpilco`` command line. Each sub-command is a thin wrapper over a harness function."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def _non_negative_float(text: str) -> float:
+    value = float(text)
+    if not value >= 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fpilco",
+        description="Filtered PILCO benchmark harness: noisy MuJoCo cartpole, JAX GP/belief "
+        "core, MCAP episode logs, replay.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    simulate = commands.add_parser(
+        "simulate", help="run a random (uniform, held) policy and write MCAP episode logs"
+    )
+    simulate.add_argument("--episodes", type=_positive_int, default=10)
+    simulate.add_argument("--noise", type=_non_negative_float, default=3.0,
+                          help="camera noise factor k (paper: 3)")
+    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--out", type=Path, required=True, help="output folder")
+    simulate.add_argument("--steps", type=_positive_int, default=60,
+                          help="control steps per episode (paper: 60)")
+    simulate.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+    bench = commands.add_parser("bench", help="performance figures as JSON")
+    bench.add_argument("targets", nargs="*", choices=["env", "core", "belief"],
+                       default=[], help="what to measure (default: everything)")
+    bench.add_argument("--out", type=Path, help="also write the JSON to this file")
+
+    replay = commands.add_parser("replay", help="convert MCAP episode logs into a rerun recording")
+    replay.add_argument("logs", type=Path, nargs="+", help="MCAP files or folders of them")
+    replay.add_argument("--out", type=Path, help="the .rrd file to write")
+    replay.add_argument("--serve", action="store_true",
+                        help="serve the web viewer on 127.0.0.1 instead of only writing a file")
+
+    render = commands.add_parser("render", help="render a logged episode to .mp4 or .gif")
+    render.add_argument("log", type=Path, help="an MCAP episode log")
+    render.add_argument("--out", type=Path, required=True, help="FILE.mp4 or FILE.gif")
+    render.add_argument("--episode", type=int, default=None,
+                        help="which episode of a multi-episode log (default: the first)")
+    render.add_argument("--width", type=_positive_int, default=480)
+    render.add_argument("--height", type=_positive_int, default=360)
+    return parser
+
+
+def _run_simulate(args: argparse.Namespace) -> None:
+    from harness.simulate import simulate_random
+
+    paths = simulate_random(
+        episodes=args.episodes,
+        noise_factor=args.noise,
+        seed=args.seed,
+        out_dir=args.out,
+        steps=args.steps,
+        progress=not args.no_progress,
+    )
+    print(f"wrote {len(paths)} episode log(s) to {args.out}")
+
+
+def _run_bench(args: argparse.Namespace) -> None:
+    from harness.bench import run_benchmarks
+
+    figures = run_benchmarks(args.targets or None)
+    text = json.dumps(figures, indent=2)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+    print(text)
+
+
+def _run_replay(args: argparse.Namespace) -> None:
+    from harness.replay import replay
+
+    out = replay(args.logs, out=args.out, serve=args.serve)
+    if out is not None:
+        print(f"wrote {out}")
+
+
+def _run_render(args: argparse.Namespace) -> None:
+    from harness.render import render_log
+
+    out = render_log(args.log, args.out, episode=args.episode,
+                     width=args.width, height=args.height)
+    print(f"wrote {out}")
+
+
+_COMMANDS = {
+    "simulate": _run_simulate,
+    "bench": _run_bench,
+    "replay": _run_replay,
+    "render": _run_render,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        _COMMANDS[args.command](args)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"fpilco {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"fpilco {args.command}: interrupted; finished work is kept", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

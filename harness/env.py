@@ -1,0 +1,334 @@
+"""The noisy cartpole of McAllister & Rasmussen (NIPS 2017, section 5) as a dm_control environment.
+
+State order everywhere: ``x = [x_c, theta, xdot_c, thetadot]`` with ``theta = 0`` upright and
+``theta = pi`` hanging down; the tip of the pole is at ``(x_c - l sin(theta), l cos(theta))``.
+
+* Dynamics: MuJoCo, ``models/cartpole.xml`` (RK4, 1/300 s, 10 sub-steps per control step).
+* Control: one force on the cart, held for ``dt = 1/30`` s, clipped to ``[-10, 10]`` N.
+* Episodes: exactly ``episode_steps`` (60) control steps after the reset observation at ``t = 0``.
+* Initial state: ``x_0 ~ N([0, pi, 0, 0], 0.2^2 I)``.
+* Observation: only ``noisy_state`` = ``x_t + eps_t``, ``eps_t ~ N(0, Sigma_eps)`` with
+  ``Sigma_eps^(1/2) = k diag(0.01 m, 0.01 rad, 0.01/dt m/s, 0.01/dt rad/s)``. The noise-free
+  state is for the harness and logs only: ``env.physics.latent_state()``.
+* Reward: ``1 - cost(x_t)``, cost ``1 - exp(-d^2 / (2 sigma_c^2))``, ``d`` the distance from
+  the tip to the upright goal ``(0, l)``, ``sigma_c = 0.25`` m.
+
+Random streams: initial states and observation noise come from separate generators spawned from
+the seed, and the noise is drawn as standard normals scaled by its standard deviation, so the
+noise factor ``k`` never changes the latent trajectory of a seed under the same actions.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import numbers
+import xml.etree.ElementTree as ElementTree
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from dm_control import mujoco
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+from fpilco_models import model_path
+
+CONTROL_TIMESTEP = 1.0 / 30.0  # paper: dt = 1/30 s
+OBSERVATION_KEY = "noisy_state"
+STATE_NAMES = ("x_c", "theta", "xdot_c", "thetadot")
+STATE_DIM = 4
+# Camera noise of one unit of k (paper section 5): 0.01 m, 0.01 rad, and 0.01 per dt for rates.
+_NOISE_PER_UNIT_K = 0.01
+
+SeedLike = int | np.integer | np.random.SeedSequence
+
+
+def observation_noise_std(noise_factor: float, dt: float = CONTROL_TIMESTEP) -> np.ndarray:
+    """``(4,)`` diagonal of ``Sigma_eps^(1/2)``: ``k * [0.01, 0.01, 0.01/dt, 0.01/dt]``."""
+    k = _finite_real("noise_factor", noise_factor, minimum=0.0)
+    step = _finite_real("dt", dt, minimum=0.0, strict=True)
+    base_std = np.array([1.0, 1.0, 1.0 / step, 1.0 / step]) * _NOISE_PER_UNIT_K
+    return k * base_std
+
+
+def cartpole_cost_np(x: np.ndarray, l: float = 0.2, sigma_c: float = 0.25) -> np.ndarray:
+    """Saturating cost ``1 - exp(-d^2 / (2 sigma_c^2))`` of states ``x`` (..., 4) -> (...).
+
+    ``d^2 = (x_c - l sin(theta))^2 + (l - l cos(theta))^2``, the squared distance from the tip to
+    the upright goal ``(0, l)``.
+    """
+    states = np.asarray(x, dtype=np.float64)
+    if states.shape[-1:] != (STATE_DIM,):
+        raise ValueError(f"states must have shape (..., 4), got {states.shape}")
+    cart_position, theta = states[..., 0], states[..., 1]
+    squared_distance = (cart_position - l * np.sin(theta)) ** 2 + (l - l * np.cos(theta)) ** 2
+    return 1.0 - np.exp(-squared_distance / (2.0 * sigma_c**2))
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Configuration of the noisy cartpole task (defaults: the paper's section 5).
+
+    Attributes:
+        noise_factor: camera noise factor ``k`` (paper: 3), ``>= 0``.
+        episode_steps: control steps per episode (paper: 60, i.e. 2 s).
+        initial_mean: ``(4,)`` mean of ``x_0``.
+        initial_std: standard deviation of ``x_0``, a scalar or ``(4,)`` (diagonal covariance).
+        pole_length: ``l`` (m); rewrites the MJCF (tip mass position) and enters the cost.
+        cost_width: ``sigma_c`` (m) of the saturating cost.
+        force_limit: the force is clipped to ``[-force_limit, force_limit]`` N (MuJoCo ctrlrange).
+    """
+
+    noise_factor: float = 3.0
+    episode_steps: int = 60
+    initial_mean: tuple[float, float, float, float] = (0.0, math.pi, 0.0, 0.0)
+    initial_std: float | tuple[float, float, float, float] = 0.2
+    pole_length: float = 0.2
+    cost_width: float = 0.25
+    force_limit: float = 10.0
+
+    def __post_init__(self) -> None:
+        _finite_real("noise_factor", self.noise_factor, minimum=0.0)
+        if isinstance(self.episode_steps, bool) or not isinstance(
+            self.episode_steps, numbers.Integral
+        ):
+            raise ValueError(f"episode_steps must be an integer, got {self.episode_steps!r}")
+        if self.episode_steps < 1:
+            raise ValueError(f"episode_steps must be >= 1, got {self.episode_steps}")
+        object.__setattr__(self, "episode_steps", int(self.episode_steps))
+        object.__setattr__(self, "initial_mean", _state_vector("initial_mean", self.initial_mean))
+        if isinstance(self.initial_std, numbers.Real):
+            std = _finite_real("initial_std", self.initial_std, minimum=0.0)
+        else:
+            std = _state_vector("initial_std", self.initial_std)
+            if min(std) < 0.0:
+                raise ValueError(f"initial_std must be >= 0, got {std}")
+        object.__setattr__(self, "initial_std", std)
+        for name in ("pole_length", "cost_width", "force_limit"):
+            _finite_real(name, getattr(self, name), minimum=0.0, strict=True)
+
+    @property
+    def initial_std_vector(self) -> np.ndarray:
+        """``(4,)`` standard deviations of ``x_0``."""
+        return np.broadcast_to(np.asarray(self.initial_std, dtype=np.float64), (STATE_DIM,)).copy()
+
+
+def cartpole_mjcf(pole_length: float = 0.2, force_limit: float = 10.0) -> str:
+    """MJCF text of the cartpole; the shipped file verbatim for the paper's values."""
+    text = model_path().read_text()
+    if pole_length == 0.2 and force_limit == 10.0:
+        return text
+    root = ElementTree.fromstring(text)
+    pole = _find_named(root, "body", "pole")
+    _set_component(_single(pole, "inertial"), "pos", 2, pole_length)
+    _set_component(_find_named(root, "site", "tip"), "pos", 2, pole_length)
+    _set_component(_find_named(root, "site", "goal"), "pos", 2, pole_length)
+    _set_component(_find_named(root, "geom", "tip_ball"), "pos", 2, pole_length)
+    _set_component(_find_named(root, "geom", "pole_rod"), "fromto", 5, pole_length)
+    _find_named(root, "motor", "force").set("ctrlrange", f"{-force_limit!r} {force_limit!r}")
+    return ElementTree.tostring(root, encoding="unicode")
+
+
+class CartpolePhysics(mujoco.Physics):
+    """MuJoCo physics of the cartpole with the paper's state convention."""
+
+    @classmethod
+    def from_config(cls, config: TaskConfig) -> CartpolePhysics:
+        """Physics compiled from the MJCF for ``config.pole_length`` and ``config.force_limit``."""
+        return cls.from_xml_string(cartpole_mjcf(config.pole_length, config.force_limit))
+
+    def latent_state(self) -> np.ndarray:
+        """``(4,)`` float64 noise-free state ``[x_c, theta, xdot_c, thetadot]`` (a copy)."""
+        # The MJCF declares the slider before the hinge: qpos = [x_c, theta], qvel likewise.
+        return np.concatenate([self.data.qpos[:2], self.data.qvel[:2]]).astype(np.float64)
+
+    def set_latent_state(self, x: np.ndarray) -> None:
+        """Set the state to ``x`` (4,) ``[x_c, theta, xdot_c, thetadot]`` and update kinematics."""
+        state = np.asarray(x, dtype=np.float64)
+        if state.shape != (STATE_DIM,):
+            raise ValueError(f"latent state must have shape (4,), got {state.shape}")
+        if not np.all(np.isfinite(state)):
+            raise ValueError(f"latent state must be finite, got {state}")
+        self.data.qpos[:2] = state[:2]
+        self.data.qvel[:2] = state[2:]
+        self.forward()
+
+    def tip_position(self) -> np.ndarray:
+        """``(2,)`` world ``(x, z)`` of the ``tip`` site, ``(x_c - l sin(theta), l cos(theta))``."""
+        return np.array(self.named.data.site_xpos["tip"][[0, 2]], dtype=np.float64)
+
+    def applied_force(self) -> np.ndarray:
+        """``(1,)`` force (N) the motor applies: the commanded control clipped to ctrlrange."""
+        low, high = self.model.actuator_ctrlrange[0]
+        gear = self.model.actuator_gear[0, 0]
+        return np.clip(np.array(self.data.ctrl[:1], dtype=np.float64), low, high) * gear
+
+
+class NoisyCartpoleTask(base.Task):
+    """Swing-up and balance under Gaussian camera noise (dm_control ``Task``)."""
+
+    def __init__(self, config: TaskConfig | None = None, seed: SeedLike = 0) -> None:
+        self._config = config if config is not None else TaskConfig()
+        initial_state_seed, noise_seed, legacy_seed = _fresh_seed_sequence(seed).spawn(3)
+        # dm_control's own RandomState (Task.random) is unused here but seeded all the same.
+        super().__init__(random=np.random.RandomState(np.random.MT19937(legacy_seed)))
+        self._initial_state_rng = np.random.default_rng(initial_state_seed)
+        self._noise_rng = np.random.default_rng(noise_seed)
+        self._noise_std = observation_noise_std(self._config.noise_factor, CONTROL_TIMESTEP)
+        self._steps_taken = 0
+
+    @property
+    def config(self) -> TaskConfig:
+        return self._config
+
+    @property
+    def observation_noise_std(self) -> np.ndarray:
+        """``(4,)`` diagonal of ``Sigma_eps^(1/2)``."""
+        return self._noise_std.copy()
+
+    @property
+    def observation_noise_cov(self) -> np.ndarray:
+        """``(4, 4)`` ``Sigma_eps``."""
+        return np.diag(self._noise_std**2)
+
+    @property
+    def steps_taken(self) -> int:
+        """Control steps taken since the last reset."""
+        return self._steps_taken
+
+    def initialize_episode(self, physics: CartpolePhysics) -> None:
+        """Draw ``x_0 ~ N(initial_mean, diag(initial_std^2))`` from the initial-state stream."""
+        standard_normal = self._initial_state_rng.standard_normal(STATE_DIM)
+        mean = np.asarray(self._config.initial_mean)
+        physics.set_latent_state(mean + self._config.initial_std_vector * standard_normal)
+        self._steps_taken = 0
+        super().initialize_episode(physics)
+
+    def before_step(self, action: Any, physics: CartpolePhysics) -> None:
+        """Command the force ``action`` (scalar or (1,)); MuJoCo clips it to ctrlrange."""
+        physics.set_control(_validated_action(action))
+        self._steps_taken += 1
+
+    def get_observation(self, physics: CartpolePhysics) -> collections.OrderedDict:
+        """``{"noisy_state": x_t + eps_t}``, one draw from the noise stream per call."""
+        standard_normal = self._noise_rng.standard_normal(STATE_DIM)
+        noisy_state = physics.latent_state() + self._noise_std * standard_normal
+        return collections.OrderedDict([(OBSERVATION_KEY, noisy_state)])
+
+    def observation_spec(self, physics: CartpolePhysics) -> collections.OrderedDict:
+        """The spec without drawing an observation (dm_control would otherwise draw noise)."""
+        spec = specs.Array((STATE_DIM,), np.float64, name=OBSERVATION_KEY)
+        return collections.OrderedDict([(OBSERVATION_KEY, spec)])
+
+    def get_reward(self, physics: CartpolePhysics) -> float:
+        """``1 - cost`` of the latent state."""
+        cost = cartpole_cost_np(
+            physics.latent_state(), self._config.pole_length, self._config.cost_width
+        )
+        return float(1.0 - cost)
+
+    def get_termination(self, physics: CartpolePhysics) -> float | None:
+        """End the episode (discount 1: a time limit, not a failure) after ``episode_steps``."""
+        return 1.0 if self._steps_taken >= self._config.episode_steps else None
+
+
+def make_env(
+    noise_factor: float = 3.0, seed: SeedLike = 0, **overrides: Any
+) -> control.Environment:
+    """The noisy cartpole environment: ``dt = 1/30`` s, ``episode_steps`` steps per episode.
+
+    Args:
+        noise_factor: camera noise factor ``k`` (paper: 3).
+        seed: an int or a ``np.random.SeedSequence``; the same seed gives the same data.
+        **overrides: other ``TaskConfig`` fields, e.g. ``episode_steps=30``.
+
+    The episode length is counted by the task (``get_termination``), not by dm_control's float
+    time limit, so it is exactly ``episode_steps``.
+    """
+    valid = sorted(field.name for field in fields(TaskConfig) if field.name != "noise_factor")
+    unknown = sorted(set(overrides) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown override(s) {unknown}; valid overrides are {valid}")
+    config = TaskConfig(noise_factor=noise_factor, **overrides)
+    physics = CartpolePhysics.from_config(config)
+    task = NoisyCartpoleTask(config, seed)
+    return control.Environment(
+        physics, task, time_limit=float("inf"), control_timestep=CONTROL_TIMESTEP
+    )
+
+
+def _finite_real(name: str, value: Any, minimum: float, strict: bool = False) -> float:
+    """``value`` as a float, or a ValueError naming ``name`` when not a finite number >= minimum."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ValueError(f"{name} must be finite, got {number}")
+    if number < minimum or (strict and number == minimum):
+        relation = ">" if strict else ">="
+        raise ValueError(f"{name} must be {relation} {minimum}, got {number}")
+    return number
+
+
+def _state_vector(name: str, value: Any) -> tuple[float, float, float, float]:
+    """``value`` as 4 finite floats, or a ValueError naming ``name``."""
+    try:
+        vector = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be 4 numbers, got {value!r}") from error
+    if vector.shape != (STATE_DIM,):
+        raise ValueError(f"{name} must have shape (4,), got {vector.shape}")
+    if not np.all(np.isfinite(vector)):
+        raise ValueError(f"{name} must be finite, got {vector}")
+    first, second, third, fourth = (float(entry) for entry in vector)
+    return first, second, third, fourth
+
+
+def _validated_action(action: Any) -> np.ndarray:
+    """``(1,)`` float64 force from a scalar or (1,) action; ValueError on anything else."""
+    action = getattr(action, "continuous_actions", action)
+    try:
+        force = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"action must be a number or shape (1,), got {action!r}") from error
+    if force.shape not in ((), (1,)):
+        raise ValueError(f"action must be a scalar or have shape (1,), got shape {force.shape}")
+    force = force.reshape(1)
+    if not np.all(np.isfinite(force)):
+        raise ValueError(f"action must be finite, got {force[0]}")
+    return force
+
+
+def _fresh_seed_sequence(seed: SeedLike) -> np.random.SeedSequence:
+    """A new SeedSequence equal to ``seed``, so spawning never mutates the caller's object."""
+    if isinstance(seed, np.random.SeedSequence):
+        return np.random.SeedSequence(
+            entropy=seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size
+        )
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise ValueError(f"seed must be an int or np.random.SeedSequence, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    return np.random.SeedSequence(int(seed))
+
+
+def _find_named(root: ElementTree.Element, tag: str, name: str) -> ElementTree.Element:
+    element = root.find(f".//{tag}[@name='{name}']")
+    if element is None:
+        raise ValueError(f"the cartpole MJCF has no <{tag} name={name!r}>")
+    return element
+
+
+def _single(parent: ElementTree.Element, tag: str) -> ElementTree.Element:
+    element = parent.find(tag)
+    if element is None:
+        raise ValueError(f"the cartpole MJCF has no <{tag}> under <{parent.tag}>")
+    return element
+
+
+def _set_component(element: ElementTree.Element, attribute: str, index: int, value: float) -> None:
+    """Replace entry ``index`` of the space-separated numeric ``attribute`` of ``element``."""
+    entries = element.get(attribute, "").split()
+    entries[index] = repr(float(value))
+    element.set(attribute, " ".join(entries))

@@ -1,0 +1,335 @@
+"""``fpilco simulate``: a random policy on the noisy cartpole, logged as one MCAP file per episode.
+
+Policy: at every control step a new force ``u_t ~ U[-10, 10]`` N, held for the step by the
+zero-order hold of the environment.
+
+What a log holds (see ``harness.logs``): for ``t = 0 .. steps-1`` the simulated time
+``round(t * 1e9 / 30)`` ns, the latent state ``x_t``, the observation ``z_t``, the force applied
+from ``t`` to ``t+1`` and the cost ``c(x_t)``. The final state ``x_steps`` reached by the last
+action is simulated but not logged: every logged state comes with the action taken from it, so
+all arrays of an ``Episode`` have the same length ``steps``.
+
+Seeding: the run seed ``s`` determines everything. Episode ``i`` uses
+``SeedSequence(s, spawn_key=(i,))`` (the same as ``SeedSequence(s).spawn(n)[i]`` for any
+``n > i``), so its data do not depend on how many episodes ran before it. That sequence spawns
+two children: the first seeds the environment (which spawns its own initial-state and
+observation-noise streams), the second the random actions. The noise is drawn from its own
+stream, so the noise factor never changes the latent trajectory of a seed.
+
+Resuming: ``config.json`` is written first (atomically). Run again with the same arguments and
+every complete, valid episode file of this configuration is kept and skipped, and missing,
+truncated or corrupt ones are simulated again, giving the same file content as an uninterrupted
+run (``created`` is taken from the existing ``config.json``); partial files left by a killed run
+are removed. A folder holding another configuration, or a log of another run, raises
+``ValueError`` instead of mixing runs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from harness.env import OBSERVATION_KEY, cartpole_cost_np, cartpole_mjcf, make_env
+from harness.logs import (
+    EpisodeLogWriter,
+    LogFormatError,
+    encode_metadata,
+    partial_path_for,
+    read_episode,
+)
+
+CONFIG_FILE_NAME = "config.json"
+CONFIG_KIND = "fpilco.simulate_random"
+CONFIG_FORMAT_VERSION = 1
+CONTROL_RATE_HZ = 30
+ACTION_LIMIT_NEWTON = 10.0
+POLICY = "uniform_random_zero_order_hold"
+_NOT_IDENTITY_KEYS = frozenset({"created"})
+
+
+def episode_file_name(episode_index: int) -> str:
+    """``episode_0003.mcap`` for episode 3."""
+    return f"episode_{episode_index:04d}.mcap"
+
+
+def step_time_ns(step: int) -> int:
+    """Simulated time of control step ``step`` in nanoseconds, ``round(step * 1e9 / 30)``."""
+    return round(step * 1e9 / CONTROL_RATE_HZ)
+
+
+def _package_version(name: str) -> str:
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of the packages that determine the simulated data."""
+    return {name: _package_version(name) for name in ("fpilco", "mujoco", "dm-control", "numpy")}
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """What a random-policy run is: the same config always gives the same data.
+
+    Attributes:
+        episodes: number of episodes, >= 1.
+        noise_factor: camera noise factor ``k``, finite and >= 0.
+        seed: run seed, an int >= 0.
+        steps: control steps per episode, >= 1.
+    """
+
+    episodes: int
+    noise_factor: float
+    seed: int
+    steps: int = 60
+
+    def __post_init__(self) -> None:
+        for name, minimum in (("episodes", 1), ("seed", 0), ("steps", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+            if value < minimum:
+                raise ValueError(f"{name} must be >= {minimum}, got {value}")
+            object.__setattr__(self, name, int(value))
+        noise = self.noise_factor
+        if isinstance(noise, bool) or not isinstance(noise, numbers.Real):
+            raise ValueError(f"noise_factor must be a number, got {noise!r}")
+        if not math.isfinite(noise) or noise < 0:
+            raise ValueError(f"noise_factor must be a finite number >= 0, got {noise}")
+        object.__setattr__(self, "noise_factor", float(noise))
+
+    def episode_seed(self, episode_index: int) -> np.random.SeedSequence:
+        """The seed of episode ``episode_index``: ``SeedSequence(seed, spawn_key=(i,))``."""
+        return np.random.SeedSequence(self.seed, spawn_key=(episode_index,))
+
+    def record(self, created: str) -> dict[str, Any]:
+        """The JSON-able run configuration written to ``config.json`` and into every log."""
+        return {
+            "kind": CONFIG_KIND,
+            "format_version": CONFIG_FORMAT_VERSION,
+            "policy": POLICY,
+            "action_low_newton": -ACTION_LIMIT_NEWTON,
+            "action_high_newton": ACTION_LIMIT_NEWTON,
+            "control_rate_hz": CONTROL_RATE_HZ,
+            "episodes": self.episodes,
+            "noise_factor": self.noise_factor,
+            "seed": self.seed,
+            "steps": self.steps,
+            "seeding": "episode i: SeedSequence(seed, spawn_key=(i,)).spawn(2) -> "
+            "(environment seed, action seed)",
+            "episode_seeds": [
+                {"entropy": self.seed, "spawn_key": [index]} for index in range(self.episodes)
+            ],
+            "episode_files": [episode_file_name(index) for index in range(self.episodes)],
+            "versions": software_versions(),
+            "created": created,
+        }
+
+
+def _identity(record: dict[str, Any]) -> dict[str, Any]:
+    return {key: value for key, value in record.items() if key not in _NOT_IDENTITY_KEYS}
+
+
+def _short_repr(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _differences(found: dict[str, Any], expected: dict[str, Any]) -> list[str]:
+    """``"key: <found> here, <expected> asked"`` for every key whose values differ."""
+    missing = "<missing>"
+    return [
+        f"{key}: {_short_repr(found.get(key, missing))} here, "
+        f"{_short_repr(expected.get(key, missing))} asked"
+        for key in sorted(set(found) | set(expected))
+        if found.get(key, missing) != expected.get(key, missing)
+    ]
+
+
+def _write_json_atomically(path: Path, content: dict[str, Any]) -> None:
+    partial = path.with_name(f".{path.name}.partial")
+    try:
+        with open(partial, "w") as handle:
+            json.dump(content, handle, indent=2, sort_keys=True)
+            handle.write("\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+
+
+def _load_or_create_run_record(config: SimulationConfig, out_dir: Path) -> dict[str, Any]:
+    """The run's configuration record: the existing ``config.json`` if it matches, else a new one.
+
+    Raises:
+        ValueError: ``out_dir`` holds a ``config.json`` of another configuration, or one that
+            cannot be read.
+    """
+    config_path = out_dir / CONFIG_FILE_NAME
+    fresh = config.record(created=datetime.now(UTC).isoformat(timespec="seconds"))
+    # Normalise through JSON (tuples become lists) so records compare like the stored file.
+    fresh = json.loads(json.dumps(fresh))
+    if not config_path.exists():
+        out_dir.mkdir(parents=True, exist_ok=True)
+        _write_json_atomically(config_path, fresh)
+        return fresh
+    try:
+        existing = json.loads(config_path.read_text())
+    except (OSError, ValueError) as error:
+        raise ValueError(
+            f"{config_path} is not a readable fpilco run configuration: {error}"
+        ) from error
+    if not isinstance(existing, dict) or existing.get("kind") != CONFIG_KIND:
+        raise ValueError(f"{config_path} is not an fpilco {CONFIG_KIND} configuration")
+    differences = _differences(_identity(existing), _identity(fresh))
+    if differences:
+        raise ValueError(
+            f"{out_dir} already holds a run of another configuration ({config_path}); use a new "
+            "folder or the same arguments. Differences: " + "; ".join(differences)
+        )
+    return existing
+
+
+def _episode_config(
+    run_record: dict[str, Any], config: SimulationConfig, index: int
+) -> dict[str, Any]:
+    return {**run_record, "episode_seed": {"entropy": config.seed, "spawn_key": [index]}}
+
+
+def _is_complete_episode(
+    path: Path, episode_config: dict[str, Any], config: SimulationConfig, index: int
+) -> bool:
+    """True for a valid log of this episode of this run, False for a missing or damaged file.
+
+    Raises:
+        ValueError: the file is a valid log of another run or another episode.
+    """
+    if not path.exists():
+        return False
+    try:
+        episode = read_episode(path)
+    except LogFormatError:
+        return False
+    expected = _identity(encode_metadata(episode_config))
+    differences = _differences(_identity(episode.metadata), expected)
+    if differences or episode.episode_index != index or episode.num_steps != config.steps:
+        raise ValueError(
+            f"{path} is a log of another run or episode; use a new folder. Differences: "
+            + "; ".join(differences or [f"episode {episode.episode_index}, "
+                                        f"{episode.num_steps} steps"])
+        )
+    return True
+
+
+def simulate_episode(config: SimulationConfig, episode_config: dict[str, Any], index: int,
+                     path: Path) -> Path:
+    """Simulate episode ``index`` of ``config`` under the random policy and log it at ``path``."""
+    environment_seed, action_seed = config.episode_seed(index).spawn(2)
+    action_rng = np.random.default_rng(action_seed)
+    env = make_env(noise_factor=config.noise_factor, seed=environment_seed,
+                   episode_steps=config.steps)
+    if not math.isclose(env.control_timestep(), 1.0 / CONTROL_RATE_HZ):
+        raise RuntimeError(f"the environment steps at {env.control_timestep()} s, "
+                           f"the logs assume 1/{CONTROL_RATE_HZ} s")
+    task_config = env.task.config
+    mjcf = cartpole_mjcf(task_config.pole_length, task_config.force_limit)
+    timestep = env.reset()
+    with EpisodeLogWriter(path, episode_config, mjcf, episode_index=index) as writer:
+        for t in range(config.steps):
+            latent_state = env.physics.latent_state()
+            observation = np.array(timestep.observation[OBSERVATION_KEY], dtype=np.float64)
+            cost = cartpole_cost_np(latent_state, task_config.pole_length, task_config.cost_width)
+            command = action_rng.uniform(-ACTION_LIMIT_NEWTON, ACTION_LIMIT_NEWTON, size=1)
+            timestep = env.step(command)
+            writer.log_step(
+                time_ns=step_time_ns(t),
+                latent_state=latent_state,
+                observation=observation,
+                action=env.physics.applied_force(),
+                cost=float(cost),
+            )
+        if not timestep.last():
+            raise RuntimeError(f"the environment did not end the episode after {config.steps} "
+                               "steps")
+    return path
+
+
+@contextmanager
+def _progress_bar(enabled: bool, total: int) -> Iterator[Any]:
+    """Yields ``advance()``: one call per finished episode (a rich bar on stderr if enabled)."""
+    progress = Progress(
+        TextColumn("[bold]simulate[/bold]"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("episodes"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=Console(file=sys.stderr),
+        disable=not enabled,
+    )
+    with progress:
+        task = progress.add_task("episodes", total=total)
+        yield lambda: progress.advance(task)
+
+
+def simulate_random(
+    episodes: int,
+    noise_factor: float,
+    seed: int,
+    out_dir: Path | str,
+    steps: int = 60,
+    progress: bool = True,
+) -> list[Path]:
+    """Run the random policy for ``episodes`` episodes and write their logs into ``out_dir``.
+
+    Writes ``out_dir/config.json`` and ``out_dir/episode_0000.mcap`` ... (one per episode);
+    complete episode files of the same configuration are kept (see the module docstring).
+
+    Returns:
+        The paths of all ``episodes`` log files, in episode order.
+
+    Raises:
+        ValueError: bad arguments, or ``out_dir`` holds another configuration's run.
+    """
+    config = SimulationConfig(episodes=episodes, noise_factor=noise_factor, seed=seed,
+                              steps=steps)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"{out_dir} exists and is not a folder")
+    run_record = _load_or_create_run_record(config, out_dir)
+    paths = []
+    with _progress_bar(progress, config.episodes) as advance:
+        for index in range(config.episodes):
+            path = out_dir / episode_file_name(index)
+            episode_config = _episode_config(run_record, config, index)
+            partial_path_for(path).unlink(missing_ok=True)  # left by a killed run
+            if not _is_complete_episode(path, episode_config, config, index):
+                simulate_episode(config, episode_config, index, path)
+            paths.append(path)
+            advance()
+    return paths
+
