@@ -19,6 +19,8 @@ venv: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/fpilco simulate --episodes 10 --noise 3 --seed 0 --out runs/demo
+	$(BIN)/fpilco replay runs/demo --out runs/demo.rrd
+	$(BIN)/fpilco render runs/demo/episode_0000.mcap --out runs/demo/episode_0000.gif
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests

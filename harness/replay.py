@@ -14,6 +14,11 @@ step index). Entities:
 Several episodes are first written to one ``.rrd`` each, then merged by the rerun CLI
 (``rerun rrd merge``), which keeps every recording id: rerun's file sink writes one recording per
 file, and plain concatenation of ``.rrd`` files with footers is rejected by the reader.
+
+``--serve`` starts the rerun CLI's web viewer and gRPC server bound to 127.0.0.1 only
+(``rerun --serve-web --bind 127.0.0.1``, no file) and streams each recording to it as well as to
+the file; the viewer is given no file because rerun 0.41 then follows the file for appended data
+and keeps a core busy.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import signal
 import socket
 import subprocess
 import tempfile
+import threading
 import time
 import urllib.parse
 import uuid
@@ -31,6 +37,7 @@ import xml.etree.ElementTree as ElementTree
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import FrameType
 from typing import IO
 
 import numpy as np
@@ -449,14 +456,27 @@ def start_viewer_server(
     return server
 
 
+def _interrupt_on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
 def wait_until_interrupted(server: ViewerServer) -> None:
-    """Print the viewer URL and block until Ctrl-C (or until the server exits), then end it."""
+    """Print the viewer URL and block until Ctrl-C (or until the server exits), then end it.
+
+    SIGTERM is handled like Ctrl-C meanwhile, so the server never outlives this process.
+    """
     print(f"rerun web viewer (127.0.0.1 only): {server.url}\npress Ctrl-C to stop", flush=True)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous_handler = (
+        signal.signal(signal.SIGTERM, _interrupt_on_sigterm) if in_main_thread else None
+    )
     try:
         while server.process.poll() is None:
             time.sleep(0.5)
     finally:
         server.close()
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous_handler)
     if server.process.returncode not in (0, -signal.SIGTERM):
         raise RuntimeError(f"the rerun viewer server exited with {server.process.returncode}: "
                            f"{server.log_tail()}")

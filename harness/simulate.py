@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from rich.console import Console
@@ -245,9 +245,19 @@ def _is_complete_episode(
     return True
 
 
-def simulate_episode(config: SimulationConfig, episode_config: dict[str, Any], index: int,
-                     path: Path) -> Path:
-    """Simulate episode ``index`` of ``config`` under the random policy and log it at ``path``."""
+class RandomEpisode(NamedTuple):
+    """One random-policy episode of ``T`` steps, including the state reached by the last action."""
+
+    latent_states: np.ndarray  # (T+1, 4) x_0 .. x_T
+    observations: np.ndarray  # (T+1, 4) z_0 .. z_T
+    actions: np.ndarray  # (T, 1) applied (clipped) forces u_0 .. u_{T-1}
+    pole_length: float
+    cost_width: float
+    force_limit: float
+
+
+def run_random_episode(config: SimulationConfig, index: int) -> RandomEpisode:
+    """Simulate episode ``index`` of ``config`` under the random policy (no logging)."""
     environment_seed, action_seed = config.episode_seed(index).spawn(2)
     action_rng = np.random.default_rng(action_seed)
     env = make_env(noise_factor=config.noise_factor, seed=environment_seed,
@@ -255,26 +265,56 @@ def simulate_episode(config: SimulationConfig, episode_config: dict[str, Any], i
     if not math.isclose(env.control_timestep(), 1.0 / CONTROL_RATE_HZ):
         raise RuntimeError(f"the environment steps at {env.control_timestep()} s, "
                            f"the logs assume 1/{CONTROL_RATE_HZ} s")
-    task_config = env.task.config
-    mjcf = cartpole_mjcf(task_config.pole_length, task_config.force_limit)
     timestep = env.reset()
+    latent, observed, actions = [], [], []
+    for _ in range(config.steps):
+        latent.append(env.physics.latent_state())
+        observed.append(np.array(timestep.observation[OBSERVATION_KEY], dtype=np.float64))
+        command = action_rng.uniform(-ACTION_LIMIT_NEWTON, ACTION_LIMIT_NEWTON, size=1)
+        timestep = env.step(command)
+        actions.append(env.physics.applied_force())
+    if not timestep.last():
+        raise RuntimeError(f"the environment did not end the episode after {config.steps} steps")
+    latent.append(env.physics.latent_state())
+    observed.append(np.array(timestep.observation[OBSERVATION_KEY], dtype=np.float64))
+    task_config = env.task.config
+    return RandomEpisode(np.array(latent), np.array(observed),
+                         np.array(actions, dtype=np.float64).reshape(config.steps, -1),
+                         task_config.pole_length, task_config.cost_width,
+                         task_config.force_limit)
+
+
+def random_policy_trajectories(
+    episodes: int, steps: int = 60, noise_factor: float = 3.0, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """In-memory random-policy data for learning dynamics (same seeding as ``simulate_random``).
+
+    Returns:
+        ``Z (R, T+1, 4)`` observations, ``U (R, T, 1)`` actions, ``X (R, T+1, 4)`` latent
+        states (for evaluation only), ``R = episodes``, ``T = steps``.
+    """
+    config = SimulationConfig(episodes=episodes, noise_factor=noise_factor, seed=seed,
+                              steps=steps)
+    runs = [run_random_episode(config, index) for index in range(episodes)]
+    return (np.stack([r.observations for r in runs]), np.stack([r.actions for r in runs]),
+            np.stack([r.latent_states for r in runs]))
+
+
+def simulate_episode(config: SimulationConfig, episode_config: dict[str, Any], index: int,
+                     path: Path) -> Path:
+    """Simulate episode ``index`` of ``config`` under the random policy and log it at ``path``."""
+    run = run_random_episode(config, index)
+    mjcf = cartpole_mjcf(run.pole_length, run.force_limit)
+    costs = cartpole_cost_np(run.latent_states, run.pole_length, run.cost_width)
     with EpisodeLogWriter(path, episode_config, mjcf, episode_index=index) as writer:
         for t in range(config.steps):
-            latent_state = env.physics.latent_state()
-            observation = np.array(timestep.observation[OBSERVATION_KEY], dtype=np.float64)
-            cost = cartpole_cost_np(latent_state, task_config.pole_length, task_config.cost_width)
-            command = action_rng.uniform(-ACTION_LIMIT_NEWTON, ACTION_LIMIT_NEWTON, size=1)
-            timestep = env.step(command)
             writer.log_step(
                 time_ns=step_time_ns(t),
-                latent_state=latent_state,
-                observation=observation,
-                action=env.physics.applied_force(),
-                cost=float(cost),
+                latent_state=run.latent_states[t],
+                observation=run.observations[t],
+                action=run.actions[t],
+                cost=float(costs[t]),
             )
-        if not timestep.last():
-            raise RuntimeError(f"the environment did not end the episode after {config.steps} "
-                               "steps")
     return path
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 from collections import defaultdict
 from pathlib import Path
@@ -12,11 +13,13 @@ import pytest
 import rerun as rr
 from fpilco_models import model_path
 
+from harness.env import cartpole_mjcf
 from harness.episode import Episode
 from harness.logs import LogFormatError, read_episodes, write_episode
 from harness.replay import (
     covariance_ellipse,
     pole_geometry,
+    pole_length_of,
     recording_id_for,
     replay,
     rerun_cli,
@@ -159,6 +162,18 @@ def test_replayed_values_match_the_log(tmp_path: Path) -> None:
         contour = np.array(ellipses[step][0])[:, [0, 2]] - belief_tip[step]
         mahalanobis = np.einsum("ni,ij,nj->n", contour, np.linalg.inv(covariances[step]), contour)
         np.testing.assert_allclose(mahalanobis, 4.0, rtol=1e-4)
+
+
+def test_pole_length_comes_from_the_logged_model(tmp_path: Path) -> None:
+    episode = dataclasses.replace(make_episode(0, with_belief=False),
+                                  mjcf=cartpole_mjcf(pole_length=0.35))
+    assert pole_length_of(episode) == pytest.approx(0.35)
+    log = write_log(tmp_path, episode)
+    entities = read_recordings(replay([log]))[recording_id_for(log, 0, episode)]
+    tips = np.array(sorted_by_step(entities["/world/latent/tip"], "Points3D:positions"))
+    np.testing.assert_allclose(tips[:, 0, [0, 2]], pole_geometry(episode.latent_state, 0.35)[1],
+                               atol=1e-6)
+    assert pole_length_of(dataclasses.replace(episode, mjcf="")) == 0.2
 
 
 def test_run_folder_gives_one_recording_per_episode(tmp_path: Path) -> None:

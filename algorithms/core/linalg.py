@@ -41,6 +41,12 @@ def cho_solve(factor: jax.Array, rhs: jax.Array) -> jax.Array:
     return jax.scipy.linalg.cho_solve((factor, True), rhs)
 
 
+def cho_solve_batched(factor: jax.Array, rhs: jax.Array) -> jax.Array:
+    """:func:`cho_solve` over leading batch axes of ``factor (..., n, n)``, ``rhs (..., n, m)``."""
+    half = jax.scipy.linalg.solve_triangular(factor, rhs, lower=True)
+    return jax.scipy.linalg.solve_triangular(factor, half, lower=True, trans=1)
+
+
 def tri_solve(factor: jax.Array, rhs: jax.Array) -> jax.Array:
     """Solve ``L X = rhs`` for lower-triangular ``L``."""
     return jax.scipy.linalg.solve_triangular(factor, rhs, lower=True)

@@ -14,8 +14,8 @@ import numpy as np
 from algorithms.core.gp import GPModel
 from algorithms.core.linalg import (
     cho_solve,
+    cho_solve_batched,
     logdet_from_cholesky,
-    safe_cholesky,
     symmetrize,
     tri_solve,
 )
@@ -26,17 +26,36 @@ def _pair_indices(num_outputs: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(num_outputs)
 
 
-def _log_q(nu: jax.Array, width: jax.Array, S: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``log q_i(A; mu, S)`` of SPEC §1.2 and ``(A + S)^{-1} nu_i`` (SPEC §9.3).
+def _log_q_diagonal(
+    nu: jax.Array, lengthscales: jax.Array, S: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """``log q_i(A; mu, S)`` of SPEC §1.2 for ``A = diag(ell^2)``, and ``(A + S)^{-1} nu_i``.
 
-    Args: nu ``(N, d)`` centred inputs, width ``A (d, d)`` SPD, S ``(d, d)`` PSD.
-    Returns: ``log q (N,)`` and ``(A+S)^{-1} nu^T`` as ``(d, N)``.
+    Args: nu ``(N, d)`` centred inputs, lengthscales ``(d,)``, S ``(d, d)`` PSD.
+    Returns: ``log q (N,)`` and ``(A+S)^{-1} nu^T`` as ``(d, N)`` (SPEC §9.3).
+
+    ``A + S`` is SPD whenever ``S`` is PSD, so a plain Cholesky suffices in the moment code (the
+    jitter ladder of ``safe_cholesky`` would cost five factorisations under ``vmap``).
     """
-    L = safe_cholesky(width + S)
-    whitened = tri_solve(L, nu.T)  # (d, N)
-    log_ratio = 0.5 * (logdet_from_cholesky(safe_cholesky(width)) - logdet_from_cholesky(L))
+    L = jnp.linalg.cholesky(jnp.diag(lengthscales**2) + S)
+    whitened = tri_solve(L, nu.T)
+    log_ratio = jnp.sum(jnp.log(lengthscales)) - 0.5 * logdet_from_cholesky(L)
     log_q = log_ratio - 0.5 * jnp.sum(whitened * whitened, axis=0)
     return log_q, cho_solve(L, nu.T)
+
+
+def _log_Q_from_T(nu, nu_a, nu_b, T, log_det_H):
+    """Assemble ``log Q`` (SPEC §9.4-9.5) from ``nu_a = P_a nu``, ``nu_b = P_b nu`` ``(K, N, d)``.
+
+    exponent_ij = -1/2 nu_i^T (P_a - P_a T P_a) nu_i - 1/2 (same for b, j) + (P_a nu_i)^T T P_b nu_j
+    with ``T = R^{-1} S``: one batched matmul, no ``N x N x d`` tensor.
+    """
+    nu_a_T = jnp.einsum("knd,kde->kne", nu_a, T)
+    nu_b_T = jnp.einsum("knd,kde->kne", nu_b, T)
+    row = -0.5 * (jnp.sum(nu * nu_a, axis=-1) - jnp.sum(nu_a_T * nu_a, axis=-1))
+    col = -0.5 * (jnp.sum(nu * nu_b, axis=-1) - jnp.sum(nu_b_T * nu_b, axis=-1))
+    cross = jnp.einsum("knd,kmd->knm", nu_a_T, nu_b)
+    return row[:, :, None] + col[:, None, :] + cross - 0.5 * log_det_H[:, None, None]
 
 
 def _log_Q_pairs(
@@ -50,23 +69,34 @@ def _log_Q_pairs(
         S: ``(d, d)`` input covariance (may be singular).
     Returns: ``(K, N, N)``.
     """
-    d = S.shape[0]
-    eye = jnp.eye(d)
-    L = jax.vmap(safe_cholesky)(precision_a + precision_b)  # Psi = L L^T
-    H = eye + jnp.einsum("kji,jl,klm->kim", L, S, L)  # I + L^T S L
-    LH = jax.vmap(safe_cholesky)(H)
-    L_inv = jax.vmap(lambda factor: tri_solve(factor, eye))(L)
-    H_inv = jax.vmap(lambda factor: cho_solve(factor, eye))(LH)
+    eye = jnp.eye(S.shape[0])
+    L = jnp.linalg.cholesky(precision_a + precision_b)  # Psi = L L^T, batched
+    H = eye + jnp.einsum("kji,jl,klm->kim", L, S, L)  # I + L^T S L, eigenvalues >= 1
+    LH = jnp.linalg.cholesky(H)
+    L_inv = tri_solve(L, jnp.broadcast_to(eye, L.shape))
+    H_inv = cho_solve_batched(LH, jnp.broadcast_to(eye, LH.shape))
     T = jnp.einsum("kji,kjl,klm->kim", L_inv, eye - H_inv, L_inv)  # R^{-1} S
-    row_quad = precision_a - precision_a @ T @ precision_a
-    col_quad = precision_b - precision_b @ T @ precision_b
-    nu_a = jnp.einsum("nd,kde->kne", nu, precision_a)  # rows P_a nu_i
+    nu_a = jnp.einsum("nd,kde->kne", nu, precision_a)
     nu_b = jnp.einsum("nd,kde->kne", nu, precision_b)
-    row = -0.5 * jnp.einsum("nd,kde,ne->kn", nu, row_quad, nu)
-    col = -0.5 * jnp.einsum("nd,kde,ne->kn", nu, col_quad, nu)
-    cross = jnp.einsum("knd,kde,kme->knm", nu_a, T, nu_b)
-    log_det_H = logdet_from_cholesky(LH)
-    return row[:, :, None] + col[:, None, :] + cross - 0.5 * log_det_H[:, None, None]
+    return _log_Q_from_T(nu, nu_a, nu_b, T, logdet_from_cholesky(LH))
+
+
+def _log_Q_pairs_diagonal(
+    nu: jax.Array, inv_sq_a: jax.Array, inv_sq_b: jax.Array, S: jax.Array
+) -> jax.Array:
+    """:func:`_log_Q_pairs` for diagonal widths: ``Psi`` is diagonal, so ``L = diag(sqrt psi)``.
+
+    Args: inv_sq_a, inv_sq_b ``(K, d)`` the diagonals ``1 / ell^2`` of the two precisions.
+    """
+    eye = jnp.eye(S.shape[0])
+    root = jnp.sqrt(inv_sq_a + inv_sq_b)  # (K, d)
+    H = eye + root[:, :, None] * S * root[:, None, :]
+    LH = jnp.linalg.cholesky(H)
+    H_inv = cho_solve_batched(LH, jnp.broadcast_to(eye, LH.shape))
+    T = (eye - H_inv) / (root[:, :, None] * root[:, None, :])
+    nu_a = nu * inv_sq_a[:, None, :]
+    nu_b = nu * inv_sq_b[:, None, :]
+    return _log_Q_from_T(nu, nu_a, nu_b, T, logdet_from_cholesky(LH))
 
 
 def _pair_quadratics(
@@ -79,12 +109,16 @@ def _pair_quadratics(
 ) -> tuple[jax.Array, jax.Array | None]:
     """``w_a^T Q^{ab} w_b`` for all pairs as an ``(E, E)`` matrix and ``tr(G_a Q^{aa})`` ``(E,)``.
 
+    ``precisions`` are ``(E, d, d)`` inverse widths, or ``(E, d)`` diagonals of diagonal ones.
     ``log_prefactor (E,)`` multiplies ``Q^{ab}`` by ``exp(log_prefactor_a + log_prefactor_b)``
     (the ``c_a c_b`` of SPEC §6.4; zeros in the standard case).
     """
     E = weights.shape[0]
     ia, ib = _pair_indices(E)
-    log_Q = _log_Q_pairs(nu, precisions[ia], precisions[ib], S)
+    if precisions.ndim == 2:  # diagonal widths (E, d)
+        log_Q = _log_Q_pairs_diagonal(nu, precisions[ia], precisions[ib], S)
+    else:
+        log_Q = _log_Q_pairs(nu, precisions[ia], precisions[ib], S)
     Q = jnp.exp(log_Q + (log_prefactor[ia] + log_prefactor[ib])[:, None, None])
     quad = jnp.einsum("kn,knm,km->k", weights[ia], Q, weights[ib])
     matrix = jnp.zeros((E, E)).at[ia, ib].set(quad).at[ib, ia].set(quad)
@@ -119,14 +153,12 @@ def se_network_moments(
         ``Cov[x, g] = S Chat``, and ``tr(G_a Q^{aa})`` ``(E,)`` (None without variance matrix).
     """
     nu = inputs - mu
-    widths = _diag_widths(lengthscales)
-    log_q, solved = jax.vmap(lambda width: _log_q(nu, width, S))(widths)  # (E,N), (E,d,N)
+    log_q, solved = jax.vmap(lambda ell: _log_q_diagonal(nu, ell, S))(lengthscales)
     weighted_q = weights * jnp.exp(log_q)  # (E, N)
     mean = jnp.sum(weighted_q, axis=1)
     C_hat = jnp.einsum("edn,en->de", solved, weighted_q)
-    precisions = jax.vmap(jnp.diag)(lengthscales**-2)
     quad, traces = _pair_quadratics(
-        nu, weights, precisions, S, jnp.zeros(weights.shape[0]), variance_matrix
+        nu, weights, lengthscales**-2, S, jnp.zeros(weights.shape[0]), variance_matrix
     )
     cov = symmetrize(quad - jnp.outer(mean, mean))
     return mean, cov, C_hat, traces
@@ -184,9 +216,9 @@ def gp_moments_hierarchical(model: GPModel, mu: jax.Array, S: jax.Array, V: jax.
     quad_tilde = cov_total_gp + jnp.outer(mean_gp, mean_gp)
     # Q^ : widths Lambda_a + V (full matrices) and prefactors c_a, at input covariance S.
     widths = _diag_widths(model.lengthscales) + V
-    factors = jax.vmap(safe_cholesky)(widths)
-    precisions = jax.vmap(lambda factor: cho_solve(factor, jnp.eye(factor.shape[0])))(factors)
-    precisions = symmetrize(precisions)
+    factors = jnp.linalg.cholesky(widths)
+    precisions = symmetrize(cho_solve_batched(factors, jnp.broadcast_to(jnp.eye(V.shape[0]),
+                                                                        factors.shape)))
     log_c = 0.5 * (2.0 * jnp.sum(jnp.log(model.lengthscales), axis=1)
                    - logdet_from_cholesky(factors))
     quad_hat, _ = _pair_quadratics(model.inputs - mu, weights, precisions, S, log_c, None)

@@ -1,0 +1,141 @@
+"""Gradient checks (reverse mode vs finite differences) of the core's differentiable pieces."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import algorithms.core as core
+from tests.problems import D, random_gp, random_input, random_policy, random_spd
+
+# Central differences in float64 with eps = 1e-6 reach ~1e-8 relative accuracy.
+TOL = dict(atol=1e-6, rtol=1e-6, eps=1e-6)
+
+
+def sym(B):
+    return 0.5 * (B + B.T)
+
+
+def flat_outputs(outputs):
+    return jnp.concatenate([jnp.ravel(o) for o in outputs])
+
+
+@pytest.mark.parametrize("singular", [None, "action"])
+def test_gp_moments_gradients_wrt_input(singular):
+    model = random_gp(0)
+    mu, S = random_input(0, singular)
+    check_grads(lambda m, B: flat_outputs(core.gp_moments(model, m, sym(B))),
+                (mu, S), order=1, modes=["rev"], **TOL)
+
+
+def test_gp_moments_gradients_wrt_parameters():
+    model = random_gp(1)
+    mu, S = random_input(1)
+
+    def f(lengthscales, signal_var, beta, phi):
+        m = dataclasses.replace(model, lengthscales=lengthscales, signal_var=signal_var,
+                                beta=beta, phi=phi)
+        return flat_outputs(core.gp_moments(m, mu, S))
+
+    check_grads(f, (model.lengthscales, model.signal_var, model.beta, model.phi), order=1,
+                modes=["rev"], **TOL)
+
+
+def test_gp_training_data_gradient_through_gp_exact():
+    rng = np.random.default_rng(2)
+    X = rng.standard_normal((15, 5))
+    Y = np.sin(X[:, :4])
+    mu, S = random_input(2)
+
+    def f(log_ell):
+        m = core.gp_exact(X, Y, jnp.exp(log_ell), jnp.ones(4), 0.01 * jnp.ones(4))
+        return flat_outputs(core.gp_moments(m, mu, S))
+
+    check_grads(f, (np.zeros((4, 5)),), order=1, modes=["rev"], **TOL)
+
+
+def test_gp_moments_hierarchical_gradients():
+    model = random_gp(3)
+    mu, S = random_input(3)
+    rng = np.random.default_rng(3)
+    V = np.zeros((5, 5))
+    V[:D, :D] = random_spd(rng, D, 0.2)
+    check_grads(
+        lambda m, B, C: flat_outputs(core.gp_moments_hierarchical(model, m, sym(B), sym(C))),
+        (mu, S, V), order=1, modes=["rev"], **TOL,
+    )
+
+
+def test_policy_moments_gradients():
+    policy = random_policy(4)
+    rng = np.random.default_rng(4)
+    m = rng.standard_normal(D)
+    S = random_spd(rng, D, 0.3)
+    check_grads(lambda mm, B: flat_outputs(core.policy_moments(policy, mm, sym(B))),
+                (m, S), order=1, modes=["rev"], **TOL)
+
+    def wrt_parameters(centers, weights, lengthscales):
+        p = dataclasses.replace(policy, centers=centers, weights=weights,
+                                lengthscales=lengthscales)
+        return flat_outputs(core.policy_moments(p, m, S))
+
+    check_grads(wrt_parameters, (policy.centers, policy.weights, policy.lengthscales), order=1,
+                modes=["rev"], **TOL)
+
+
+def test_cost_moments_gradients():
+    rng = np.random.default_rng(5)
+    m = np.array([0.1, 0.4, 0.2, -0.3])
+    S = random_spd(rng, D, 0.2)
+    check_grads(lambda mm, B: jnp.stack(core.cartpole_cost_moments(mm, sym(B))), (m, S),
+                order=1, modes=["rev"], **TOL)
+
+
+def rollout_problem(seed=6):
+    model = random_gp(seed)
+    policy = random_policy(seed)
+    rng = np.random.default_rng(seed)
+    mu0 = np.array([0.0, np.pi, 0.0, 0.0]) + 0.1 * rng.standard_normal(D)
+    V0 = 0.04 * np.eye(D)
+    Seps = np.diag([0.03, 0.03, 0.9, 0.9]) ** 2 / 10
+    Sw = 1e-4 * np.eye(D)
+    return model, policy, mu0, V0, Seps, Sw
+
+
+@pytest.mark.parametrize("objective", [core.expected_cost_filtered, core.expected_cost_unfiltered])
+def test_rollout_total_cost_gradient_wrt_policy(objective):
+    model, policy, mu0, V0, Seps, Sw = rollout_problem()
+
+    def f(centers, weights, lengthscales):
+        p = dataclasses.replace(policy, centers=centers, weights=weights,
+                                lengthscales=lengthscales)
+        return objective(p, model, mu0, V0, Seps, Sw, 8)
+
+    check_grads(f, (policy.centers, policy.weights, policy.lengthscales), order=1,
+                modes=["rev"], **TOL)
+
+
+def test_value_and_grad_helpers_agree_with_the_objective():
+    model, policy, mu0, V0, Seps, Sw = rollout_problem(7)
+    value, grad = core.value_and_grad_filtered(policy, model, mu0, V0, Seps, Sw, horizon=10)
+    assert np.isclose(value, core.expected_cost_filtered(policy, model, mu0, V0, Seps, Sw, 10))
+    leaves = jax.tree_util.tree_leaves(grad)
+    assert all(np.all(np.isfinite(leaf)) for leaf in leaves)
+    assert float(jnp.linalg.norm(grad.weights)) > 0
+    value_map, grad_map = core.value_and_grad_map(policy, model, mu0, horizon=10)
+    assert np.isfinite(value_map)
+    assert all(np.all(np.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(grad_map))
+
+
+def test_gradients_are_finite_at_zero_belief_mean_covariance():
+    """t = 0 of the filtered rollout has Sigma^m = 0: nothing may be inverted (SPEC §6.7)."""
+    model, policy, mu0, V0, Seps, Sw = rollout_problem(8)
+    grad = jax.grad(
+        lambda S: jnp.sum(flat_outputs(core.filtered_step(model, policy, mu0, S, V0, Seps, Sw)))
+    )(jnp.zeros((D, D)))
+    assert np.all(np.isfinite(grad))
