@@ -6,6 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= $(MUJOCO_GL)
+export OPENBLAS_NUM_THREADS ?= 1
 
 .PHONY: venv demo test lint bench clean
 

@@ -164,10 +164,14 @@ def fstep_inputs():
     return tuple(g(f"fstep/in/{k}") for k in ("mu_m", "Sig_m", "Vbar", "Seps", "Sw"))
 
 
+@pytest.fixture(scope="module")
+def fstep_parts():
+    return core.filtered_step_parts(full_model(), policy(), *fstep_inputs())
+
+
 @pytest.mark.parametrize("field", core.FilteredStepParts._fields)
-def test_fstep(field):
-    parts = core.filtered_step_parts(full_model(), policy(), *fstep_inputs())
-    close(getattr(parts, field), f"fstep/out/{field}")
+def test_fstep(field, fstep_parts):
+    close(getattr(fstep_parts, field), f"fstep/out/{field}")
 
 
 def test_fstep_public_step_matches_parts():

@@ -17,6 +17,11 @@ from tests.problems import D, random_gp, random_input, random_policy, random_spd
 TOL = dict(atol=1e-6, rtol=1e-6, eps=1e-6)
 
 
+def check_jitted_grads(f, args):
+    """``check_grads`` (reverse mode vs central differences) on the jit-compiled ``f``."""
+    check_grads(jax.jit(f), args, order=1, modes=["rev"], **TOL)
+
+
 def sym(B):
     return 0.5 * (B + B.T)
 
@@ -29,8 +34,8 @@ def flat_outputs(outputs):
 def test_gp_moments_gradients_wrt_input(singular):
     model = random_gp(0)
     mu, S = random_input(0, singular)
-    check_grads(lambda m, B: flat_outputs(core.gp_moments(model, m, sym(B))),
-                (mu, S), order=1, modes=["rev"], **TOL)
+    check_jitted_grads(lambda m, B: flat_outputs(core.gp_moments(model, m, sym(B))),
+                (mu, S))
 
 
 def test_gp_moments_gradients_wrt_parameters():
@@ -42,8 +47,7 @@ def test_gp_moments_gradients_wrt_parameters():
                                 beta=beta, phi=phi)
         return flat_outputs(core.gp_moments(m, mu, S))
 
-    check_grads(f, (model.lengthscales, model.signal_var, model.beta, model.phi), order=1,
-                modes=["rev"], **TOL)
+    check_jitted_grads(f, (model.lengthscales, model.signal_var, model.beta, model.phi))
 
 
 def test_gp_training_data_gradient_through_gp_exact():
@@ -56,7 +60,7 @@ def test_gp_training_data_gradient_through_gp_exact():
         m = core.gp_exact(X, Y, jnp.exp(log_ell), jnp.ones(4), 0.01 * jnp.ones(4))
         return flat_outputs(core.gp_moments(m, mu, S))
 
-    check_grads(f, (np.zeros((4, 5)),), order=1, modes=["rev"], **TOL)
+    check_jitted_grads(f, (np.zeros((4, 5)),))
 
 
 def test_gp_moments_hierarchical_gradients():
@@ -65,10 +69,9 @@ def test_gp_moments_hierarchical_gradients():
     rng = np.random.default_rng(3)
     V = np.zeros((5, 5))
     V[:D, :D] = random_spd(rng, D, 0.2)
-    check_grads(
+    check_jitted_grads(
         lambda m, B, C: flat_outputs(core.gp_moments_hierarchical(model, m, sym(B), sym(C))),
-        (mu, S, V), order=1, modes=["rev"], **TOL,
-    )
+        (mu, S, V))
 
 
 def test_policy_moments_gradients():
@@ -76,24 +79,22 @@ def test_policy_moments_gradients():
     rng = np.random.default_rng(4)
     m = rng.standard_normal(D)
     S = random_spd(rng, D, 0.3)
-    check_grads(lambda mm, B: flat_outputs(core.policy_moments(policy, mm, sym(B))),
-                (m, S), order=1, modes=["rev"], **TOL)
+    check_jitted_grads(lambda mm, B: flat_outputs(core.policy_moments(policy, mm, sym(B))),
+                (m, S))
 
     def wrt_parameters(centers, weights, lengthscales):
         p = dataclasses.replace(policy, centers=centers, weights=weights,
                                 lengthscales=lengthscales)
         return flat_outputs(core.policy_moments(p, m, S))
 
-    check_grads(wrt_parameters, (policy.centers, policy.weights, policy.lengthscales), order=1,
-                modes=["rev"], **TOL)
+    check_jitted_grads(wrt_parameters, (policy.centers, policy.weights, policy.lengthscales))
 
 
 def test_cost_moments_gradients():
     rng = np.random.default_rng(5)
     m = np.array([0.1, 0.4, 0.2, -0.3])
     S = random_spd(rng, D, 0.2)
-    check_grads(lambda mm, B: jnp.stack(core.cartpole_cost_moments(mm, sym(B))), (m, S),
-                order=1, modes=["rev"], **TOL)
+    check_jitted_grads(lambda mm, B: jnp.stack(core.cartpole_cost_moments(mm, sym(B))), (m, S))
 
 
 def rollout_problem(seed=6):
@@ -116,8 +117,7 @@ def test_rollout_total_cost_gradient_wrt_policy(objective):
                                 lengthscales=lengthscales)
         return objective(p, model, mu0, V0, Seps, Sw, 8)
 
-    check_grads(f, (policy.centers, policy.weights, policy.lengthscales), order=1,
-                modes=["rev"], **TOL)
+    check_jitted_grads(f, (policy.centers, policy.weights, policy.lengthscales))
 
 
 def test_value_and_grad_helpers_agree_with_the_objective():
@@ -135,7 +135,7 @@ def test_value_and_grad_helpers_agree_with_the_objective():
 def test_gradients_are_finite_at_zero_belief_mean_covariance():
     """t = 0 of the filtered rollout has Sigma^m = 0: nothing may be inverted (SPEC §6.7)."""
     model, policy, mu0, V0, Seps, Sw = rollout_problem(8)
-    grad = jax.grad(
+    grad = jax.jit(jax.grad(
         lambda S: jnp.sum(flat_outputs(core.filtered_step(model, policy, mu0, S, V0, Seps, Sw)))
-    )(jnp.zeros((D, D)))
+    ))(jnp.zeros((D, D)))
     assert np.all(np.isfinite(grad))

@@ -15,6 +15,14 @@ from algorithms.core.belief import (
 )
 from algorithms.core.cost import cartpole_cost, cartpole_cost_moments
 from algorithms.core.direct import direct_nll, direct_nll_batch
+from algorithms.core.direct_train import (
+    DirectConfig,
+    DirectParams,
+    DirectResult,
+    direct_loss,
+    direct_model,
+    train_direct,
+)
 from algorithms.core.gp import (
     GPModel,
     exact_nlml,
@@ -56,20 +64,28 @@ from algorithms.core.rollout import (
     value_and_grad_map,
     value_and_grad_unfiltered,
 )
+from algorithms.core.train import GPTrainConfig, TrainReport, train_gp
 
 __all__ = [
+    "DirectConfig",
+    "DirectParams",
+    "DirectResult",
     "FilteredRollout",
     "FilteredStepParts",
     "GPModel",
+    "GPTrainConfig",
     "LinearPolicy",
     "MapRollout",
     "RBFPolicy",
+    "TrainReport",
     "UnfilteredRollout",
     "augment",
     "belief_observation_joint",
     "belief_update",
     "cartpole_cost",
     "cartpole_cost_moments",
+    "direct_loss",
+    "direct_model",
     "direct_nll",
     "direct_nll_batch",
     "exact_nlml",
@@ -97,6 +113,8 @@ __all__ = [
     "squash",
     "squash_moments",
     "total_cost_map",
+    "train_direct",
+    "train_gp",
     "trig_moments",
     "unfiltered_step",
     "value_and_grad_filtered",

@@ -16,7 +16,13 @@ trained by :func:`algorithms.core.train.train_gp` on the absolute next observati
 difference-form linear mean ``phi = [I_D, 0]``, ``b = 0`` (SPEC §1.5: the same model as PILCO's
 difference targets). Its inducing inputs become ``Xbar``, its predictive means at ``Xbar`` the
 pseudo-targets (giving ``beta``), its noise variance is split equally between observation and
-process noise and ``log sigma_bar = log s - log 300``.
+process noise and ``log sigma_bar = log s - log 300``. "Its noise variance" is FITC's effective
+noise, the mean of ``diag(K_ff - Q_ff) + sigma_a^2`` over the data (see
+:func:`fitc_effective_noise_var`): on noisy cartpole data the FITC ``sigma_a^2`` alone came out
+40-100x below the camera noise on ``x_c`` and ``xdot_c``.
+
+The prior on ``x_1`` is the caller's ``N(m0, S0)`` (e.g. the task's known initial-state
+distribution); by default ``N(mean_r z_1, I)``.
 """
 
 from __future__ import annotations
@@ -31,8 +37,8 @@ import scipy.optimize
 from jax.flatten_util import ravel_pytree
 
 from algorithms.core.direct import direct_nll_batch
-from algorithms.core.gp import GPModel, gp_predict, se_kernel
-from algorithms.core.linalg import cho_solve, safe_cholesky, symmetrize
+from algorithms.core.gp import FITC_JITTER, GPModel, gp_predict, se_kernel
+from algorithms.core.linalg import cho_solve, safe_cholesky, symmetrize, tri_solve
 from algorithms.core.train import GPTrainConfig, train_gp
 
 _LINEAR_MEAN_FIELDS = ("phi", "b")
@@ -55,14 +61,14 @@ class DirectConfig:
         tolerance: L-BFGS-B ``ftol`` (relative change of the loss that stops the optimiser).
     """
 
-    max_iterations: int = 300
+    max_iterations: int = 250
     snr_limit: float = 2000.0
     snr_power: float = 30.0
     pseudo_noise_ratio: float = 300.0
     learn_pseudo_inputs: bool = False
     learn_linear_mean: bool = True
     ar_config: GPTrainConfig = field(
-        default_factory=lambda: GPTrainConfig(kind="fitc", num_inducing=50)
+        default_factory=lambda: GPTrainConfig(kind="fitc", num_inducing=50, restarts=1)
     )
     tolerance: float = 1e-10
 
@@ -239,14 +245,38 @@ def params_from_model(
 
 
 def autoregressive_data(Z: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs ``([z_t, u_t], z_{t+1})`` of all trajectories: ``X (R(T-1), D+F)``, ``Y (R(T-1), D)``."""
+    """Pairs ``([z_t, u_t], z_{t+1})`` of all trajectories.
+
+    Returns: ``X (R(T-1), D+F)``, ``Y (R(T-1), D)``.
+    """
     R, T, D = Z.shape
     X = np.concatenate([Z[:, :-1], U], axis=2).reshape(R * (T - 1), -1)
     return X, Z[:, 1:].reshape(R * (T - 1), D)
 
 
+def fitc_effective_noise_var(model: GPModel, X) -> np.ndarray:
+    """``(E,)`` mean FITC noise ``mean_i diag(K_ff - Q_ff)_i + sigma_a^2`` at inputs ``X (n, d)``.
+
+    FITC's likelihood treats ``Lambda_F = diag(K_ff - Q_ff) + sigma^2 I`` as the noise (SPEC §2).
+    On noisy cartpole data the trained ``sigma_a^2`` alone is often far below the observation
+    noise (the heteroscedastic ``diag(K_ff - Q_ff)`` absorbs it), so the Direct initialisation
+    splits this effective noise variance, not ``sigma_a^2``.
+    """
+    X = jnp.asarray(X, dtype=jnp.float64)
+    Xu = jnp.asarray(model.inputs)
+    M = Xu.shape[0]
+
+    def one_output(ell, sf2, sn2):
+        Kuu = se_kernel(Xu, Xu, ell, sf2) + FITC_JITTER * sf2 * jnp.eye(M)
+        V = tri_solve(safe_cholesky(Kuu), se_kernel(Xu, X, ell, sf2))
+        return jnp.mean(jnp.maximum(sf2 - jnp.sum(V * V, axis=0), 0.0)) + sn2
+
+    noise = jax.vmap(one_output)(model.lengthscales, model.signal_var, model.noise_var)
+    return np.asarray(noise, dtype=np.float64)
+
+
 def default_prior(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Default prior on ``x_1``: ``N(mean_r z_1, I)`` (SPEC §8's ``N(0, I)`` centred on the data)."""
+    """Default prior on ``x_1``: ``N(mean_r z_1, I)`` (SPEC §8's ``N(0, I)``, centred on data)."""
     return Z[:, 0].mean(axis=0), np.eye(Z.shape[2])
 
 
@@ -257,7 +287,9 @@ def _validate_data(Z, U, m0, S0):
         raise ValueError(f"Z must be (R, T, D) and U (R, T-1, F); got {Z.shape}, {U.shape}")
     R, T, D = Z.shape
     if T < 2 or U.shape[:2] != (R, T - 1):
-        raise ValueError(f"U must be (R, T-1, F) = ({R}, {T - 1}, F) for Z {Z.shape}; got {U.shape}")
+        raise ValueError(
+            f"U must be (R, T-1, F) = ({R}, {T - 1}, F) for Z {Z.shape}; got {U.shape}"
+        )
     if m0 is None and S0 is None:
         m0, S0 = default_prior(Z)
     elif m0 is None or S0 is None:
@@ -291,7 +323,11 @@ def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel |
             f"the initial model must map d = {d} inputs to E = D = {D} outputs; got inputs "
             f"{model.inputs.shape} and beta {model.beta.shape}"
         )
-    half_noise = 0.5 * np.asarray(model.noise_var, dtype=np.float64)  # sigma_AR^2 / 2 each
+    if ar_model is None:
+        noise_var = np.asarray(model.noise_var, dtype=np.float64)
+    else:
+        noise_var = fitc_effective_noise_var(ar_model, autoregressive_data(Z, U)[0])
+    half_noise = 0.5 * noise_var  # sigma_AR^2 / 2 each (SPEC §8 step 3)
     params = params_from_model(model, half_noise, half_noise, config.pseudo_noise_ratio)
     return params, jnp.asarray(model.inputs), ar_model
 

@@ -24,12 +24,13 @@ def trig_moments(m: jax.Array, v: jax.Array, idx):
     Returns: ``M (2k,)``, ``V (2k, 2k)``, ``C (D, 2k)`` with ``Cov[x, trig] = v C``; order
         ``[sin x_i1, cos x_i1, sin x_i2, ...]``. ``C`` is sparse (angle rows only), by Stein.
     """
-    idx = static_indices(idx)
+    idx = np.array(static_indices(idx))
+    m, v = jnp.asarray(m), jnp.asarray(v)
     D = m.shape[0]
     k = len(idx)
-    mu = m[jnp.array(idx)]
-    var = jnp.diagonal(v)[jnp.array(idx)]
-    cov = v[jnp.ix_(jnp.array(idx), jnp.array(idx))]
+    mu = m[idx]
+    var = jnp.diagonal(v)[idx]
+    cov = v[np.ix_(idx, idx)]
     damp = jnp.exp(-0.5 * var)
     e_sin = damp * jnp.sin(mu)
     e_cos = damp * jnp.cos(mu)
@@ -45,9 +46,8 @@ def trig_moments(m: jax.Array, v: jax.Array, idx):
     V = jnp.stack(
         [jnp.stack([ss, sc], axis=-1), jnp.stack([sc.T, cc], axis=-1)], axis=1
     ).reshape(2 * k, 2 * k)
-    rows = jnp.array(idx)
     C = jnp.zeros((D, 2 * k))
-    C = C.at[rows, 2 * jnp.arange(k)].set(e_cos).at[rows, 2 * jnp.arange(k) + 1].set(-e_sin)
+    C = C.at[idx, 2 * np.arange(k)].set(e_cos).at[idx, 2 * np.arange(k) + 1].set(-e_sin)
     return M, symmetrize(V), C
 
 
@@ -137,7 +137,7 @@ jax.tree_util.register_dataclass(LinearPolicy, data_fields=["W", "offset"], meta
 
 def augment(x: jax.Array, angle_idx: tuple[int, ...]) -> jax.Array:
     """``aug(x) = [x, sin x_a1, cos x_a1, ...]`` for points ``x (..., D)``."""
-    angles = x[..., jnp.array(angle_idx)]
+    angles = x[..., np.array(angle_idx)]
     trig = jnp.stack([jnp.sin(angles), jnp.cos(angles)], axis=-1)
     return jnp.concatenate([x, trig.reshape(*x.shape[:-1], 2 * len(angle_idx))], axis=-1)
 
@@ -147,7 +147,7 @@ def policy_action(policy: RBFPolicy | LinearPolicy, x: jax.Array) -> jax.Array:
     x = jnp.asarray(x, dtype=jnp.float64)
     if isinstance(policy, LinearPolicy):
         return x @ policy.W.T + policy.offset
-    y = augment(x, policy.angle_idx)[..., jnp.array(policy.input_idx)]
+    y = augment(x, policy.angle_idx)[..., np.array(policy.input_idx)]
     scaled = (y[..., None, None, :] - policy.centers) / policy.lengthscales[:, None, :]
     # scaled: (..., F, P, p)
     activation = jnp.exp(-0.5 * jnp.sum(scaled * scaled, axis=-1))
@@ -157,14 +157,15 @@ def policy_action(policy: RBFPolicy | LinearPolicy, x: jax.Array) -> jax.Array:
 
 def augmented_moments(m: jax.Array, S: jax.Array, angle_idx, input_idx):
     """Gaussian moments of ``y = aug(x)[input_idx]`` and ``C_xy`` with ``Cov[x, y] = S C_xy``."""
+    m, S = jnp.asarray(m), jnp.asarray(S)
     M_t, V_t, C_t = trig_moments(m, S, tuple(angle_idx))
     D = m.shape[0]
     cross = S @ C_t
     mean = jnp.concatenate([m, M_t])
     cov = jnp.block([[S, cross], [cross.T, V_t]])
     C_full = jnp.concatenate([jnp.eye(D), C_t], axis=1)
-    sel = jnp.array(input_idx)
-    return mean[sel], cov[jnp.ix_(sel, sel)], C_full[:, sel]
+    sel = np.array(static_indices(input_idx))
+    return mean[sel], cov[np.ix_(sel, sel)], C_full[:, sel]
 
 
 def policy_moments(policy: RBFPolicy | LinearPolicy, m: jax.Array, S: jax.Array):

@@ -6,11 +6,12 @@ independent, so one summed objective trains them jointly:
 
     objective = sum_a nlml_a + curb penalty,
 
-minimised by scipy's L-BFGS-B on a jitted ``jax.value_and_grad`` from several restarts, keeping the
-best. The curb penalty is PILCO's ``hypCurb``: ``((log ell - log std_x) / log ell_max_ratio)^30``
-and ``((log s_f - log s_n) / log snr_max)^30``. It is negligible inside the allowed ranges and a wall
-outside, so the signal-to-noise ratio stays below about ``snr_max`` and every Cholesky of
-``K + s_n^2 I`` stays well conditioned (SPEC §9.2) on real, noisy cartpole data.
+minimised by scipy's L-BFGS-B on a jitted ``jax.value_and_grad`` from several restarts, keeping
+the best. The curb penalty is PILCO's ``hypCurb``,
+``((log ell - log std_x) / log ell_max_ratio)^30 + ((log s_f - log s_n) / log snr_max)^30``:
+negligible inside the allowed ranges and a wall outside, so the signal-to-noise ratio stays below
+about ``snr_max`` and every Cholesky of ``K + s_n^2 I`` stays well conditioned (SPEC §9.2) on
+real, noisy cartpole data.
 
 Choices (documented here once):
 
@@ -49,7 +50,8 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.optimize
 
-from algorithms.core.gp import GPModel, exact_nlml, fitc_nlml, gp_exact, gp_fitc
+from algorithms.core.gp import FITC_JITTER, GPModel, gp_exact, gp_fitc, se_kernel
+from algorithms.core.linalg import logdet_from_cholesky, tri_solve
 
 # PILCO hypCurb exponent: flat inside the allowed range, a steep wall outside.
 _CURB_POWER = 30
@@ -58,6 +60,7 @@ _BAD_VALUE = 1e300
 # Half-width (in log units) of the safety box around the data scales; see the module docstring.
 _LOG_BOX_WIDE = math.log(1e4)
 _LOG_BOX_SMALL_SF = math.log(1e6)
+_LOG_2PI = math.log(2.0 * math.pi)
 
 
 @dataclass(frozen=True)
@@ -118,7 +121,9 @@ class GPTrainConfig:
             )
             if not ok:
                 relation = ">" if strict else ">="
-                raise ValueError(f"{name} must be a finite number {relation} {minimum}, got {value!r}")
+                raise ValueError(
+                    f"{name} must be a finite number {relation} {minimum}, got {value!r}"
+                )
 
 
 @dataclass(frozen=True)
@@ -165,26 +170,79 @@ def _curb_penalty(log_ell, log_sf, log_sn, log_std_x, log_ell_ratio, log_snr_max
     return jnp.sum(ell_term) + jnp.sum(snr_term)
 
 
+def _exact_nlml_terms(log_ell, log_sf, log_sn, X, R):
+    """Full-GP nlml per output ``(E,)`` of residual targets ``R (N, E)`` (as :func:`exact_nlml`).
+
+    Plain Cholesky without a jitter ladder: ``s_n^2 I`` (noise floor, curbed SNR) keeps
+    ``K + s_n^2 I`` well conditioned, and a failed factorisation gives NaN, which the optimiser
+    wrapper treats as a bad trial point.
+    """
+    N = X.shape[0]
+
+    def one_output(log_ell_a, log_sf_a, log_sn_a, r_a):
+        K = se_kernel(X, X, jnp.exp(log_ell_a), jnp.exp(2.0 * log_sf_a))
+        L = jnp.linalg.cholesky(K + jnp.exp(2.0 * log_sn_a) * jnp.eye(N))
+        alpha = tri_solve(L, r_a)
+        return 0.5 * jnp.sum(alpha**2) + 0.5 * logdet_from_cholesky(L) + 0.5 * N * _LOG_2PI
+
+    return jax.vmap(one_output)(log_ell, log_sf, log_sn, R.T)
+
+
+def _fitc_nlml_terms(log_ell, log_sf, log_sn, Xu, X, R):
+    """FITC nlml per output ``(E,)`` (SPEC §2 stable form, as :func:`fitc_nlml`)."""
+    N, M = X.shape[0], Xu.shape[0]
+
+    def one_output(log_ell_a, log_sf_a, log_sn_a, r_a):
+        ell, sf2, sn2 = jnp.exp(log_ell_a), jnp.exp(2.0 * log_sf_a), jnp.exp(2.0 * log_sn_a)
+        Kuu = se_kernel(Xu, Xu, ell, sf2) + FITC_JITTER * sf2 * jnp.eye(M)
+        Lu = jnp.linalg.cholesky(Kuu)
+        V = tri_solve(Lu, se_kernel(Xu, X, ell, sf2))  # (M, N)
+        lam = jnp.maximum(sf2 - jnp.sum(V * V, axis=0) + sn2, sn2 + 1e-12 * sf2)  # (N,)
+        inv_sqrt_lam = 1.0 / jnp.sqrt(lam)
+        V_tilde = V * inv_sqrt_lam
+        LA = jnp.linalg.cholesky(jnp.eye(M) + V_tilde @ V_tilde.T)
+        scaled_r = r_a * inv_sqrt_lam
+        w = tri_solve(LA, V_tilde @ scaled_r)
+        return (
+            0.5 * jnp.sum(jnp.log(lam))
+            + 0.5 * logdet_from_cholesky(LA)
+            + 0.5 * (jnp.sum(scaled_r**2) - jnp.sum(w**2))
+            + 0.5 * N * _LOG_2PI
+        )
+
+    return jax.vmap(one_output)(log_ell, log_sf, log_sn, R.T)
+
+
 def _exact_objective(log_ell, log_sf, log_sn, X, R, log_std_x, log_ell_ratio, log_snr_max):
     """Summed full-GP nlml of residual targets ``R (N, E)`` plus the curb; aux: ``(E,)`` nlml."""
-    nlml = exact_nlml(X, R, jnp.exp(log_ell), jnp.exp(2.0 * log_sf), jnp.exp(2.0 * log_sn))
+    nlml = _exact_nlml_terms(log_ell, log_sf, log_sn, X, R)
     penalty = _curb_penalty(log_ell, log_sf, log_sn, log_std_x, log_ell_ratio, log_snr_max)
     return jnp.sum(nlml) + penalty, nlml
 
 
 def _fitc_objective(log_ell, log_sf, log_sn, Xu, X, R, log_std_x, log_ell_ratio, log_snr_max):
     """Summed FITC nlml (SPEC §2) of ``R (N, E)`` with inducing ``Xu (M, d)`` plus the curb."""
-    nlml = fitc_nlml(X, R, Xu, jnp.exp(log_ell), jnp.exp(2.0 * log_sf), jnp.exp(2.0 * log_sn))
+    nlml = _fitc_nlml_terms(log_ell, log_sf, log_sn, Xu, X, R)
     penalty = _curb_penalty(log_ell, log_sf, log_sn, log_std_x, log_ell_ratio, log_snr_max)
     return jnp.sum(nlml) + penalty, nlml
 
 
 # Compiled once per data shape (jit caches on shapes), shared by all restarts and calls.
 _VALUE_AND_GRAD = {
-    ("exact", False): jax.jit(jax.value_and_grad(_exact_objective, argnums=(0, 1, 2), has_aux=True)),
-    ("fitc", True): jax.jit(jax.value_and_grad(_fitc_objective, argnums=(0, 1, 2, 3), has_aux=True)),
-    ("fitc", False): jax.jit(jax.value_and_grad(_fitc_objective, argnums=(0, 1, 2), has_aux=True)),
+    ("exact", False): jax.jit(
+        jax.value_and_grad(_exact_objective, argnums=(0, 1, 2), has_aux=True)
+    ),
+    ("fitc", True): jax.jit(
+        jax.value_and_grad(_fitc_objective, argnums=(0, 1, 2, 3), has_aux=True)
+    ),
+    ("fitc", False): jax.jit(
+        jax.value_and_grad(_fitc_objective, argnums=(0, 1, 2), has_aux=True)
+    ),
 }
+
+# The posterior at the learnt values, jitted (compiling is faster than running gp_exact / gp_fitc
+# op by op once per shape); the finiteness check they make eagerly is repeated in train_gp.
+_BUILD_MODEL = {"exact": jax.jit(gp_exact), "fitc": jax.jit(gp_fitc)}
 
 
 def _as_data(name: str, value) -> np.ndarray:
@@ -211,7 +269,7 @@ def _validated_inputs(X, Y, config: GPTrainConfig, phi, b):
         raise ValueError(f"X and Y must have the same number of rows; got {X.shape}, {Y.shape}")
     if d < 1 or E < 1:
         raise ValueError(f"X and Y need at least one column; got {X.shape}, {Y.shape}")
-    if N < d + 1:
+    if d + 1 > N:
         raise ValueError(f"need at least d + 1 = {d + 1} data points for d = {d} inputs, got {N}")
     if config.learn_mean == "linear" and (phi is not None or b is not None):
         raise ValueError("phi and b are learnt with learn_mean='linear'; do not pass them")
@@ -311,7 +369,7 @@ def _is_finite_point(value: float, grad: np.ndarray) -> bool:
 def train_gp(
     X,
     Y,
-    config: GPTrainConfig = GPTrainConfig(),  # noqa: B008  (frozen, immutable default)
+    config: GPTrainConfig = GPTrainConfig(),
     *,
     phi=None,
     b=None,
@@ -408,9 +466,13 @@ def train_gp(
     ell, sf2, sn2 = np.exp(params[0]), np.exp(2.0 * params[1]), np.exp(2.0 * params[2])
     if fitc:
         Xu = params[3] if optimise_inducing else Xu0
-        model = gp_fitc(X, Y, Xu, ell, sf2, sn2, phi, b)
+        model = _BUILD_MODEL["fitc"](X, Y, Xu, ell, sf2, sn2, phi, b)
     else:
-        model = gp_exact(X, Y, ell, sf2, sn2, phi, b)
+        model = _BUILD_MODEL["exact"](X, Y, ell, sf2, sn2, phi, b)
+    if not (np.all(np.isfinite(model.beta)) and np.all(np.isfinite(model.variance_matrix))):
+        raise RuntimeError(
+            f"GP training ({config.kind}): the model at the best hyperparameters is not finite"
+        )
 
     nlml_per_output = results[best]["nlml"]
     report = TrainReport(

@@ -1,0 +1,216 @@
+"""The Direct method's training (SPEC §8): exactness in the linear-Gaussian limit, gradients,
+input validation, and learning the camera noise and the dynamics of the noisy cartpole."""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax import lax
+from jax.flatten_util import ravel_pytree
+
+import algorithms  # noqa: F401  (float64)
+from algorithms.core.belief import filter_predict, filter_update
+from algorithms.core.direct_train import (
+    DirectConfig,
+    DirectParams,
+    direct_loss,
+    snr_barrier,
+    train_direct,
+)
+from algorithms.core.gp import gp_predict
+
+
+def _linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z, U) -> float:
+    """Exact ``-log N(z_{1:T}; mu_z, C_z)`` of ``x_{t+1} = A x_t + B u_t + c + w``, ``z = x + eps``,
+    ``x_1 ~ N(m0, S0)``, from the dense joint covariance (numpy, independent of the core)."""
+    T, D = Z.shape
+    means = [m0]
+    for t in range(T - 1):
+        means.append(A @ means[-1] + B @ U[t] + c)
+    cov = np.zeros((T * D, T * D))
+    cov[:D, :D] = S0
+    for t in range(T - 1):
+        rows = slice((t + 1) * D, (t + 2) * D)
+        for s in range(t + 1):
+            block = A @ cov[t * D : (t + 1) * D, s * D : (s + 1) * D]
+            cov[rows, s * D : (s + 1) * D] = block
+            cov[s * D : (s + 1) * D, rows] = block.T
+        cov[rows, rows] = A @ cov[t * D : (t + 1) * D, t * D : (t + 1) * D] @ A.T + Sw
+    cov_z = cov + np.kron(np.eye(T), Seps)
+    resid = (Z - np.asarray(means)).ravel()
+    _, logdet = np.linalg.slogdet(cov_z)
+    return 0.5 * (T * D * np.log(2 * np.pi) + logdet + resid @ np.linalg.solve(cov_z, resid))
+
+
+def _random_params(rng, D, F, N, *, signal_std, beta_scale, phi, b):
+    d = D + F
+    return DirectParams(
+        beta=jnp.asarray(beta_scale * rng.standard_normal((D, N))),
+        log_lengthscales=jnp.asarray(np.log(rng.uniform(0.8, 2.0, (D, d)))),
+        log_signal_std=jnp.asarray(np.log(signal_std) * np.ones(D)),
+        log_pseudo_noise_std=jnp.asarray(np.log(signal_std / 300.0) * np.ones(D)),
+        phi=jnp.asarray(phi),
+        b=jnp.asarray(b),
+        log_obs_noise_std=jnp.asarray(np.log(rng.uniform(0.05, 0.3, D))),
+        log_process_noise_std=jnp.asarray(np.log(rng.uniform(0.05, 0.3, D))),
+    )
+
+
+def test_linear_limit_equals_exact_kalman_likelihood():
+    """beta = 0, s -> 1e-8: f(x, u) = A x + B u + c exactly and the moment-matched filter is an
+    exact Kalman filter, so the loss equals the dense Gaussian likelihood (SPEC §8 "Verified")."""
+    rng = np.random.default_rng(3)
+    D, F, N, T, R = 3, 1, 6, 9, 2
+    A = 0.9 * np.linalg.qr(rng.standard_normal((D, D)))[0]
+    B = rng.standard_normal((D, F))
+    c = 0.1 * rng.standard_normal(D)
+    params = _random_params(
+        rng, D, F, N, signal_std=1e-8, beta_scale=0.0, phi=np.hstack([A, B]), b=c
+    )
+    Sw = np.diag(np.exp(2 * np.asarray(params.log_process_noise_std)))
+    Seps = np.diag(np.exp(2 * np.asarray(params.log_obs_noise_std)))
+    m0 = rng.standard_normal(D)
+    L0 = rng.standard_normal((D, D))
+    S0 = 0.1 * L0 @ L0.T + 0.05 * np.eye(D)
+    U = rng.uniform(-1.0, 1.0, (R, T - 1, F))
+    Z = rng.standard_normal((R, T, D))
+    pseudo_inputs = jnp.asarray(rng.standard_normal((N, D + F)))
+
+    loss = float(jax.jit(direct_loss)(params, pseudo_inputs, Z, U, m0, S0))
+    exact = sum(_linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z[r], U[r]) for r in range(R))
+    print(f"\nlinear limit: direct loss {loss:.15g}, exact Kalman {exact:.15g}, "
+          f"relative difference {abs(loss - exact) / abs(exact):.2e}")
+    assert float(snr_barrier(params)) < 1e-20  # (300 / 2000)^30 per pseudo-noise
+    assert loss == pytest.approx(exact, rel=1e-10)
+
+
+def test_direct_loss_gradient_matches_finite_differences():
+    rng = np.random.default_rng(4)
+    D, F, N, T, R = 2, 1, 7, 6, 2
+    phi = np.hstack([np.eye(D), 0.1 * rng.standard_normal((D, F))])
+    params = _random_params(
+        rng, D, F, N, signal_std=0.7, beta_scale=0.5, phi=phi, b=0.1 * rng.standard_normal(D)
+    )
+    pseudo_inputs = jnp.asarray(rng.standard_normal((N, D + F)))
+    Z = jnp.asarray(rng.standard_normal((R, T, D)))
+    U = jnp.asarray(rng.uniform(-1.0, 1.0, (R, T - 1, F)))
+    m0, S0 = jnp.zeros(D), jnp.eye(D)
+    flat, unravel = ravel_pytree(params)
+
+    def loss(x):
+        return direct_loss(unravel(x), pseudo_inputs, Z, U, m0, S0)
+
+    value_and_grad = jax.jit(jax.value_and_grad(loss))  # one compilation serves every point
+    value, grad = value_and_grad(flat)
+    assert np.isfinite(float(value)) and np.all(np.isfinite(np.asarray(grad)))
+    step = 1e-6
+    for _ in range(2):
+        direction = jnp.asarray(rng.standard_normal(flat.shape))
+        direction = direction / jnp.linalg.norm(direction)
+        plus = float(value_and_grad(flat + step * direction)[0])
+        minus = float(value_and_grad(flat - step * direction)[0])
+        numeric = (plus - minus) / (2 * step)
+        analytic = float(grad @ direction)
+        assert analytic == pytest.approx(numeric, rel=1e-6, abs=1e-8)
+
+
+def test_train_direct_rejects_bad_inputs():
+    rng = np.random.default_rng(5)
+    Z = rng.standard_normal((2, 10, 4))
+    U = rng.standard_normal((2, 9, 1))
+    with pytest.raises(ValueError, match="U must be"):
+        train_direct(Z, U[:, :8])
+    with pytest.raises(ValueError, match="Z must be"):
+        train_direct(Z[0], U[0])
+    bad = Z.copy()
+    bad[1, 3, 2] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        train_direct(bad, U)
+    with pytest.raises(ValueError, match="m0 and S0"):
+        train_direct(Z, U, m0=np.zeros(4))
+    with pytest.raises(ValueError, match="m0 must be"):
+        train_direct(Z, U, m0=np.zeros(3), S0=np.eye(3))
+    with pytest.raises(ValueError, match="max_iterations"):
+        DirectConfig(max_iterations=-1)
+
+
+# Noisy cartpole (paper §5): k = 3, Sigma_eps^(1/2) = k diag(0.01, 0.01, 0.3, 0.3).
+NOISE_FACTOR = 3.0
+TRUE_OBS_STD = NOISE_FACTOR * np.array([0.01, 0.01, 0.3, 0.3])
+# The known initial-state distribution of the task, the prior on x_1 (SPEC §8).
+PRIOR_MEAN = np.array([0.0, np.pi, 0.0, 0.0])
+PRIOR_COV = 0.2**2 * np.eye(4)
+
+
+def _random_action_episodes(seeds, action_seed):
+    """Episodes of uniform random forces in [-10, 10] N: Z, X ``(R, 61, 4)``, U ``(R, 60, 1)``."""
+    from harness import make_env
+
+    rng = np.random.default_rng(action_seed)
+    Z, X, U = [], [], []
+    for seed in seeds:
+        env = make_env(noise_factor=NOISE_FACTOR, seed=seed)
+        timestep = env.reset()
+        z, x, u = [timestep.observation["noisy_state"]], [env.physics.latent_state()], []
+        while not timestep.last():
+            action = rng.uniform(-10.0, 10.0, size=(1,))
+            timestep = env.step(action)
+            u.append(action)
+            z.append(timestep.observation["noisy_state"])
+            x.append(env.physics.latent_state())
+        Z.append(z)
+        X.append(x)
+        U.append(u)
+    return np.asarray(Z), np.asarray(X), np.asarray(U)
+
+
+def _filtered_one_step_predictions(model, Seps, Sw, Z, U):
+    """``m_{t+1|t}`` ``(R, T-1, D)`` of the execution filter (SPEC §5) over observed episodes."""
+
+    def one_episode(z, u):
+        def step(carry, inputs):
+            m_post, V_post = filter_update(*carry, inputs[0], Seps)
+            m_next, V_next = filter_predict(model, m_post, V_post, inputs[1], Sw)
+            return (m_next, V_next), m_next
+
+        return lax.scan(step, (jnp.asarray(PRIOR_MEAN), jnp.asarray(PRIOR_COV)), (z[:-1], u))[1]
+
+    return np.asarray(jax.jit(jax.vmap(one_episode))(jnp.asarray(Z), jnp.asarray(U)))
+
+
+@pytest.mark.slow
+def test_direct_learns_cartpole_noise_and_filters_better_than_ar_gp():
+    Z, _, U = _random_action_episodes(range(11), action_seed=0)  # 11 x 60 = 660 transitions
+    Zh, Xh, Uh = _random_action_episodes(range(100, 103), action_seed=1)  # held out
+    start = time.perf_counter()
+    result = train_direct(Z, U, DirectConfig(), m0=PRIOR_MEAN, S0=PRIOR_COV)
+    elapsed = time.perf_counter() - start
+
+    errors_direct = _filtered_one_step_predictions(result.model, result.Seps, result.Sw, Zh, Uh)
+    errors_direct = errors_direct - Xh[:, 1:]
+    ar_inputs = np.concatenate([Zh[:, :-1], Uh], axis=2).reshape(-1, 5)
+    ar_mean = np.asarray(gp_predict(result.ar_model, ar_inputs)[0])
+    errors_ar = ar_mean.reshape(Xh[:, 1:].shape) - Xh[:, 1:]
+    spread = Xh[:, 1:].reshape(-1, 4).std(axis=0)
+    rmse_direct = np.sqrt(np.mean(errors_direct.reshape(-1, 4) ** 2, axis=0))
+    rmse_ar = np.sqrt(np.mean(errors_ar.reshape(-1, 4) ** 2, axis=0))
+    score_direct = float(np.sum(rmse_direct / spread))
+    score_ar = float(np.sum(rmse_ar / spread))
+    print(
+        f"\nDirect training on {Z.shape[0]}x{U.shape[1]} transitions: {elapsed:.1f} s "
+        f"(init {result.init_time_s:.1f} s, {result.iterations} L-BFGS iterations, "
+        f"loss {result.loss_history[0]:.2f} -> {result.final_loss:.2f}, {result.message})\n"
+        f"obs noise std learnt {np.array2string(result.obs_noise_std, precision=4)} "
+        f"true {TRUE_OBS_STD}\n"
+        f"process noise std learnt {np.array2string(result.process_noise_std, precision=4)}\n"
+        f"held-out one-step RMSE, Direct filter {np.array2string(rmse_direct, precision=4)} "
+        f"(sum of RMSE/spread {score_direct:.4f})\n"
+        f"held-out one-step RMSE, AR GP on z     {np.array2string(rmse_ar, precision=4)} "
+        f"(sum of RMSE/spread {score_ar:.4f})"
+    )
+    np.testing.assert_allclose(result.obs_noise_std, TRUE_OBS_STD, rtol=0.3)
+    assert score_direct < score_ar
