@@ -187,14 +187,18 @@ def gp_fitc(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None) -> 
     return GPModel(Xu, beta, G, lengthscales, signal_var, noise_var, phi, b)
 
 
-def fitc_nlml(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None) -> jax.Array:
-    """FITC negative log marginal likelihood per output, ``(E,)`` (SPEC §2)."""
-    X = jnp.asarray(X)
-    Y = jnp.asarray(Y)
+def _residuals_with_default_mean(X, Y, lengthscales, phi, b) -> jax.Array:
+    """:func:`residuals` with ``phi = 0``, ``b = 0`` where not given (zero prior mean)."""
     E, d = lengthscales.shape
     phi = jnp.zeros((E, d)) if phi is None else phi
     b = jnp.zeros((E,)) if b is None else b
-    r = residuals(X, Y, phi, b)
+    return residuals(jnp.asarray(X), jnp.asarray(Y), phi, b)
+
+
+def fitc_nlml(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None) -> jax.Array:
+    """FITC negative log marginal likelihood per output, ``(E,)`` (SPEC §2)."""
+    X = jnp.asarray(X)
+    r = _residuals_with_default_mean(X, Y, lengthscales, phi, b)
     return jax.vmap(lambda ell, sf2, sn2, r_a: _fitc_factors(X, Xu, ell, sf2, sn2, r_a)[2])(
         lengthscales, signal_var, noise_var, r
     )
@@ -203,11 +207,7 @@ def fitc_nlml(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None) -
 def exact_nlml(X, Y, lengthscales, signal_var, noise_var, phi=None, b=None) -> jax.Array:
     """Full-GP negative log marginal likelihood per output, ``(E,)``."""
     X = jnp.asarray(X)
-    Y = jnp.asarray(Y)
-    E, d = lengthscales.shape
-    phi = jnp.zeros((E, d)) if phi is None else phi
-    b = jnp.zeros((E,)) if b is None else b
-    r = residuals(X, Y, phi, b)
+    r = _residuals_with_default_mean(X, Y, lengthscales, phi, b)
     N = X.shape[0]
 
     def one_output(ell, sf2, sn2, r_a):
