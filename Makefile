@@ -24,7 +24,7 @@ demo: $(STAMP)
 	$(BIN)/fpilco render runs/demo/episode_0000.mcap --out runs/demo/episode_0000.gif
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q tests
+	$(BIN)/python -m pytest -n 2 --dist worksteal -q tests
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

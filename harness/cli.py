@@ -44,8 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     bench = commands.add_parser("bench", help="performance figures as JSON")
-    bench.add_argument("targets", nargs="*", choices=["env", "core", "belief"],
-                       default=[], help="what to measure (default: everything)")
+    bench.add_argument("targets", nargs="*", metavar="TARGET",
+                       help="env, core and/or belief (default: everything)")
     bench.add_argument("--out", type=Path, help="also write the JSON to this file")
 
     replay = commands.add_parser("replay", help="convert MCAP episode logs into a rerun recording")

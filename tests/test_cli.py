@@ -1,0 +1,40 @@
+"""The ``fpilco`` command line: help, bench output and clear errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from harness.cli import main
+
+
+def test_help_lists_every_command():
+    out = subprocess.run([sys.executable, "-m", "harness", "--help"], capture_output=True,
+                         text=True, check=True).stdout
+    for command in ("simulate", "bench", "replay", "render"):
+        assert command in out
+
+
+def test_bench_env_writes_json_with_the_machine(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "env", "--out", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out) == figures
+    assert figures["machine"]["cores_visible"] >= 1
+    assert figures["env"]["mujoco_control_steps_per_s"] > 0
+    assert figures["env"]["dm_control_env_steps_per_s"] > 0
+
+
+def test_unknown_bench_target_is_a_clear_error(capsys):
+    assert main(["bench", "gpu"]) == 2
+    assert "unknown benchmark" in capsys.readouterr().err
+
+
+def test_negative_noise_is_refused_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", "--noise", "-1", "--out", "x"])
+    assert exit_.value.code == 2
+    assert "must be a finite number >= 0" in capsys.readouterr().err
