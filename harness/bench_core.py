@@ -128,7 +128,7 @@ def _bench_direct() -> dict[str, Any]:
         return {}
     from harness.simulate import random_policy_trajectories
 
-    Z, U = random_policy_trajectories(episodes=11, steps=60, noise_factor=3.0, seed=0)
+    Z, U, _ = random_policy_trajectories(episodes=11, steps=60, noise_factor=3.0, seed=0)
     start = time.perf_counter()
     train_direct(Z, U, DirectConfig(), seed=0)
     return {"direct_training_660_points_s": time.perf_counter() - start,
