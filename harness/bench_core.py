@@ -122,14 +122,10 @@ def bench_belief() -> dict[str, Any]:
 
 def _bench_direct() -> dict[str, Any]:
     """One Direct-method training on 11 x 60 = 660 noisy points (goal: under 60 s)."""
-    try:
-        from algorithms.core.direct_train import DirectConfig, train_direct
-    except ImportError:
-        return {}
     from harness.simulate import random_policy_trajectories
 
     Z, U, _ = random_policy_trajectories(episodes=11, steps=60, noise_factor=3.0, seed=0)
     start = time.perf_counter()
-    train_direct(Z, U, DirectConfig(), seed=0)
+    core.train_direct(Z, U, core.DirectConfig(), seed=0)
     return {"direct_training_660_points_s": time.perf_counter() - start,
             "goal_direct_training_s": 60.0}
