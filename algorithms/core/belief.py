@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from algorithms.core.gp import GPModel
-from algorithms.core.linalg import spd_solve, symmetrize
+from algorithms.core.linalg import spd_solve, symmetrize, zero_action_block
 from algorithms.core.moments import gp_moments
 from algorithms.core.policy import RBFPolicy, policy_action
 
@@ -32,9 +32,7 @@ def filter_predict(model: GPModel, m: jax.Array, V: jax.Array, u: jax.Array, Sw:
 
     Returns: ``m_next (D,)``, ``V_next (D, D)`` including the process noise ``Sw``.
     """
-    D, F = m.shape[0], u.shape[0]
-    V_joint = jnp.zeros((D + F, D + F)).at[:D, :D].set(V)
-    m_next, V_next, _ = gp_moments(model, jnp.concatenate([m, u]), V_joint)
+    m_next, V_next, _ = gp_moments(model, jnp.concatenate([m, u]), zero_action_block(V, u.shape[0]))
     return m_next, symmetrize(V_next + Sw)
 
 

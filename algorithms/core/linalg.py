@@ -15,6 +15,12 @@ def symmetrize(matrix: jax.Array) -> jax.Array:
     return 0.5 * (matrix + jnp.swapaxes(matrix, -1, -2))
 
 
+def zero_action_block(V: jax.Array, num_actions: int) -> jax.Array:
+    """``blkdiag(V, 0_F)``: a state covariance ``(D, D)`` joined with a known action (SPEC §5)."""
+    D = V.shape[0]
+    return jnp.zeros((D + num_actions, D + num_actions)).at[:D, :D].set(V)
+
+
 def safe_cholesky(matrix: jax.Array) -> jax.Array:
     """Lower Cholesky factor of an SPD ``(n, n)`` matrix, with traced jitter escalation.
 

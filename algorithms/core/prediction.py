@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from algorithms.core.belief import belief_update
 from algorithms.core.gp import GPModel, gp_predict
-from algorithms.core.linalg import symmetrize
+from algorithms.core.linalg import symmetrize, zero_action_block
 from algorithms.core.moments import gp_moments, gp_moments_hierarchical
 from algorithms.core.policy import RBFPolicy, policy_action, policy_moments
 
@@ -63,8 +63,7 @@ def filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw) -> FilteredS
     mu_u, Sig_u, V_u = belief_update(mu_m, Sig_m, Vbar, Seps)
     # SPEC §6.3: the policy sees the belief mean only, so its input covariance is Sigma^m_{t|t}.
     mu_tilde, Sig_tilde, (Mu, Su, Cmu) = joint_with_action(mu_u, Sig_u, Sig_u, policy)
-    D, F = mu_m.shape[0], Mu.shape[0]
-    V_tilde = jnp.zeros((D + F, D + F)).at[:D, :D].set(V_u)
+    V_tilde = zero_action_block(V_u, Mu.shape[0])
     mu_next, Sig_next, V_next, C = gp_moments_hierarchical(model, mu_tilde, Sig_tilde, V_tilde)
     return FilteredStepParts(
         mu_u, Sig_u, V_u, Mu, Su, Cmu, mu_tilde, Sig_tilde, V_tilde, C,
