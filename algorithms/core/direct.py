@@ -7,6 +7,8 @@ forward filter per trajectory.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -53,5 +55,14 @@ def direct_nll(model: GPModel, Z, U, m0, S0, Sw, Seps):
 
 def direct_nll_batch(model: GPModel, Z, U, m0, S0, Sw, Seps):
     """Sum of :func:`direct_nll` over trajectories ``Z (R, T, D)``, ``U (R, T-1, F)`` (vmapped)."""
-    nll, _ = jax.vmap(lambda z, u: direct_nll(model, z, u, m0, S0, Sw, Seps))(Z, U)
-    return jnp.sum(nll)
+    # G is handed to every trajectory as its own copy: the gradient then accumulates per
+    # trajectory inside the scan and is summed once at the end, instead of a reduction over the
+    # batch at every step (measured faster on the 11 x 60 cartpole problem).
+    G = model.variance_matrix
+    copies = jnp.broadcast_to(G, (Z.shape[0], *G.shape))
+
+    def one_trajectory(variance_matrix, z, u):
+        own_model = replace(model, variance_matrix=variance_matrix)
+        return direct_nll(own_model, z, u, m0, S0, Sw, Seps)[0]
+
+    return jnp.sum(jax.vmap(one_trajectory)(copies, Z, U))

@@ -11,6 +11,17 @@ log sigma_bar (E), phi (E, d), b (E), log sigma_eps (D), log sigma_w (D)}`` with
 itself; the variance matrix is ``G_a = (Kbar_a + sigma_bar_a^2 I)^{-1}`` through a Cholesky
 factor, so the learnt model is an ordinary :class:`GPModel` usable by every prediction mode.
 
+Optimiser coordinates: L-BFGS-B does not move ``beta`` itself but the pseudo-residuals
+``r_a = (Kbar_a + sigma_bar_a^2 I) beta_a = ybar_a - Xbar phi_a - b_a`` (the pseudo-targets less
+the linear mean; :func:`pseudo_residuals`), with ``beta`` recovered by a Cholesky solve. For
+fixed hyperparameters this is an invertible linear change of variables, so the objective and
+its minimisers are those of SPEC §8; but with ``beta`` free, every change of a length-scale or
+of ``s`` also moves the function through the large, cancelling entries of
+``beta = (Kbar + sigma_bar^2 I)^{-1} r`` (``sigma_bar = s / 300``). Measured on 11 x 60 noisy
+cartpole transitions: after 250 iterations the loss reached -429 in ``beta`` coordinates with
+scipy's default memory of 10, and -677 in ``r`` coordinates with a memory of 50
+(``DirectConfig.history_size``), where the learnt camera noise was within 7% of the truth.
+
 Initialisation (SPEC §8, authors' code): an autoregressive FITC GP ``(z_t, u_t) -> z_{t+1}``
 trained by :func:`algorithms.core.train.train_gp` on the absolute next observation with the fixed
 difference-form linear mean ``phi = [I_D, 0]``, ``b = 0`` (SPEC §1.5: the same model as PILCO's
@@ -28,7 +39,7 @@ distribution); by default ``N(mean_r z_1, I)``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import jax
 import jax.numpy as jnp
@@ -59,6 +70,8 @@ class DirectConfig:
         ar_config: configuration of the autoregressive FITC GP of the initialisation; its
             ``num_inducing`` is the number of pseudo-inputs ``Nbar`` (paper: M = 50).
         tolerance: L-BFGS-B ``ftol`` (relative change of the loss that stops the optimiser).
+        history_size: L-BFGS-B memory (``maxcor``, correction pairs kept). scipy's default of 10
+            was measured to converge far more slowly on this ill-conditioned objective.
     """
 
     max_iterations: int = 250
@@ -71,10 +84,13 @@ class DirectConfig:
         default_factory=lambda: GPTrainConfig(kind="fitc", num_inducing=50, restarts=1)
     )
     tolerance: float = 1e-10
+    history_size: int = 50
 
     def __post_init__(self) -> None:
         if self.max_iterations < 0:
             raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations}")
+        if self.history_size < 1:
+            raise ValueError(f"history_size must be >= 1, got {self.history_size}")
         for name in ("snr_limit", "snr_power", "pseudo_noise_ratio", "tolerance"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
@@ -172,6 +188,35 @@ def direct_model(params: DirectParams, pseudo_inputs: jax.Array) -> GPModel:
         phi=params.phi,
         b=params.b,
     )
+
+
+def _pseudo_data_covariances(params: DirectParams, pseudo_inputs: jax.Array) -> jax.Array:
+    """``Kbar_a + sigma_bar_a^2 I`` ``(E, Nbar, Nbar)`` of ``params`` on ``pseudo_inputs``."""
+    eye = jnp.eye(pseudo_inputs.shape[0])
+
+    def one_output(log_ell, log_s, log_pseudo):
+        K = se_kernel(pseudo_inputs, pseudo_inputs, jnp.exp(log_ell), jnp.exp(2.0 * log_s))
+        return K + jnp.exp(2.0 * log_pseudo) * eye
+
+    return jax.vmap(one_output)(
+        params.log_lengthscales, params.log_signal_std, params.log_pseudo_noise_std
+    )
+
+
+def pseudo_residuals(params: DirectParams, pseudo_inputs: jax.Array) -> jax.Array:
+    """``r_a = (Kbar_a + sigma_bar_a^2 I) beta_a = ybar_a - Xbar phi_a - b_a`` ``(E, Nbar)``: the
+    pseudo-targets less the linear mean, the coordinates :func:`train_direct` optimises."""
+    return jnp.einsum("enm,em->en", _pseudo_data_covariances(params, pseudo_inputs), params.beta)
+
+
+def with_pseudo_residuals(
+    params: DirectParams, residuals: jax.Array, pseudo_inputs: jax.Array
+) -> DirectParams:
+    """``params`` with ``beta_a = (Kbar_a + sigma_bar_a^2 I)^{-1} r_a`` (inverse of
+    :func:`pseudo_residuals`; ``params.beta`` is ignored)."""
+    covariances = _pseudo_data_covariances(params, pseudo_inputs)
+    beta = jax.vmap(lambda K, r: cho_solve(safe_cholesky(K), r))(covariances, residuals)
+    return replace(params, beta=beta)
 
 
 def noise_covariances(params: DirectParams) -> tuple[jax.Array, jax.Array]:
@@ -369,14 +414,19 @@ def train_direct(
     _check_finite_params("initialisation", params0)
     init_time = time.perf_counter() - start
 
+    # The optimiser's coordinates: beta is replaced by the pseudo-residuals r_a (see the module
+    # docstring); everything else is as in DirectParams.
     free_names = [
         f.name
         for f in fields(DirectParams)
-        if config.learn_linear_mean or f.name not in _LINEAR_MEAN_FIELDS
+        if f.name != "beta" and (config.learn_linear_mean or f.name not in _LINEAR_MEAN_FIELDS)
     ]
     free0 = {name: getattr(params0, name) for name in free_names}
+    free0["pseudo_residuals"] = pseudo_residuals(params0, pseudo_inputs0)
     fixed = {
-        f.name: getattr(params0, f.name) for f in fields(DirectParams) if f.name not in free_names
+        f.name: getattr(params0, f.name)
+        for f in fields(DirectParams)
+        if f.name not in free_names and f.name != "beta"
     }
     if config.learn_pseudo_inputs:
         free0["pseudo_inputs"] = pseudo_inputs0
@@ -387,7 +437,9 @@ def train_direct(
     def split(flat, fixed_values):
         values = {**fixed_values, **unravel(flat)}
         inputs = values.pop("pseudo_inputs")
-        return DirectParams(**values), inputs
+        residuals = values.pop("pseudo_residuals")
+        params = DirectParams(beta=jnp.zeros_like(residuals), **values)
+        return with_pseudo_residuals(params, residuals, inputs), inputs
 
     def flat_loss(flat, fixed_values, Z, U, m0, S0):
         params, inputs = split(flat, fixed_values)
@@ -419,7 +471,12 @@ def train_direct(
         jac=True,
         method="L-BFGS-B",
         callback=record,
-        options={"maxiter": config.max_iterations, "ftol": config.tolerance, "gtol": 1e-9},
+        options={
+            "maxiter": config.max_iterations,
+            "maxcor": config.history_size,
+            "ftol": config.tolerance,
+            "gtol": 1e-9,
+        },
     )
     if not np.isfinite(result.fun) or result.fun >= 1e20:
         raise ValueError(f"the Direct loss became non-finite: {result.message}")

@@ -7,6 +7,9 @@ input covariance, so singular input covariances (zero action blocks, ``Sigma = 0
 
 from __future__ import annotations
 
+from functools import partial
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -44,30 +47,42 @@ def _log_q_diagonal(
     return log_q, cho_solve(L, nu.T)
 
 
-def _log_Q_from_T(nu, nu_a, nu_b, T, log_det_H):
-    """Assemble ``log Q`` (SPEC §9.4-9.5) from ``nu_a = P_a nu``, ``nu_b = P_b nu`` ``(K, N, d)``.
+class LogQTerms(NamedTuple):
+    """``log Q_ij = row_i + col_j + left_i . right_j + const`` for a batch of ``K`` output pairs."""
+
+    row: jax.Array
+    col: jax.Array
+    left: jax.Array
+    right: jax.Array
+    const: jax.Array
+
+
+def _log_Q_terms(nu, nu_a, nu_b, T, log_det_H):
+    """The factors of ``log Q`` (SPEC §9.4-9.5) from ``nu_a = P_a nu``, ``nu_b = P_b nu``.
 
     exponent_ij = -1/2 nu_i^T (P_a - P_a T P_a) nu_i - 1/2 (same for b, j) + (P_a nu_i)^T T P_b nu_j
-    with ``T = R^{-1} S``: one batched matmul, no ``N x N x d`` tensor.
+    with ``T = R^{-1} S``, i.e. ``log Q = row_i + col_j + (left right^T)_ij + const``: one batched
+    matmul, no ``N x N x d`` tensor.
+
+    Returns: :class:`LogQTerms` with row, col ``(K, N)``, left, right ``(K, N, d)``, const ``(K,)``.
     """
     nu_a_T = jnp.einsum("knd,kde->kne", nu_a, T)
     nu_b_T = jnp.einsum("knd,kde->kne", nu_b, T)
     row = -0.5 * (jnp.sum(nu * nu_a, axis=-1) - jnp.sum(nu_a_T * nu_a, axis=-1))
     col = -0.5 * (jnp.sum(nu * nu_b, axis=-1) - jnp.sum(nu_b_T * nu_b, axis=-1))
-    cross = jnp.einsum("knd,kmd->knm", nu_a_T, nu_b)
-    return row[:, :, None] + col[:, None, :] + cross - 0.5 * log_det_H[:, None, None]
+    return LogQTerms(row, col, nu_a_T, nu_b, -0.5 * log_det_H)
 
 
 def _log_Q_pairs(
     nu: jax.Array, precision_a: jax.Array, precision_b: jax.Array, S: jax.Array
-) -> jax.Array:
+) -> LogQTerms:
     """``log Q_ij(A_a, A_b; mu, S)`` for a batch of output pairs, symmetric form of SPEC §9.4.
 
     Args:
         nu: ``(N, d)`` centred inputs.
         precision_a, precision_b: ``(K, d, d)`` inverse widths ``A_a^{-1}``, ``A_b^{-1}``.
         S: ``(d, d)`` input covariance (may be singular).
-    Returns: ``(K, N, N)``.
+    Returns: the factors of the ``(K, N, N)`` exponents.
     """
     eye = jnp.eye(S.shape[0])
     L = jnp.linalg.cholesky(precision_a + precision_b)  # Psi = L L^T, batched
@@ -78,12 +93,12 @@ def _log_Q_pairs(
     T = jnp.einsum("kji,kjl,klm->kim", L_inv, eye - H_inv, L_inv)  # R^{-1} S
     nu_a = jnp.einsum("nd,kde->kne", nu, precision_a)
     nu_b = jnp.einsum("nd,kde->kne", nu, precision_b)
-    return _log_Q_from_T(nu, nu_a, nu_b, T, logdet_from_cholesky(LH))
+    return _log_Q_terms(nu, nu_a, nu_b, T, logdet_from_cholesky(LH))
 
 
 def _log_Q_pairs_diagonal(
     nu: jax.Array, inv_sq_a: jax.Array, inv_sq_b: jax.Array, S: jax.Array
-) -> jax.Array:
+) -> LogQTerms:
     """:func:`_log_Q_pairs` for diagonal widths: ``Psi`` is diagonal, so ``L = diag(sqrt psi)``.
 
     Args: inv_sq_a, inv_sq_b ``(K, d)`` the diagonals ``1 / ell^2`` of the two precisions.
@@ -96,7 +111,61 @@ def _log_Q_pairs_diagonal(
     T = (eye - H_inv) / (root[:, :, None] * root[:, None, :])
     nu_a = nu * inv_sq_a[:, None, :]
     nu_b = nu * inv_sq_b[:, None, :]
-    return _log_Q_from_T(nu, nu_a, nu_b, T, logdet_from_cholesky(LH))
+    return _log_Q_terms(nu, nu_a, nu_b, T, logdet_from_cholesky(LH))
+
+
+def _exp_log_Q(terms: LogQTerms) -> jax.Array:
+    """``Q = exp(log Q)`` ``(K, N, N)``, the prefactors added before ``exp`` (SPEC §9.4)."""
+    cross = jnp.einsum("knd,kmd->knm", terms.left, terms.right)
+    return jnp.exp(terms.row[:, :, None] + terms.col[:, None, :] + cross
+                   + terms.const[:, None, None])
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _q_reductions(diagonal_pairs, terms, weights_a, weights_b, variance_matrix):
+    """``w_a^T Q^{ab} w_b`` ``(K,)`` and ``tr(G_a Q^{aa})`` ``(E,)``, never storing ``Q``.
+
+    The backward pass recomputes ``Q`` from its factors (``O(K N d)`` numbers) instead of keeping
+    ``K N^2`` of them per rollout step: on the 660-step Direct filter that saving (no large
+    residual buffers to fill and copy) made value-and-gradient faster than storing ``Q``.
+    ``diagonal_pairs`` are the (static) indices of the ``a = b`` pairs among the ``K``.
+    """
+    # Elementwise products and sums (not einsum) let XLA fuse exp into the reductions.
+    Q = _exp_log_Q(terms)
+    quad = jnp.sum(Q * weights_a[:, :, None] * weights_b[:, None, :], axis=(1, 2))
+    traces = jnp.sum(variance_matrix * Q[np.asarray(diagonal_pairs)], axis=(1, 2))
+    return quad, traces
+
+
+def _q_reductions_fwd(diagonal_pairs, terms, weights_a, weights_b, variance_matrix):
+    outputs = _q_reductions(diagonal_pairs, terms, weights_a, weights_b, variance_matrix)
+    return outputs, (terms, weights_a, weights_b, variance_matrix)
+
+
+def _q_reductions_bwd(diagonal_pairs, residuals, cotangents):
+    terms, weights_a, weights_b, variance_matrix = residuals
+    d_quad, d_traces = cotangents
+    diagonal_pairs = np.asarray(diagonal_pairs)
+    Q = _exp_log_Q(terms)
+    Q_diag = Q[diagonal_pairs]
+    # d/d(log Q) of sum_k d_quad_k w_a^T Q w_b + sum_a d_tr_a <G_a, Q^aa>.
+    d_Q = d_quad[:, None, None] * weights_a[:, :, None] * weights_b[:, None, :]
+    d_Q = d_Q.at[diagonal_pairs].add(d_traces[:, None, None] * variance_matrix)
+    d_log_Q = Q * d_Q
+    d_terms = LogQTerms(
+        row=jnp.sum(d_log_Q, axis=2),
+        col=jnp.sum(d_log_Q, axis=1),
+        left=jnp.einsum("knm,kmd->knd", d_log_Q, terms.right),
+        right=jnp.einsum("knm,knd->kmd", d_log_Q, terms.left),
+        const=jnp.sum(d_log_Q, axis=(1, 2)),
+    )
+    d_weights_a = d_quad[:, None] * jnp.sum(Q * weights_b[:, None, :], axis=2)
+    d_weights_b = d_quad[:, None] * jnp.sum(Q * weights_a[:, :, None], axis=1)
+    d_variance = d_traces[:, None, None] * Q_diag
+    return d_terms, d_weights_a, d_weights_b, d_variance
+
+
+_q_reductions.defvjp(_q_reductions_fwd, _q_reductions_bwd)
 
 
 def _pair_quadratics(
@@ -116,16 +185,18 @@ def _pair_quadratics(
     E = weights.shape[0]
     ia, ib = _pair_indices(E)
     if precisions.ndim == 2:  # diagonal widths (E, d)
-        log_Q = _log_Q_pairs_diagonal(nu, precisions[ia], precisions[ib], S)
+        terms = _log_Q_pairs_diagonal(nu, precisions[ia], precisions[ib], S)
     else:
-        log_Q = _log_Q_pairs(nu, precisions[ia], precisions[ib], S)
-    Q = jnp.exp(log_Q + (log_prefactor[ia] + log_prefactor[ib])[:, None, None])
-    quad = jnp.einsum("kn,knm,km->k", weights[ia], Q, weights[ib])
-    matrix = jnp.zeros((E, E)).at[ia, ib].set(quad).at[ib, ia].set(quad)
+        terms = _log_Q_pairs(nu, precisions[ia], precisions[ib], S)
+    terms = terms._replace(const=terms.const + log_prefactor[ia] + log_prefactor[ib])
     if variance_matrix is None:
-        return matrix, None
-    diagonal_pairs = np.flatnonzero(ia == ib)
-    traces = jnp.sum(variance_matrix * Q[diagonal_pairs], axis=(1, 2))
+        quad = jnp.einsum("kn,knm,km->k", weights[ia], _exp_log_Q(terms), weights[ib])
+        traces = None
+    else:
+        diagonal_pairs = tuple(int(k) for k in np.flatnonzero(ia == ib))
+        quad, traces = _q_reductions(diagonal_pairs, terms, weights[ia], weights[ib],
+                                     variance_matrix)
+    matrix = jnp.zeros((E, E)).at[ia, ib].set(quad).at[ib, ia].set(quad)
     return matrix, traces
 
 
