@@ -58,11 +58,11 @@ def direct_nll_batch(model: GPModel, Z, U, m0, S0, Sw, Seps):
     # G is handed to every trajectory as its own copy: the gradient then accumulates per
     # trajectory inside the scan and is summed once at the end, instead of a reduction over the
     # batch at every step (measured faster on the 11 x 60 cartpole problem).
-    G = model.variance_matrix
-    copies = jnp.broadcast_to(G, (Z.shape[0], *G.shape))
+    copies = tuple(jnp.broadcast_to(a, (Z.shape[0], *a.shape))
+                   for a in (model.variance_matrix, model.beta))
 
-    def one_trajectory(variance_matrix, z, u):
-        own_model = replace(model, variance_matrix=variance_matrix)
+    def one_trajectory(own, z, u):
+        own_model = replace(model, variance_matrix=own[0], beta=own[1])
         return direct_nll(own_model, z, u, m0, S0, Sw, Seps)[0]
 
     return jnp.sum(jax.vmap(one_trajectory)(copies, Z, U))
