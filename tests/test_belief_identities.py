@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import algorithms.core as core
-import tests.mc_helpers as mc
-from tests.mc_helpers import D, F, block_state, d, random_gp, random_spd
+import tests.mc_stats as mc
+from tests.problems import D, F, block_state, d, random_prior_gp, random_spd_correlated
 
 SEEDS = (0, 1, 2)
 RTOL = 1e-12
@@ -36,8 +36,11 @@ def hierarchical_problem(seed: int, full_V: bool = False):
     (or a full SPD ``V`` when ``full_V``)."""
     rng = np.random.default_rng(1000 + seed)
     mu = rng.normal(scale=0.5, size=d)
-    S = random_spd(rng, d, 0.3)
-    V = random_spd(rng, d, 0.2) if full_V else block_state(random_spd(rng, D, 0.2))
+    S = random_spd_correlated(rng, d, 0.3)
+    if full_V:
+        V = random_spd_correlated(rng, d, 0.2)
+    else:
+        V = block_state(random_spd_correlated(rng, D, 0.2))
     return mu, S, V
 
 
@@ -46,7 +49,7 @@ MODELS = [(seed, fitc) for seed in SEEDS for fitc in (False, True)]
 
 @pytest.fixture(scope="module")
 def models():
-    return {key: random_gp(key[0], fitc=key[1]) for key in MODELS}
+    return {key: random_prior_gp(key[0], fitc=key[1]) for key in MODELS}
 
 
 @pytest.mark.parametrize("full_V", [False, True])
@@ -109,9 +112,9 @@ def update_problem(seed: int, zero_sigma: bool = False):
     """``(mu_m, Sig_m, Vbar, Seps)`` at ``t|t-1``."""
     rng = np.random.default_rng(2000 + seed)
     mu_m = rng.normal(size=D)
-    Sig_m = np.zeros((D, D)) if zero_sigma else random_spd(rng, D, 0.3)
-    Vbar = random_spd(rng, D, 0.2)
-    Seps = random_spd(rng, D, 0.1)
+    Sig_m = np.zeros((D, D)) if zero_sigma else random_spd_correlated(rng, D, 0.3)
+    Vbar = random_spd_correlated(rng, D, 0.2)
+    Seps = random_spd_correlated(rng, D, 0.1)
     return mu_m, Sig_m, Vbar, Seps
 
 
@@ -145,7 +148,7 @@ def test_filter_update_precision_form(seed):
     Seps^{-1} z)``."""
     rng = np.random.default_rng(3000 + seed)
     m, z = rng.normal(size=D), rng.normal(size=D)
-    V, Seps = random_spd(rng, D, 0.2), random_spd(rng, D, 0.1)
+    V, Seps = random_spd_correlated(rng, D, 0.2), random_spd_correlated(rng, D, 0.1)
     m_post, V_post = (np.asarray(a) for a in core.filter_update(m, V, z, Seps))
     V_prec = np.linalg.inv(np.linalg.inv(V) + np.linalg.inv(Seps))
     m_prec = V_prec @ (np.linalg.solve(V, m) + np.linalg.solve(Seps, z))

@@ -6,7 +6,7 @@ deterministic-mean Gaussian input (Rao-Blackwellisation, exact per particle) and
 prediction ``core.gp_predict`` (fully sampled variants). Filter weights, ``Vbar_{t|t}`` and
 actions are recomputed in numpy from their definitions.
 
-Criterion (see ``tests/mc_helpers.py``): every entry within ``Z_LIMIT = 5`` batch-means standard
+Criterion (see ``tests/mc_stats.py``): every entry within ``Z_LIMIT = 5`` batch-means standard
 errors (50 batches) and ``||analytic - MC||_F <= 4 ||SE||_F``. Each test also shows that a known
 wrong formula is rejected by the same criterion, so the test can fail. Run with ``pytest -s`` to
 see the max |z| and relative errors of every quantity.
@@ -20,23 +20,18 @@ import numpy as np
 import pytest
 
 import algorithms.core as core
-import tests.mc_helpers as mc
-from tests.mc_helpers import (
+import tests.mc_stats as mc
+from tests.mc_stats import (
     Comparison,
-    D,
-    F,
     assert_all_ok,
-    block_state,
     check,
     check_rejected,
-    d,
     mc_cov,
     mc_mean,
     per_particle_moments,
-    random_gp,
-    random_spd,
     sample_gaussian,
 )
+from tests.problems import D, F, block_state, d, random_prior_gp, random_spd_correlated
 
 # ------------------------------------------------------------------------------------------------
 # (6a, 6b) The update of a distribution over beliefs with a random future observation
@@ -49,8 +44,8 @@ def update_problem(seed: int, zero_sigma: bool):
     """``(mu_m, Sig_m, Vbar, Seps)`` at ``t|t-1``; ``Sig_m = 0`` is the rollout's start."""
     rng = np.random.default_rng(10 + seed)
     mu_m = rng.normal(size=D)
-    Sig_m = np.zeros((D, D)) if zero_sigma else random_spd(rng, D, 0.3)
-    return mu_m, Sig_m, random_spd(rng, D, 0.25), random_spd(rng, D, 0.15)
+    Sig_m = np.zeros((D, D)) if zero_sigma else random_spd_correlated(rng, D, 0.3)
+    return mu_m, Sig_m, random_spd_correlated(rng, D, 0.25), random_spd_correlated(rng, D, 0.15)
 
 
 def filter_weights(Vbar: np.ndarray, Seps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,8 +116,8 @@ def test_belief_update_nested_mc(seed: int, zero_sigma: bool):
 def hierarchical_problem(seed: int):
     """``(mu~, Sigma~, Vtilde)``: full SPD ``Sigma~``, ``Vtilde`` with a zero action block."""
     rng = np.random.default_rng(20 + seed)
-    return rng.normal(scale=0.5, size=d), random_spd(rng, d, 0.3), block_state(
-        random_spd(rng, D, 0.2))
+    return rng.normal(scale=0.5, size=d), random_spd_correlated(rng, d, 0.3), block_state(
+        random_spd_correlated(rng, D, 0.2))
 
 
 @pytest.mark.slow
@@ -138,7 +133,7 @@ def test_hierarchical_rao_blackwellised(seed: int, fitc: bool, n: int):
     ``N(mu~, Sigma~)``) and the execution formula at the mean for ``Vbar``
     (``gp_moments`` at ``N(mu~, Vtilde)``) must be rejected.
     """
-    model = random_gp(seed, fitc=fitc)
+    model = random_prior_gp(seed, fitc=fitc)
     mu, S, V = hierarchical_problem(seed)
     rng = np.random.default_rng(200 + seed)
     t0 = time.perf_counter()
@@ -177,7 +172,7 @@ def test_hierarchical_fully_sampled(seed: int, n: int = 400_000):
     ``Sigma^m = Cov[m(B1), m(B2)]`` (``h(M~) = E[m(B) | M~]``) and
     ``Vbar = E[(m(B1) - m(B2))(m(B1) - m(B2))^T] / 2 + diag E[v(B)]``.
     """
-    model = random_gp(seed)
+    model = random_prior_gp(seed)
     mu, S, V = hierarchical_problem(seed)
     rng = np.random.default_rng(300 + seed)
     t0 = time.perf_counter()
@@ -213,8 +208,8 @@ def step_problem(seed: int, zero_sigma: bool):
     """``(mu_m, Sig_m, Vbar, Seps, Sw, policy)`` of one filtered prediction step."""
     rng = np.random.default_rng(30 + seed)
     mu_m = rng.normal(scale=0.5, size=D)
-    Sig_m = np.zeros((D, D)) if zero_sigma else random_spd(rng, D, 0.15)
-    Vbar, Seps = random_spd(rng, D, 0.25), random_spd(rng, D, 0.15)
+    Sig_m = np.zeros((D, D)) if zero_sigma else random_spd_correlated(rng, D, 0.15)
+    Vbar, Seps = random_spd_correlated(rng, D, 0.25), random_spd_correlated(rng, D, 0.15)
     Sw = np.diag(rng.uniform(0.002, 0.02, D))
     policy = core.LinearPolicy(rng.normal(scale=0.6, size=(F, D)), rng.normal(scale=0.3, size=F))
     return mu_m, Sig_m, Vbar, Seps, Sw, policy
@@ -238,7 +233,7 @@ def test_filtered_step_nested_linear_policy(seed: int, fitc: bool, zero_sigma: b
     Negative controls: the 2016-draft update and a policy that sees ``Sigma^m + Vbar``
     (SPEC §11.4) must be rejected.
     """
-    model = random_gp(seed, fitc=fitc)
+    model = random_prior_gp(seed, fitc=fitc)
     mu_m, Sig_m, Vbar, Seps, Sw, policy = step_problem(seed, zero_sigma)
     W, c = np.asarray(policy.W), np.asarray(policy.offset)
     rng = np.random.default_rng(400 + seed)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import algorithms.core as core
-from tests.mc_stats import assert_mc_agrees, batch_statistics, mc_cov, sample_gaussian
+from tests.mc_stats import assert_mc_agrees, batch_statistics, sample_cov, sample_gaussian
 from tests.problems import D, random_fitc, random_gp, random_input, random_policy, random_spd
 
 SAMPLES = 200_000
@@ -27,8 +27,8 @@ def gp_moment_estimates(model, mu, S, seed):
     samples = {"x": x, "m": mean, "v": var}
     est_M, se_M = batch_statistics(samples, lambda s: s["m"].mean(0))
     # Law of total covariance: Cov_x[E_f f] + diag E_x[V_f f].
-    est_S, se_S = batch_statistics(samples, lambda s: mc_cov(s["m"]) + np.diag(s["v"].mean(0)))
-    est_XC, se_XC = batch_statistics(samples, lambda s: mc_cov(s["x"], s["m"]))
+    est_S, se_S = batch_statistics(samples, lambda s: sample_cov(s["m"]) + np.diag(s["v"].mean(0)))
+    est_XC, se_XC = batch_statistics(samples, lambda s: sample_cov(s["x"], s["m"]))
     return (est_M, se_M), (est_S, se_S), (est_XC, se_XC)
 
 
@@ -73,7 +73,7 @@ def test_gp_moments_sampling_f_too():
     x = sample_gaussian(rng, mu, S, SAMPLES)
     mean, var = (np.asarray(a) for a in core.gp_predict(model, x))
     f = mean + np.sqrt(np.clip(var, 0, None)) * rng.standard_normal(mean.shape)
-    est, se = batch_statistics({"f": f}, lambda s: mc_cov(s["f"]))
+    est, se = batch_statistics({"f": f}, lambda s: sample_cov(s["f"]))
     assert_mc_agrees("sampled f: S", Sf, est, se)
 
 
@@ -100,9 +100,9 @@ def test_trig_moments(seed):
     trig = np.stack([np.sin(x[:, 1]), np.cos(x[:, 1]), np.sin(x[:, 3]), np.cos(x[:, 3])], 1)
     samples = {"x": x, "t": trig}
     assert_mc_agrees("trig M", M, *batch_statistics(samples, lambda s: s["t"].mean(0)))
-    assert_mc_agrees("trig V", V, *batch_statistics(samples, lambda s: mc_cov(s["t"])))
+    assert_mc_agrees("trig V", V, *batch_statistics(samples, lambda s: sample_cov(s["t"])))
     assert_mc_agrees("trig v C", v @ np.asarray(C),
-                     *batch_statistics(samples, lambda s: mc_cov(s["x"], s["t"])))
+                     *batch_statistics(samples, lambda s: sample_cov(s["x"], s["t"])))
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -117,9 +117,9 @@ def test_squash_moments(seed):
     u = np.asarray(core.squash(r, umax))
     samples = {"r": r, "u": u}
     assert_mc_agrees("squash M", M, *batch_statistics(samples, lambda s: s["u"].mean(0)))
-    assert_mc_agrees("squash S", Su, *batch_statistics(samples, lambda s: mc_cov(s["u"])))
+    assert_mc_agrees("squash S", Su, *batch_statistics(samples, lambda s: sample_cov(s["u"])))
     assert_mc_agrees("squash S C", S @ np.asarray(C),
-                     *batch_statistics(samples, lambda s: mc_cov(s["r"], s["u"])))
+                     *batch_statistics(samples, lambda s: sample_cov(s["r"], s["u"])))
     assert np.allclose(np.asarray(C), np.diag(np.diag(np.asarray(C))))
 
 
@@ -138,9 +138,9 @@ def test_rbf_network_moments(seed):
     r = (np.exp(-0.5 * np.sum(scaled**2, -1)) @ np.asarray(policy.weights)[0])[:, None]
     samples = {"y": y, "r": r}
     assert_mc_agrees("rbf M", mean, *batch_statistics(samples, lambda s: s["r"].mean(0)))
-    assert_mc_agrees("rbf S", cov, *batch_statistics(samples, lambda s: mc_cov(s["r"])))
+    assert_mc_agrees("rbf S", cov, *batch_statistics(samples, lambda s: sample_cov(s["r"])))
     assert_mc_agrees("rbf S C", S @ np.asarray(C_hat),
-                     *batch_statistics(samples, lambda s: mc_cov(s["y"], s["r"])))
+                     *batch_statistics(samples, lambda s: sample_cov(s["y"], s["r"])))
 
 
 def test_policy_action_matches_the_formula():
@@ -220,8 +220,8 @@ def test_unfiltered_step_linear_policy(seed):
     assert_mc_agrees("ustep mean", mu_next, *batch_statistics(samples, lambda s: s["m"].mean(0)))
     assert_mc_agrees(
         "ustep cov", Sig_next,
-        *batch_statistics(samples, lambda s: mc_cov(s["m"]) + np.diag(s["v"].mean(0)) + Sw),
+        *batch_statistics(samples, lambda s: sample_cov(s["m"]) + np.diag(s["v"].mean(0)) + Sw),
     )
     _, _, C_zu = core.policy_moments(policy, mu_x, Sig_x + Seps)
     assert_mc_agrees("ustep Cov[X,U]", Sig_x @ np.asarray(C_zu),
-                     *batch_statistics(samples, lambda s: mc_cov(s["x"], s["u"])))
+                     *batch_statistics(samples, lambda s: sample_cov(s["x"], s["u"])))
