@@ -121,11 +121,27 @@ def bench_belief() -> dict[str, Any]:
 
 
 def _bench_direct() -> dict[str, Any]:
-    """One Direct-method training on 11 x 60 = 660 noisy points (goal: under 60 s)."""
+    """One Direct-method training on 11 x 60 = 660 noisy points (goal: under 60 s), from a cold
+    start (compilation included), with its parts and what it learnt."""
     from harness.simulate import random_policy_trajectories
 
     Z, U, _ = random_policy_trajectories(episodes=11, steps=60, noise_factor=3.0, seed=0)
+    config = core.DirectConfig()
     start = time.perf_counter()
-    core.train_direct(Z, U, core.DirectConfig(), seed=0)
-    return {"direct_training_660_points_s": time.perf_counter() - start,
-            "goal_direct_training_s": 60.0}
+    result = core.train_direct(Z, U, config, seed=0)
+    total = time.perf_counter() - start
+    evaluation_s = _median_seconds(lambda: core.direct_loss_and_gradient(
+        result.params, result.pseudo_inputs, Z, U, result.m0, result.S0, config), 5)
+    return {
+        "direct_training_660_points_s": total,
+        "direct_initialisation_s": result.init_time_s,
+        "direct_iterations": result.iterations,
+        "direct_evaluations": result.evaluations,
+        "direct_value_and_grad_ms": 1e3 * evaluation_s,
+        "direct_compile_and_overhead_s": total - result.init_time_s
+        - result.evaluations * evaluation_s,
+        "direct_final_loss": result.final_loss,
+        "direct_obs_noise_std": result.obs_noise_std.tolist(),
+        "true_obs_noise_std": (3.0 * np.array([0.01, 0.01, 0.3, 0.3])).tolist(),
+        "goal_direct_training_s": 60.0,
+    }

@@ -17,11 +17,14 @@ from algorithms.core.belief import filter_predict, filter_update
 from algorithms.core.direct_train import (
     DirectConfig,
     DirectParams,
+    _loss_and_gradient,
     direct_loss,
+    direct_loss_and_gradient,
     snr_barrier,
     train_direct,
 )
 from algorithms.core.gp import gp_predict
+from algorithms.core.train import GPTrainConfig
 
 
 def _linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z, U) -> float:
@@ -138,6 +141,34 @@ def test_train_direct_rejects_bad_inputs():
         DirectConfig(max_iterations=-1)
 
 
+def test_train_direct_is_deterministic_and_reuses_its_compilation():
+    """One seed determines a training (SPEC §8 initialisation included); a second training on
+    data of the same shapes reuses the compiled objective."""
+    from harness.simulate import random_policy_trajectories
+
+    Z, U, _ = random_policy_trajectories(3, steps=12, noise_factor=3.0, seed=5)
+    config = DirectConfig(
+        max_iterations=6,
+        ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
+    )
+    first = train_direct(Z, U, config, seed=3)
+    compiled = _loss_and_gradient._cache_size()
+    again = train_direct(Z, U, config, seed=3)
+    other = train_direct(Z, U, config, seed=4)
+    print(f"\nfirst training {first.wall_time_s:.1f} s, the same again {again.wall_time_s:.2f} s")
+    loss, gradient = direct_loss_and_gradient(
+        first.params, first.pseudo_inputs, Z, U, first.m0, first.S0, config
+    )
+    assert _loss_and_gradient._cache_size() == compiled
+    assert float(loss) == pytest.approx(first.final_loss, rel=1e-9)
+    assert set(gradient) >= {"pseudo_residuals", "log_obs_noise_std"}
+    np.testing.assert_array_equal(again.loss_history, first.loss_history)
+    for name in ("beta", "log_lengthscales", "log_obs_noise_std", "log_process_noise_std"):
+        np.testing.assert_array_equal(getattr(again.params, name), getattr(first.params, name))
+    assert first.final_loss < first.loss_history[0]
+    assert not np.array_equal(other.pseudo_inputs, first.pseudo_inputs)
+
+
 # Noisy cartpole (paper §5): k = 3, Sigma_eps^(1/2) = k diag(0.01, 0.01, 0.3, 0.3).
 NOISE_FACTOR = 3.0
 TRUE_OBS_STD = NOISE_FACTOR * np.array([0.01, 0.01, 0.3, 0.3])
@@ -146,26 +177,13 @@ PRIOR_MEAN = np.array([0.0, np.pi, 0.0, 0.0])
 PRIOR_COV = 0.2**2 * np.eye(4)
 
 
-def _random_action_episodes(seeds, action_seed):
-    """Episodes of uniform random forces in [-10, 10] N: Z, X ``(R, 61, 4)``, U ``(R, 60, 1)``."""
-    from harness import make_env
+def _random_action_episodes(episodes: int, seed: int):
+    """Episodes of uniform random forces in [-10, 10] N (the harness's random policy, k = 3):
+    Z, X ``(R, 61, 4)``, U ``(R, 60, 1)``."""
+    from harness.simulate import random_policy_trajectories
 
-    rng = np.random.default_rng(action_seed)
-    Z, X, U = [], [], []
-    for seed in seeds:
-        env = make_env(noise_factor=NOISE_FACTOR, seed=seed)
-        timestep = env.reset()
-        z, x, u = [timestep.observation["noisy_state"]], [env.physics.latent_state()], []
-        while not timestep.last():
-            action = rng.uniform(-10.0, 10.0, size=(1,))
-            timestep = env.step(action)
-            u.append(action)
-            z.append(timestep.observation["noisy_state"])
-            x.append(env.physics.latent_state())
-        Z.append(z)
-        X.append(x)
-        U.append(u)
-    return np.asarray(Z), np.asarray(X), np.asarray(U)
+    Z, U, X = random_policy_trajectories(episodes, steps=60, noise_factor=NOISE_FACTOR, seed=seed)
+    return Z, X, U
 
 
 def _filtered_one_step_predictions(model, Seps, Sw, Z, U):
@@ -184,8 +202,8 @@ def _filtered_one_step_predictions(model, Seps, Sw, Z, U):
 
 @pytest.mark.slow
 def test_direct_learns_cartpole_noise_and_filters_better_than_ar_gp():
-    Z, _, U = _random_action_episodes(range(11), action_seed=0)  # 11 x 60 = 660 transitions
-    Zh, Xh, Uh = _random_action_episodes(range(100, 103), action_seed=1)  # held out
+    Z, _, U = _random_action_episodes(11, seed=0)  # 11 x 60 = 660 transitions
+    Zh, Xh, Uh = _random_action_episodes(3, seed=1)  # held out: other seeds
     start = time.perf_counter()
     result = train_direct(Z, U, DirectConfig(), m0=PRIOR_MEAN, S0=PRIOR_COV)
     elapsed = time.perf_counter() - start

@@ -20,6 +20,7 @@ from algorithms.core.direct_train import (
     DirectParams,
     DirectResult,
     direct_loss,
+    direct_loss_and_gradient,
     direct_model,
     train_direct,
 )
@@ -85,6 +86,7 @@ __all__ = [
     "cartpole_cost",
     "cartpole_cost_moments",
     "direct_loss",
+    "direct_loss_and_gradient",
     "direct_model",
     "direct_nll",
     "direct_nll_batch",

@@ -136,7 +136,8 @@ class DirectResult:
         ar_model: the autoregressive FITC GP of the initialisation (None with ``init_model``).
         initial_params: the :class:`DirectParams` the optimiser started from.
         loss_history: ``(iterations + 1,)`` loss at the start and after each L-BFGS iteration.
-        iterations: L-BFGS-B iterations run. message: the optimiser's termination message.
+        iterations: L-BFGS-B iterations run. evaluations: objective evaluations (value and
+            gradient) of the optimiser. message: the optimiser's termination message.
         init_time_s: seconds spent in the initialisation (AR GP fit included).
         wall_time_s: seconds of the whole call (compilation, initialisation and optimisation).
     """
@@ -154,6 +155,7 @@ class DirectResult:
     initial_params: DirectParams
     loss_history: np.ndarray
     iterations: int
+    evaluations: int
     message: str
     init_time_s: float
     wall_time_s: float
@@ -383,6 +385,73 @@ def _check_finite_params(name: str, params: DirectParams) -> None:
             raise ValueError(f"{name}: parameter {f.name} is not finite")
 
 
+def _training_coordinates(
+    params: DirectParams, pseudo_inputs: jax.Array, config: DirectConfig
+) -> tuple[dict, dict]:
+    """The optimiser's coordinates ``free`` and the ``fixed`` values of ``params``.
+
+    ``beta`` is replaced by the pseudo-residuals ``r_a`` (module docstring); ``phi, b`` are free
+    with ``config.learn_linear_mean``, the pseudo-inputs with ``config.learn_pseudo_inputs``.
+    """
+    free_names = [
+        f.name
+        for f in fields(DirectParams)
+        if f.name != "beta" and (config.learn_linear_mean or f.name not in _LINEAR_MEAN_FIELDS)
+    ]
+    free = {name: getattr(params, name) for name in free_names}
+    free["pseudo_residuals"] = pseudo_residuals(params, pseudo_inputs)
+    fixed = {
+        f.name: getattr(params, f.name)
+        for f in fields(DirectParams)
+        if f.name not in free_names and f.name != "beta"
+    }
+    (free if config.learn_pseudo_inputs else fixed)["pseudo_inputs"] = jnp.asarray(pseudo_inputs)
+    return free, fixed
+
+
+def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array]:
+    """:class:`DirectParams` and pseudo-inputs from the optimiser's coordinates ``free`` (with
+    ``pseudo_residuals`` in place of ``beta``) and the ``fixed`` values."""
+    values = {**fixed, **free}
+    inputs = values.pop("pseudo_inputs")
+    residuals = values.pop("pseudo_residuals")
+    params = DirectParams(beta=jnp.zeros_like(residuals), **values)
+    return with_pseudo_residuals(params, residuals, inputs), inputs
+
+
+def _coordinate_loss(free, fixed, Z, U, m0, S0, snr_limit, snr_power):
+    params, inputs = _split_coordinates(free, fixed)
+    return direct_loss(params, inputs, Z, U, m0, S0, snr_limit, snr_power)
+
+
+# One module-level jitted function: calls with the same shapes and the same free/fixed split
+# (restarts, repeated trainings on same-sized data) reuse one compilation.
+_loss_and_gradient = jax.jit(
+    jax.value_and_grad(_coordinate_loss), static_argnames=("snr_limit", "snr_power")
+)
+
+
+def direct_loss_and_gradient(
+    params: DirectParams,
+    pseudo_inputs,
+    Z,
+    U,
+    m0,
+    S0,
+    config: DirectConfig | None = None,
+) -> tuple[jax.Array, dict]:
+    """The Direct objective and its gradient in the coordinates :func:`train_direct` optimises.
+
+    The same compiled function as the training (shared across calls with equal shapes).
+    Args: as :func:`direct_loss`. Returns: the loss and the gradient as a dict of arrays keyed
+    by coordinate (``pseudo_residuals`` in place of ``beta``).
+    """
+    config = DirectConfig() if config is None else config
+    free, fixed = _training_coordinates(params, pseudo_inputs, config)
+    data = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (Z, U, m0, S0))
+    return _loss_and_gradient(free, fixed, *data, config.snr_limit, config.snr_power)
+
+
 def train_direct(
     Z,
     U,
@@ -414,44 +483,16 @@ def train_direct(
     _check_finite_params("initialisation", params0)
     init_time = time.perf_counter() - start
 
-    # The optimiser's coordinates: beta is replaced by the pseudo-residuals r_a (see the module
-    # docstring); everything else is as in DirectParams.
-    free_names = [
-        f.name
-        for f in fields(DirectParams)
-        if f.name != "beta" and (config.learn_linear_mean or f.name not in _LINEAR_MEAN_FIELDS)
-    ]
-    free0 = {name: getattr(params0, name) for name in free_names}
-    free0["pseudo_residuals"] = pseudo_residuals(params0, pseudo_inputs0)
-    fixed = {
-        f.name: getattr(params0, f.name)
-        for f in fields(DirectParams)
-        if f.name not in free_names and f.name != "beta"
-    }
-    if config.learn_pseudo_inputs:
-        free0["pseudo_inputs"] = pseudo_inputs0
-    else:
-        fixed["pseudo_inputs"] = pseudo_inputs0
+    free0, fixed = _training_coordinates(params0, pseudo_inputs0, config)
     flat0, unravel = ravel_pytree(free0)
-
-    def split(flat, fixed_values):
-        values = {**fixed_values, **unravel(flat)}
-        inputs = values.pop("pseudo_inputs")
-        residuals = values.pop("pseudo_residuals")
-        params = DirectParams(beta=jnp.zeros_like(residuals), **values)
-        return with_pseudo_residuals(params, residuals, inputs), inputs
-
-    def flat_loss(flat, fixed_values, Z, U, m0, S0):
-        params, inputs = split(flat, fixed_values)
-        return direct_loss(params, inputs, Z, U, m0, S0, config.snr_limit, config.snr_power)
-
-    value_and_grad = jax.jit(jax.value_and_grad(flat_loss))
     data = tuple(jnp.asarray(a) for a in (Z, U, m0, S0))
 
     def objective(x):
-        value, grad = value_and_grad(jnp.asarray(x), fixed, *data)
+        value, grad = _loss_and_gradient(
+            unravel(jnp.asarray(x)), fixed, *data, config.snr_limit, config.snr_power
+        )
         value = float(value)
-        grad = np.asarray(grad, dtype=np.float64)
+        grad = np.asarray(ravel_pytree(grad)[0], dtype=np.float64)
         if not (np.isfinite(value) and np.all(np.isfinite(grad))):
             # Push the line search back from a region where the filter breaks down.
             return 1e20, np.zeros_like(grad)
@@ -480,7 +521,7 @@ def train_direct(
     )
     if not np.isfinite(result.fun) or result.fun >= 1e20:
         raise ValueError(f"the Direct loss became non-finite: {result.message}")
-    params, pseudo_inputs = split(jnp.asarray(result.x), fixed)
+    params, pseudo_inputs = _split_coordinates(unravel(jnp.asarray(result.x)), fixed)
     _check_finite_params("train_direct", params)
     Seps, Sw = noise_covariances(params)
     return DirectResult(
@@ -497,6 +538,7 @@ def train_direct(
         initial_params=params0,
         loss_history=np.asarray(history),
         iterations=int(result.nit),
+        evaluations=int(result.nfev),
         message=str(result.message),
         init_time_s=init_time,
         wall_time_s=time.perf_counter() - start,

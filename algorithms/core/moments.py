@@ -126,14 +126,16 @@ def _q_reductions(diagonal_pairs, terms, weights_a, weights_b, variance_matrix):
     """``w_a^T Q^{ab} w_b`` ``(K,)`` and ``tr(G_a Q^{aa})`` ``(E,)``, never storing ``Q``.
 
     The backward pass recomputes ``Q`` from its factors (``O(K N d)`` numbers) instead of keeping
-    ``K N^2`` of them per rollout step: on the 660-step Direct filter that saving (no large
-    residual buffers to fill and copy) made value-and-gradient faster than storing ``Q``.
-    ``diagonal_pairs`` are the (static) indices of the ``a = b`` pairs among the ``K``.
+    ``K N^2`` of them per rollout step, so a scan's gradient fills and copies no large residual
+    buffers. Measured on the Intel Xeon 2-core guest, one core: Direct objective (11 x 60 steps)
+    value+grad 813 -> 632 ms, 60-step filtered rollout value+grad 142 -> 115 ms (same runs).
+    ``diagonal_pairs`` are the (static) indices of the ``a = b`` pairs among the ``K``; empty
+    (with a ``(0, N, N)`` variance matrix) when no traces are wanted. Reverse mode only.
     """
     # Elementwise products and sums (not einsum) let XLA fuse exp into the reductions.
     Q = _exp_log_Q(terms)
     quad = jnp.sum(Q * weights_a[:, :, None] * weights_b[:, None, :], axis=(1, 2))
-    traces = jnp.sum(variance_matrix * Q[np.asarray(diagonal_pairs)], axis=(1, 2))
+    traces = jnp.sum(variance_matrix * Q[np.asarray(diagonal_pairs, dtype=int)], axis=(1, 2))
     return quad, traces
 
 
@@ -145,7 +147,7 @@ def _q_reductions_fwd(diagonal_pairs, terms, weights_a, weights_b, variance_matr
 def _q_reductions_bwd(diagonal_pairs, residuals, cotangents):
     terms, weights_a, weights_b, variance_matrix = residuals
     d_quad, d_traces = cotangents
-    diagonal_pairs = np.asarray(diagonal_pairs)
+    diagonal_pairs = np.asarray(diagonal_pairs, dtype=int)
     Q = _exp_log_Q(terms)
     Q_diag = Q[diagonal_pairs]
     # d/d(log Q) of sum_k d_quad_k w_a^T Q w_b + sum_a d_tr_a <G_a, Q^aa>.
@@ -189,13 +191,15 @@ def _pair_quadratics(
     else:
         terms = _log_Q_pairs(nu, precisions[ia], precisions[ib], S)
     terms = terms._replace(const=terms.const + log_prefactor[ia] + log_prefactor[ib])
-    if variance_matrix is None:
-        quad = jnp.einsum("kn,knm,km->k", weights[ia], _exp_log_Q(terms), weights[ib])
-        traces = None
+    if variance_matrix is None:  # no traces: an empty set of diagonal pairs
+        diagonal_pairs = ()
+        num_inputs = nu.shape[0]
+        variance_matrix = jnp.zeros((0, num_inputs, num_inputs))
     else:
         diagonal_pairs = tuple(int(k) for k in np.flatnonzero(ia == ib))
-        quad, traces = _q_reductions(diagonal_pairs, terms, weights[ia], weights[ib],
-                                     variance_matrix)
+    quad, traces = _q_reductions(diagonal_pairs, terms, weights[ia], weights[ib], variance_matrix)
+    if not diagonal_pairs:
+        traces = None
     matrix = jnp.zeros((E, E)).at[ia, ib].set(quad).at[ib, ia].set(quad)
     return matrix, traces
 
