@@ -18,9 +18,14 @@ fixed hyperparameters this is an invertible linear change of variables, so the o
 its minimisers are those of SPEC §8; but with ``beta`` free, every change of a length-scale or
 of ``s`` also moves the function through the large, cancelling entries of
 ``beta = (Kbar + sigma_bar^2 I)^{-1} r`` (``sigma_bar = s / 300``). Measured on 11 x 60 noisy
-cartpole transitions: after 250 iterations the loss reached -429 in ``beta`` coordinates with
-scipy's default memory of 10, and -677 in ``r`` coordinates with a memory of 50
-(``DirectConfig.history_size``), where the learnt camera noise was within 7% of the truth.
+cartpole transitions (random forces, k = 3), loss after 250 iterations: -429 in ``beta``
+coordinates with scipy's default memory of 10 corrections; in ``r`` coordinates -682 with a
+memory of 50 and -743 with a memory of 200 (the default, ``DirectConfig.history_size``), the
+learnt camera-noise stds then within 4% of the truth. On a second data set (the harness's
+``random_policy_trajectories(11, seed=0)``) a memory of 50 reached -637 with the cart-velocity
+noise 36% low, a memory of 200 -686 with every camera-noise std within 14%. The optimum lies
+where the process noise of this deterministic simulator goes to zero, and the loss still falls
+slowly after 250 iterations (memory 50: -836 after 1000 iterations, camera noise within 5%).
 
 Initialisation (SPEC §8, authors' code): an autoregressive FITC GP ``(z_t, u_t) -> z_{t+1}``
 trained by :func:`algorithms.core.train.train_gp` on the absolute next observation with the fixed
@@ -84,7 +89,7 @@ class DirectConfig:
         default_factory=lambda: GPTrainConfig(kind="fitc", num_inducing=50, restarts=1)
     )
     tolerance: float = 1e-10
-    history_size: int = 50
+    history_size: int = 200
 
     def __post_init__(self) -> None:
         if self.max_iterations < 0:
