@@ -123,6 +123,7 @@ def bench_belief() -> dict[str, Any]:
 def _bench_direct() -> dict[str, Any]:
     """One Direct-method training on 11 x 60 = 660 noisy points (goal: under 60 s), from a cold
     start (compilation included), with its parts and what it learnt."""
+    from harness.env import observation_noise_std
     from harness.simulate import random_policy_trajectories
 
     Z, U, _ = random_policy_trajectories(episodes=11, steps=60, noise_factor=3.0, seed=0)
@@ -142,6 +143,6 @@ def _bench_direct() -> dict[str, Any]:
         - result.evaluations * evaluation_s,
         "direct_final_loss": result.final_loss,
         "direct_obs_noise_std": result.obs_noise_std.tolist(),
-        "true_obs_noise_std": (3.0 * np.array([0.01, 0.01, 0.3, 0.3])).tolist(),
+        "true_obs_noise_std": observation_noise_std(3.0).tolist(),
         "goal_direct_training_s": 60.0,
     }

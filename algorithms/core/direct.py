@@ -55,9 +55,9 @@ def direct_nll(model: GPModel, Z, U, m0, S0, Sw, Seps):
 
 def direct_nll_batch(model: GPModel, Z, U, m0, S0, Sw, Seps):
     """Sum of :func:`direct_nll` over trajectories ``Z (R, T, D)``, ``U (R, T-1, F)`` (vmapped)."""
-    # G is handed to every trajectory as its own copy: the gradient then accumulates per
-    # trajectory inside the scan and is summed once at the end, instead of a reduction over the
-    # batch at every step (measured faster on the 11 x 60 cartpole problem).
+    # G and beta are handed to every trajectory as its own copy: their gradients then accumulate
+    # per trajectory inside the scan and are summed once at the end, instead of a reduction over
+    # the batch at every step (measured faster on the 11 x 60 cartpole problem).
     copies = tuple(jnp.broadcast_to(a, (Z.shape[0], *a.shape))
                    for a in (model.variance_matrix, model.beta))
 

@@ -170,33 +170,6 @@ class DirectResult:
         return float(self.loss_history[-1])
 
 
-def direct_model(params: DirectParams, pseudo_inputs: jax.Array) -> GPModel:
-    """The pseudo-data GP of ``params`` on ``pseudo_inputs (Nbar, d)`` (SPEC §8).
-
-    ``G_a = (Kbar_a + sigma_bar_a^2 I)^{-1}`` by Cholesky; ``noise_var`` is ``sigma_w^2``.
-    """
-    lengthscales = jnp.exp(params.log_lengthscales)
-    signal_var = jnp.exp(2.0 * params.log_signal_std)
-    pseudo_noise_var = jnp.exp(2.0 * params.log_pseudo_noise_std)
-    eye = jnp.eye(pseudo_inputs.shape[0])
-
-    def variance_matrix(ell, sf2, sn2):
-        K = se_kernel(pseudo_inputs, pseudo_inputs, ell, sf2) + sn2 * eye
-        return symmetrize(cho_solve(safe_cholesky(K), eye))
-
-    G = jax.vmap(variance_matrix)(lengthscales, signal_var, pseudo_noise_var)
-    return GPModel(
-        inputs=pseudo_inputs,
-        beta=params.beta,
-        variance_matrix=G,
-        lengthscales=lengthscales,
-        signal_var=signal_var,
-        noise_var=jnp.exp(2.0 * params.log_process_noise_std),
-        phi=params.phi,
-        b=params.b,
-    )
-
-
 def _pseudo_data_covariances(params: DirectParams, pseudo_inputs: jax.Array) -> jax.Array:
     """``Kbar_a + sigma_bar_a^2 I`` ``(E, Nbar, Nbar)`` of ``params`` on ``pseudo_inputs``."""
     eye = jnp.eye(pseudo_inputs.shape[0])
@@ -207,6 +180,27 @@ def _pseudo_data_covariances(params: DirectParams, pseudo_inputs: jax.Array) -> 
 
     return jax.vmap(one_output)(
         params.log_lengthscales, params.log_signal_std, params.log_pseudo_noise_std
+    )
+
+
+def direct_model(params: DirectParams, pseudo_inputs: jax.Array) -> GPModel:
+    """The pseudo-data GP of ``params`` on ``pseudo_inputs (Nbar, d)`` (SPEC §8).
+
+    ``G_a = (Kbar_a + sigma_bar_a^2 I)^{-1}`` by Cholesky; ``noise_var`` is ``sigma_w^2``.
+    """
+    eye = jnp.eye(pseudo_inputs.shape[0])
+    G = jax.vmap(lambda K: symmetrize(cho_solve(safe_cholesky(K), eye)))(
+        _pseudo_data_covariances(params, pseudo_inputs)
+    )
+    return GPModel(
+        inputs=pseudo_inputs,
+        beta=params.beta,
+        variance_matrix=G,
+        lengthscales=jnp.exp(params.log_lengthscales),
+        signal_var=jnp.exp(2.0 * params.log_signal_std),
+        noise_var=jnp.exp(2.0 * params.log_process_noise_std),
+        phi=params.phi,
+        b=params.b,
     )
 
 
@@ -276,24 +270,17 @@ def params_from_model(
     X = jnp.asarray(model.inputs)
     y_bar, _ = gp_predict(model, X)  # (Nbar, E)
     log_signal_std = 0.5 * jnp.log(model.signal_var)
-    log_pseudo = log_signal_std - jnp.log(pseudo_noise_ratio)
-    residual = (y_bar - X @ model.phi.T - model.b).T  # (E, Nbar)
-    eye = jnp.eye(X.shape[0])
-
-    def solve(ell, sf2, sn2, r):
-        return cho_solve(safe_cholesky(se_kernel(X, X, ell, sf2) + sn2 * eye), r)
-
-    beta = jax.vmap(solve)(model.lengthscales, model.signal_var, jnp.exp(2 * log_pseudo), residual)
-    return DirectParams(
-        beta=beta,
+    params = DirectParams(
+        beta=jnp.zeros_like(model.beta),
         log_lengthscales=jnp.log(model.lengthscales),
         log_signal_std=log_signal_std,
-        log_pseudo_noise_std=log_pseudo,
+        log_pseudo_noise_std=log_signal_std - jnp.log(pseudo_noise_ratio),
         phi=jnp.asarray(model.phi),
         b=jnp.asarray(model.b),
         log_obs_noise_std=0.5 * jnp.log(jnp.asarray(obs_noise_var, dtype=jnp.float64)),
         log_process_noise_std=0.5 * jnp.log(jnp.asarray(process_noise_var, dtype=jnp.float64)),
     )
+    return with_pseudo_residuals(params, (y_bar - X @ model.phi.T - model.b).T, X)
 
 
 def autoregressive_data(Z: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
