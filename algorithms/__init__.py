@@ -10,11 +10,32 @@ Importing this package
   (``shared/PERFORMANCE.md``). Run independent jobs (seeds, methods) as separate processes.
   ``FPILCO_CPU=<n>`` chooses the core; by default the process id picks one of the allowed cores,
   which spreads concurrent processes.
+* turns on JAX's persistent compilation cache (compiled programs kept on disk, so a new
+  process running the same functions on the same shapes skips XLA's compiler: the Direct
+  objective's 15 s became 3 s), in ``$XDG_CACHE_HOME/fpilco/jax/<machine>`` (default
+  ``~/.cache``), one directory per CPU model and feature set so that a home directory shared
+  by different machines never hands one machine another's code. ``FPILCO_JAX_CACHE=<dir>``
+  chooses the directory, ``FPILCO_JAX_CACHE=off`` turns it off; a cache directory set through
+  JAX's own configuration (``JAX_COMPILATION_CACHE_DIR``) is left alone. Cached programs are
+  the compiled ones, so results are bit-identical with and without the cache.
 """
 
+import hashlib
 import os
+from pathlib import Path
 
 import jax
+
+
+def _allowed_cpus() -> tuple[int, ...]:
+    if not hasattr(os, "sched_getaffinity"):
+        return ()
+    return tuple(sorted(os.sched_getaffinity(0)))
+
+
+# The cores this process was allowed before pinning; worker processes (e.g. the Direct
+# training's, ``DirectConfig.workers``) are spread over them.
+ALLOWED_CPUS = _allowed_cpus()
 
 
 def _pin_to_one_core() -> None:
@@ -22,7 +43,7 @@ def _pin_to_one_core() -> None:
         return
     if not hasattr(os, "sched_setaffinity"):
         return
-    allowed = sorted(os.sched_getaffinity(0))
+    allowed = list(ALLOWED_CPUS)
     if len(allowed) <= 1:
         return
     choice = os.environ.get("FPILCO_CPU")
@@ -32,3 +53,53 @@ def _pin_to_one_core() -> None:
 
 _pin_to_one_core()
 jax.config.update("jax_enable_x64", True)
+
+
+def _machine_tag() -> str:
+    """A short name of this CPU (model and feature flags): compiled code is specific to it."""
+    description = ""
+    try:
+        with open("/proc/cpuinfo") as handle:
+            lines = [line for line in handle if line.startswith(("model name", "flags"))]
+        description = "".join(sorted(set(lines)))
+    except OSError:
+        import platform
+
+        description = platform.processor() + platform.machine()
+    return hashlib.sha256(description.encode()).hexdigest()[:16]
+
+
+def default_compilation_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/fpilco/jax/<machine>`` (``~/.cache`` without ``XDG_CACHE_HOME``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "fpilco" / "jax" / _machine_tag()
+
+
+def configure_compilation_cache(directory: str | os.PathLike | None) -> Path | None:
+    """Keep JAX's compiled programs in ``directory`` (created if needed); None turns it off.
+
+    Takes effect for the compilations that follow, also after earlier ones. Returns the
+    directory in use, or None when the cache is off or the directory cannot be created.
+    """
+    from jax.experimental.compilation_cache import compilation_cache
+
+    path = None
+    if directory is not None:
+        path = Path(directory).expanduser()
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            path = None
+    jax.config.update("jax_compilation_cache_dir", None if path is None else str(path))
+    compilation_cache.reset_cache()  # the next compilation opens the cache anew
+    return path
+
+
+def _configure_default_cache() -> None:
+    setting = os.environ.get("FPILCO_JAX_CACHE", "").strip()
+    if setting.lower() == "off" or jax.config.jax_compilation_cache_dir:
+        return
+    configure_compilation_cache(setting or default_compilation_cache_dir())
+
+
+_configure_default_cache()

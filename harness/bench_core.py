@@ -121,26 +121,41 @@ def bench_belief() -> dict[str, Any]:
 
 
 def _bench_direct() -> dict[str, Any]:
-    """One Direct-method training on 11 x 60 = 660 noisy points (goal: under 60 s), from a cold
-    start (compilation included), with its parts and what it learnt."""
+    """One Direct-method training on 11 x 60 = 660 noisy points (goal: under 60 s), with one
+    worker process per usable core: first cold (compilation included, empty compilation
+    cache), then again as the next training of a learning run would be (compiled functions in
+    memory, the workers' compiled objective from the persistent cache). With its parts, the
+    single-process cost of one evaluation, and what it learnt."""
+    import algorithms
     from harness.env import observation_noise_std
     from harness.simulate import random_policy_trajectories
 
     Z, U, _ = random_policy_trajectories(episodes=11, steps=60, noise_factor=3.0, seed=0)
-    config = core.DirectConfig()
+    workers = max(1, len(algorithms.ALLOWED_CPUS))
+    config = core.DirectConfig(workers=workers)
     start = time.perf_counter()
     result = core.train_direct(Z, U, config, seed=0)
     total = time.perf_counter() - start
+    start = time.perf_counter()
+    warm = core.train_direct(Z, U, config, seed=0)
+    warm_total = time.perf_counter() - start
     evaluation_s = _median_seconds(lambda: core.direct_loss_and_gradient(
         result.params, result.pseudo_inputs, Z, U, result.m0, result.S0, config), 5)
+    optimisation_s = result.wall_time_s - result.init_time_s - result.first_evaluation_s
     return {
         "direct_training_660_points_s": total,
+        "direct_training_660_points_warm_s": warm_total,
+        "direct_workers": workers,
         "direct_initialisation_s": result.init_time_s,
+        "direct_first_evaluation_s": result.first_evaluation_s,
         "direct_iterations": result.iterations,
         "direct_evaluations": result.evaluations,
-        "direct_value_and_grad_ms": 1e3 * evaluation_s,
-        "direct_compile_and_overhead_s": total - result.init_time_s
-        - result.evaluations * evaluation_s,
+        "direct_ms_per_evaluation_with_workers": 1e3 * optimisation_s
+        / max(1, result.evaluations - 1),
+        "direct_value_and_grad_ms_one_process": 1e3 * evaluation_s,
+        "direct_warm_initialisation_s": warm.init_time_s,
+        "direct_warm_first_evaluation_s": warm.first_evaluation_s,
+        "direct_same_result_warm": bool(np.array_equal(warm.loss_history, result.loss_history)),
         "direct_final_loss": result.final_loss,
         "direct_obs_noise_std": result.obs_noise_std.tolist(),
         "true_obs_noise_std": observation_noise_std(3.0).tolist(),

@@ -34,9 +34,12 @@ def direct_nll(model: GPModel, Z, U, m0, S0, Sw, Seps):
         Sz = S + Seps
         L = safe_cholesky(Sz)
         resid = z - m
-        term = 0.5 * (D * log_2pi + logdet_from_cholesky(L) + resid @ cho_solve(L, resid))
-        m_post = m + S @ cho_solve(L, resid)
-        S_post = Seps - Seps @ cho_solve(L, Seps)  # == S - S Sz^{-1} S, better conditioned
+        # One solve for both right-hand sides: Sz^{-1} [resid, Seps].
+        solved = cho_solve(L, jnp.concatenate([resid[:, None], Seps], axis=1))
+        weighted_resid, gain_t = solved[:, 0], solved[:, 1:]
+        term = 0.5 * (D * log_2pi + logdet_from_cholesky(L) + resid @ weighted_resid)
+        m_post = m + S @ weighted_resid
+        S_post = Seps - Seps @ gain_t  # == S - S Sz^{-1} S, better conditioned
         return m_post, symmetrize(S_post), term
 
     m, S, first = observe(m0, S0, Z[0])

@@ -43,6 +43,7 @@ distribution); by default ``N(mean_r z_1, I)``.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field, fields, replace
 
@@ -53,6 +54,7 @@ import scipy.optimize
 from jax.flatten_util import ravel_pytree
 
 from algorithms.core.direct import direct_nll_batch
+from algorithms.core.direct_workers import DirectWorkerPool, shard_bounds
 from algorithms.core.gp import FITC_JITTER, GPModel, gp_predict, se_kernel
 from algorithms.core.linalg import cho_solve, safe_cholesky, symmetrize, tri_solve
 from algorithms.core.train import GPTrainConfig, train_gp
@@ -77,6 +79,10 @@ class DirectConfig:
         tolerance: L-BFGS-B ``ftol`` (relative change of the loss that stops the optimiser).
         history_size: L-BFGS-B memory (``maxcor``, correction pairs kept). scipy's default of 10
             was measured to converge far more slowly on this ill-conditioned objective.
+        workers: processes that evaluate the objective, each on a shard of the trajectories
+            and pinned to its own core (:mod:`algorithms.core.direct_workers`). The default 1
+            evaluates in this process, which suits running independent jobs side by side; set
+            it to the number of free cores to train one model faster.
     """
 
     max_iterations: int = 250
@@ -90,12 +96,14 @@ class DirectConfig:
     )
     tolerance: float = 1e-10
     history_size: int = 200
+    workers: int = 1
 
     def __post_init__(self) -> None:
         if self.max_iterations < 0:
             raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations}")
-        if self.history_size < 1:
-            raise ValueError(f"history_size must be >= 1, got {self.history_size}")
+        for name in ("history_size", "workers"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)}")
         for name in ("snr_limit", "snr_power", "pseudo_noise_ratio", "tolerance"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
@@ -144,6 +152,8 @@ class DirectResult:
         iterations: L-BFGS-B iterations run. evaluations: objective evaluations (value and
             gradient) of the optimiser. message: the optimiser's termination message.
         init_time_s: seconds spent in the initialisation (AR GP fit included).
+        first_evaluation_s: seconds of the first objective evaluation, which includes compiling
+            the objective (or waiting for the workers to finish compiling it).
         wall_time_s: seconds of the whole call (compilation, initialisation and optimisation).
     """
 
@@ -163,6 +173,7 @@ class DirectResult:
     evaluations: int
     message: str
     init_time_s: float
+    first_evaluation_s: float
     wall_time_s: float
 
     @property
@@ -247,15 +258,17 @@ def direct_loss(
     S0: jax.Array,
     snr_limit: float = 2000.0,
     snr_power: float = 30.0,
+    barrier_weight: float = 1.0,
 ) -> jax.Array:
     """The Direct objective: summed forward-filter NLL plus the SNR barrier (SPEC §8).
 
     Args: pseudo_inputs ``(Nbar, d)``, Z ``(R, T, D)``, U ``(R, T-1, F)``, m0 ``(D,)``,
-        S0 ``(D, D)`` prior on ``x_1``. Returns a scalar.
+        S0 ``(D, D)`` prior on ``x_1``; ``barrier_weight`` scales the barrier (0 for all but one
+        shard when the trajectories are split over workers). Returns a scalar.
     """
     Seps, Sw = noise_covariances(params)
     nll = direct_nll_batch(direct_model(params, pseudo_inputs), Z, U, m0, S0, Sw, Seps)
-    return nll + snr_barrier(params, snr_limit, snr_power)
+    return nll + barrier_weight * snr_barrier(params, snr_limit, snr_power)
 
 
 def params_from_model(
@@ -411,9 +424,9 @@ def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array
     return with_pseudo_residuals(params, residuals, inputs), inputs
 
 
-def _coordinate_loss(free, fixed, Z, U, m0, S0, snr_limit, snr_power):
+def _coordinate_loss(free, fixed, Z, U, m0, S0, barrier_weight, snr_limit, snr_power):
     params, inputs = _split_coordinates(free, fixed)
-    return direct_loss(params, inputs, Z, U, m0, S0, snr_limit, snr_power)
+    return direct_loss(params, inputs, Z, U, m0, S0, snr_limit, snr_power, barrier_weight)
 
 
 # One module-level jitted function: calls with the same shapes and the same free/fixed split
@@ -441,7 +454,7 @@ def direct_loss_and_gradient(
     config = DirectConfig() if config is None else config
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
     data = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (Z, U, m0, S0))
-    return _loss_and_gradient(free, fixed, *data, config.snr_limit, config.snr_power)
+    return _loss_and_gradient(free, fixed, *data, 1.0, config.snr_limit, config.snr_power)
 
 
 def train_direct(
@@ -471,18 +484,55 @@ def train_direct(
     start = time.perf_counter()
     config = DirectConfig() if config is None else config
     Z, U, m0, S0 = _validate_data(Z, U, m0, S0)
+    bounds = shard_bounds(Z.shape[0], config.workers)
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if len(bounds) > 1:  # started first: the workers compile during the initialisation
+            pool = stack.enter_context(DirectWorkerPool(
+                Z, U, m0, S0, bounds, config.snr_limit, config.snr_power,
+                *_template_coordinates(Z, U, config, init_model),
+            ))
+        return _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start)
+
+
+def _template_coordinates(Z, U, config: DirectConfig, init_model: GPModel | None):
+    """Placeholder optimiser coordinates (numpy dicts) of the shapes :func:`train_direct` will
+    optimise, for compiling before the initialisation has run."""
+    D, d = Z.shape[2], Z.shape[2] + U.shape[2]
+    num_pseudo = config.ar_config.num_inducing if init_model is None else init_model.inputs.shape[0]
+    params = DirectParams(
+        beta=jnp.zeros((D, num_pseudo)), log_lengthscales=jnp.zeros((D, d)),
+        log_signal_std=jnp.zeros(D), log_pseudo_noise_std=jnp.zeros(D), phi=jnp.zeros((D, d)),
+        b=jnp.zeros(D), log_obs_noise_std=jnp.zeros(D), log_process_noise_std=jnp.zeros(D),
+    )
+    free, fixed = _training_coordinates(params, jnp.zeros((num_pseudo, d)), config)
+    return _as_numpy(free), _as_numpy(fixed)
+
+
+def _as_numpy(arrays: dict) -> dict:
+    return {name: np.asarray(value, dtype=np.float64) for name, value in arrays.items()}
+
+
+def _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start) -> DirectResult:
     params0, pseudo_inputs0, ar_model = _initial_params(Z, U, config, seed, init_model)
     _check_finite_params("initialisation", params0)
     init_time = time.perf_counter() - start
 
     free0, fixed = _training_coordinates(params0, pseudo_inputs0, config)
     flat0, unravel = ravel_pytree(free0)
-    data = tuple(jnp.asarray(a) for a in (Z, U, m0, S0))
+    if pool is None:
+        data = tuple(jnp.asarray(a) for a in (Z, U, m0, S0))
+
+        def evaluate(free):
+            return _loss_and_gradient(free, fixed, *data, 1.0, config.snr_limit, config.snr_power)
+    else:
+        pool.set_fixed(_as_numpy(fixed))
+
+        def evaluate(free):
+            return pool.evaluate(_as_numpy(free))
 
     def objective(x):
-        value, grad = _loss_and_gradient(
-            unravel(jnp.asarray(x)), fixed, *data, config.snr_limit, config.snr_power
-        )
+        value, grad = evaluate(unravel(jnp.asarray(x)))
         value = float(value)
         grad = np.asarray(ravel_pytree(grad)[0], dtype=np.float64)
         if not (np.isfinite(value) and np.all(np.isfinite(grad))):
@@ -490,7 +540,9 @@ def train_direct(
             return 1e20, np.zeros_like(grad)
         return value, grad
 
+    first_start = time.perf_counter()
     initial_value, _ = objective(np.asarray(flat0))
+    first_evaluation = time.perf_counter() - first_start
     if initial_value >= 1e20:
         raise ValueError("the Direct loss is not finite at the initialisation")
     history = [initial_value]
@@ -533,5 +585,6 @@ def train_direct(
         evaluations=int(result.nfev),
         message=str(result.message),
         init_time_s=init_time,
+        first_evaluation_s=first_evaluation,
         wall_time_s=time.perf_counter() - start,
     )

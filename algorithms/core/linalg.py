@@ -53,9 +53,9 @@ def cho_solve_batched(factor: jax.Array, rhs: jax.Array) -> jax.Array:
     return jax.scipy.linalg.solve_triangular(factor, half, lower=True, trans=1)
 
 
-def tri_solve(factor: jax.Array, rhs: jax.Array) -> jax.Array:
-    """Solve ``L X = rhs`` for lower-triangular ``L``."""
-    return jax.scipy.linalg.solve_triangular(factor, rhs, lower=True)
+def tri_solve(factor: jax.Array, rhs: jax.Array, transpose: bool = False) -> jax.Array:
+    """Solve ``L X = rhs`` (or ``L^T X = rhs``) for lower-triangular ``L``."""
+    return jax.scipy.linalg.solve_triangular(factor, rhs, lower=True, trans=int(transpose))
 
 
 def logdet_from_cholesky(factor: jax.Array) -> jax.Array:

@@ -16,7 +16,6 @@ import numpy as np
 
 from algorithms.core.gp import GPModel
 from algorithms.core.linalg import (
-    cho_solve,
     cho_solve_batched,
     logdet_from_cholesky,
     symmetrize,
@@ -25,8 +24,14 @@ from algorithms.core.linalg import (
 
 
 def _pair_indices(num_outputs: int) -> tuple[np.ndarray, np.ndarray]:
-    """Output pairs ``a <= b`` (static), the only ones whose Q matrices are computed."""
-    return np.triu_indices(num_outputs)
+    """Output pairs ``a <= b`` (static), the only ones whose Q matrices are computed.
+
+    The ``E`` diagonal pairs ``(a, a)`` come first, so the traces ``tr(G_a Q^{aa})`` take a
+    leading slice of the batch (a gather, and a scatter in the gradient, were slower).
+    """
+    rows, cols = np.triu_indices(num_outputs, k=1)
+    diagonal = np.arange(num_outputs)
+    return np.concatenate([diagonal, rows]), np.concatenate([diagonal, cols])
 
 
 def _log_q_diagonal(
@@ -41,10 +46,10 @@ def _log_q_diagonal(
     jitter ladder of ``safe_cholesky`` would cost five factorisations under ``vmap``).
     """
     L = jnp.linalg.cholesky(jnp.diag(lengthscales**2) + S)
-    whitened = tri_solve(L, nu.T)
+    whitened = tri_solve(L, nu.T)  # L^{-1} nu^T
     log_ratio = jnp.sum(jnp.log(lengthscales)) - 0.5 * logdet_from_cholesky(L)
     log_q = log_ratio - 0.5 * jnp.sum(whitened * whitened, axis=0)
-    return log_q, cho_solve(L, nu.T)
+    return log_q, tri_solve(L, whitened, transpose=True)  # L^{-T} L^{-1} nu^T
 
 
 class LogQTerms(NamedTuple):
@@ -122,38 +127,39 @@ def _exp_log_Q(terms: LogQTerms) -> jax.Array:
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _q_reductions(diagonal_pairs, terms, weights_a, weights_b, variance_matrix):
+def _q_reductions(num_traces, terms, weights_a, weights_b, variance_matrix):
     """``w_a^T Q^{ab} w_b`` ``(K,)`` and ``tr(G_a Q^{aa})`` ``(E,)``, never storing ``Q``.
 
     The backward pass recomputes ``Q`` from its factors (``O(K N d)`` numbers) instead of keeping
     ``K N^2`` of them per rollout step, so a scan's gradient fills and copies no large residual
     buffers. Measured on the Intel Xeon 2-core guest, one core: Direct objective (11 x 60 steps)
     value+grad 813 -> 632 ms, 60-step filtered rollout value+grad 142 -> 115 ms (same runs).
-    ``diagonal_pairs`` are the (static) indices of the ``a = b`` pairs among the ``K``; empty
-    (with a ``(0, N, N)`` variance matrix) when no traces are wanted. Reverse mode only.
+    The first (static) ``num_traces`` of the ``K`` pairs are the diagonal ones ``(a, a)`` whose
+    traces are wanted (:func:`_pair_indices`); 0, with a ``(0, N, N)`` variance matrix, when no
+    traces are wanted. Reverse mode only.
     """
     # Elementwise products and sums (not einsum) let XLA fuse exp into the reductions.
     Q = _exp_log_Q(terms)
     quad = jnp.sum(Q * weights_a[:, :, None] * weights_b[:, None, :], axis=(1, 2))
-    traces = jnp.sum(variance_matrix * Q[np.asarray(diagonal_pairs, dtype=int)], axis=(1, 2))
+    traces = jnp.sum(variance_matrix * Q[:num_traces], axis=(1, 2))
     return quad, traces
 
 
-def _q_reductions_fwd(diagonal_pairs, terms, weights_a, weights_b, variance_matrix):
-    outputs = _q_reductions(diagonal_pairs, terms, weights_a, weights_b, variance_matrix)
+def _q_reductions_fwd(num_traces, terms, weights_a, weights_b, variance_matrix):
+    outputs = _q_reductions(num_traces, terms, weights_a, weights_b, variance_matrix)
     return outputs, (terms, weights_a, weights_b, variance_matrix)
 
 
-def _q_reductions_bwd(diagonal_pairs, residuals, cotangents):
+def _q_reductions_bwd(num_traces, residuals, cotangents):
     terms, weights_a, weights_b, variance_matrix = residuals
     d_quad, d_traces = cotangents
-    diagonal_pairs = np.asarray(diagonal_pairs, dtype=int)
     Q = _exp_log_Q(terms)
-    Q_diag = Q[diagonal_pairs]
-    # d/d(log Q) of sum_k d_quad_k w_a^T Q w_b + sum_a d_tr_a <G_a, Q^aa>.
-    d_Q = d_quad[:, None, None] * weights_a[:, :, None] * weights_b[:, None, :]
-    d_Q = d_Q.at[diagonal_pairs].add(d_traces[:, None, None] * variance_matrix)
-    d_log_Q = Q * d_Q
+    # d/d(log Q) of sum_k d_quad_k w_a^T Q w_b + sum_a d_tr_a <G_a, Q^aa>; the trace part is
+    # padded with zeros over the off-diagonal pairs (fusible, unlike a scatter).
+    trace_part = d_traces[:, None, None] * variance_matrix
+    trace_part = jnp.pad(trace_part, ((0, Q.shape[0] - num_traces), (0, 0), (0, 0)))
+    d_log_Q = Q * (d_quad[:, None, None] * weights_a[:, :, None] * weights_b[:, None, :]
+                   + trace_part)
     d_terms = LogQTerms(
         row=jnp.sum(d_log_Q, axis=2),
         col=jnp.sum(d_log_Q, axis=1),
@@ -163,7 +169,7 @@ def _q_reductions_bwd(diagonal_pairs, residuals, cotangents):
     )
     d_weights_a = d_quad[:, None] * jnp.sum(Q * weights_b[:, None, :], axis=2)
     d_weights_b = d_quad[:, None] * jnp.sum(Q * weights_a[:, :, None], axis=1)
-    d_variance = d_traces[:, None, None] * Q_diag
+    d_variance = d_traces[:, None, None] * Q[:num_traces]
     return d_terms, d_weights_a, d_weights_b, d_variance
 
 
@@ -191,14 +197,14 @@ def _pair_quadratics(
     else:
         terms = _log_Q_pairs(nu, precisions[ia], precisions[ib], S)
     terms = terms._replace(const=terms.const + log_prefactor[ia] + log_prefactor[ib])
-    if variance_matrix is None:  # no traces: an empty set of diagonal pairs
-        diagonal_pairs = ()
+    if variance_matrix is None:  # no traces
+        num_traces = 0
         num_inputs = nu.shape[0]
         variance_matrix = jnp.zeros((0, num_inputs, num_inputs))
     else:
-        diagonal_pairs = tuple(int(k) for k in np.flatnonzero(ia == ib))
-    quad, traces = _q_reductions(diagonal_pairs, terms, weights[ia], weights[ib], variance_matrix)
-    if not diagonal_pairs:
+        num_traces = E  # the diagonal pairs lead (_pair_indices)
+    quad, traces = _q_reductions(num_traces, terms, weights[ia], weights[ib], variance_matrix)
+    if not num_traces:
         traces = None
     matrix = jnp.zeros((E, E)).at[ia, ib].set(quad).at[ib, ia].set(quad)
     return matrix, traces

@@ -1,0 +1,224 @@
+"""Worker processes that evaluate the Direct objective on shards of the trajectories.
+
+The Direct objective (SPEC §8) is a sum over trajectories, so ``W`` processes, each pinned to
+its own core and holding a contiguous shard of the trajectories, evaluate it ``W`` times
+faster per L-BFGS-B iteration than one process (``DirectConfig.workers``). Processes, not
+threads: one thread per XLA runtime is both the fastest setting and the one that does not
+deadlock in LAPACK (see :mod:`algorithms`). The first shard also carries the SNR barrier, so
+the shards' values and gradients add up to the whole objective; they are summed in shard
+order, so a training is reproducible for a given number of workers (not bit-identical across
+different numbers: the sum is associated differently).
+
+Each worker compiles its shard's objective as soon as it starts, on placeholder parameters of
+the final shapes, so the compilation overlaps the parent's initialisation (the AR GP fit).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pickle
+import signal
+import struct
+import subprocess
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+import algorithms
+
+
+def shard_bounds(num_trajectories: int, num_shards: int) -> list[tuple[int, int]]:
+    """Contiguous ``[start, stop)`` ranges of ``num_shards`` near-equal shards (larger first)."""
+    num_shards = max(1, min(num_shards, num_trajectories))
+    sizes = [num_trajectories // num_shards + (i < num_trajectories % num_shards)
+             for i in range(num_shards)]
+    stops = np.cumsum(sizes)
+    return [(int(stop - size), int(stop)) for size, stop in zip(sizes, stops, strict=True)]
+
+
+def _worker_cpus(count: int) -> list[int | None]:
+    """The core of each worker: the parent's original cores in turn (None: leave unpinned)."""
+    cpus = algorithms.ALLOWED_CPUS
+    if os.environ.get("FPILCO_CPU_AFFINITY", "").lower() == "all" or len(cpus) <= 1:
+        return [None] * count
+    return [cpus[i % len(cpus)] for i in range(count)]
+
+
+def _send(stream, message) -> None:
+    payload = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(struct.pack("<Q", len(payload)) + payload)
+    stream.flush()
+
+
+def _receive(stream):
+    header = stream.read(8)
+    if len(header) < 8:
+        raise EOFError("the other end closed the pipe")
+    (size,) = struct.unpack("<Q", header)
+    payload = stream.read(size)
+    if len(payload) < size:
+        raise EOFError("the other end closed the pipe mid-message")
+    return pickle.loads(payload)
+
+
+def _serve(requests, replies) -> None:
+    """Worker loop: a shard message, then ``("fixed", fixed)`` / ``("evaluate", free)`` until
+    ``None`` or the end of the input."""
+    shard = _receive(requests)
+    if shard["cpu"] is not None:
+        os.sched_setaffinity(0, {shard["cpu"]})  # before the XLA runtime starts its threads
+    import jax.numpy as jnp
+
+    from algorithms.core.direct_train import _loss_and_gradient
+
+    data = tuple(jnp.asarray(shard[name]) for name in ("Z", "U", "m0", "S0"))
+    static = {"snr_limit": shard["snr_limit"], "snr_power": shard["snr_power"]}
+
+    def evaluate(free, fixed):
+        value, grad = _loss_and_gradient(free, fixed, *data, shard["barrier_weight"], **static)
+        return float(value), {name: np.asarray(g) for name, g in grad.items()}
+
+    fixed = shard["template_fixed"]
+    # Compile while the parent initialises; the placeholder values themselves do not matter.
+    with contextlib.suppress(Exception):
+        evaluate(shard["template_free"], fixed)
+    while True:
+        try:
+            request = _receive(requests)
+        except EOFError:
+            return
+        if request is None:
+            return
+        kind, payload = request
+        try:
+            if kind == "fixed":
+                fixed = payload
+                _send(replies, ("ok", None))
+            else:
+                _send(replies, ("ok", evaluate(payload, fixed)))
+        except Exception:  # reported to the parent, which raises
+            _send(replies, ("error", traceback.format_exc()))
+
+
+_WORKER_COMMAND = "from algorithms.core.direct_workers import serve_stdio; serve_stdio()"
+
+
+def _worker_environment() -> dict:
+    """The parent's environment, with this checkout's ``algorithms`` first on the path."""
+    environment = dict(os.environ)
+    root = str(Path(algorithms.__file__).resolve().parents[1])
+    environment["PYTHONPATH"] = os.pathsep.join(
+        [root, *filter(None, environment.get("PYTHONPATH", "").split(os.pathsep))]
+    )
+    return environment
+
+
+class DirectWorkerPool:
+    """``W`` worker processes, each evaluating the Direct objective on a trajectory shard.
+
+    Workers are fresh interpreters (:func:`serve_stdio`) talking over
+    pipes, so nothing of the caller's ``__main__`` is re-run in them (no ``if __name__ ==
+    "__main__"`` guard needed, unlike multiprocessing's spawn). Use as a context manager; the
+    processes end on exit, also on errors and interrupts.
+
+    Args:
+        Z, U, m0, S0: the data and prior of :func:`algorithms.core.direct_train.direct_loss`.
+        bounds: ``[start, stop)`` trajectory ranges, one per worker (:func:`shard_bounds`).
+        snr_limit, snr_power: the barrier's constants.
+        template_free, template_fixed: placeholder coordinates (numpy dicts) of the final
+            shapes, compiled for by each worker at start.
+    """
+
+    def __init__(self, Z, U, m0, S0, bounds: Sequence[tuple[int, int]], snr_limit: float,
+                 snr_power: float, template_free: dict, template_fixed: dict) -> None:
+        self._processes: list[subprocess.Popen] = []
+        environment = _worker_environment()
+        try:
+            for index, ((start, stop), cpu) in enumerate(
+                zip(bounds, _worker_cpus(len(bounds)), strict=True)
+            ):
+                process = subprocess.Popen(
+                    [sys.executable, "-c", _WORKER_COMMAND],
+                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=environment,
+                )
+                self._processes.append(process)
+                _send(process.stdin, {
+                    "cpu": cpu, "Z": np.asarray(Z[start:stop]), "U": np.asarray(U[start:stop]),
+                    "m0": np.asarray(m0), "S0": np.asarray(S0),
+                    "snr_limit": snr_limit, "snr_power": snr_power,
+                    "barrier_weight": 1.0 if index == 0 else 0.0,
+                    "template_free": template_free, "template_fixed": template_fixed,
+                })
+        except BaseException:
+            self.close()
+            raise
+
+    def __enter__(self) -> DirectWorkerPool:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def _lost(self, index: int) -> RuntimeError:
+        return RuntimeError(
+            f"Direct worker {index} ended unexpectedly (exit code "
+            f"{self._processes[index].poll()}); its error, if any, is on standard error above"
+        )
+
+    def _broadcast(self, message) -> list:
+        for index, process in enumerate(self._processes):
+            try:
+                _send(process.stdin, message)
+            except OSError as error:
+                raise self._lost(index) from error
+        replies = []
+        for index, process in enumerate(self._processes):
+            try:
+                status, payload = _receive(process.stdout)
+            except (EOFError, OSError) as error:
+                raise self._lost(index) from error
+            if status != "ok":
+                raise RuntimeError(f"Direct worker {index} failed:\n{payload}")
+            replies.append(payload)
+        return replies
+
+    def set_fixed(self, fixed: dict) -> None:
+        """Hand every worker the fixed (not optimised) values, numpy arrays by name."""
+        self._broadcast(("fixed", fixed))
+
+    def evaluate(self, free: dict) -> tuple[float, dict]:
+        """The whole objective and its gradient (dict by coordinate) at ``free`` (numpy)."""
+        replies = self._broadcast(("evaluate", free))
+        value = sum(reply[0] for reply in replies)
+        grad = {name: sum(reply[1][name] for reply in replies) for name in replies[0][1]}
+        return value, grad
+
+    def close(self) -> None:
+        for process in self._processes:
+            with contextlib.suppress(OSError, ValueError):
+                _send(process.stdin, None)
+                process.stdin.close()
+        for process in self._processes:
+            try:
+                process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+            process.stdout.close()
+        self._processes = []
+
+
+def serve_stdio() -> None:
+    """A worker's entry point: requests on stdin, replies on the original stdout.
+
+    Anything else the worker prints goes to stderr. Ctrl-C is left to the parent, which ends
+    the worker by closing its input.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    replies = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    _serve(sys.stdin.buffer, replies)

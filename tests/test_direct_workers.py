@@ -1,0 +1,98 @@
+"""Evaluating the Direct objective in worker processes (``DirectConfig.workers``): the shards
+add up to the in-process objective, trainings are reproducible, failures are reported."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import algorithms  # noqa: F401  (float64)
+from algorithms.core.direct_train import (
+    DirectConfig,
+    DirectParams,
+    _as_numpy,
+    _loss_and_gradient,
+    _template_coordinates,
+    _training_coordinates,
+    train_direct,
+)
+from algorithms.core.direct_workers import DirectWorkerPool, shard_bounds
+from algorithms.core.train import GPTrainConfig
+
+
+def test_shard_bounds_cover_the_trajectories_in_order():
+    assert shard_bounds(11, 2) == [(0, 6), (6, 11)]
+    assert shard_bounds(7, 3) == [(0, 3), (3, 5), (5, 7)]
+    assert shard_bounds(2, 5) == [(0, 1), (1, 2)]  # never an empty shard
+    assert shard_bounds(4, 1) == [(0, 4)]
+
+
+def test_worker_config_is_validated():
+    with pytest.raises(ValueError, match="workers"):
+        DirectConfig(workers=0)
+    with pytest.raises(ValueError, match="workers"):
+        DirectConfig(workers=1.5)
+
+
+def _problem(rng, R=3, T=9, D=2, F=1, N=6):
+    d = D + F
+    params = DirectParams(
+        beta=jnp.asarray(0.5 * rng.standard_normal((D, N))),
+        log_lengthscales=jnp.asarray(np.log(rng.uniform(0.8, 2.0, (D, d)))),
+        log_signal_std=jnp.asarray(np.log(0.7) * np.ones(D)),
+        log_pseudo_noise_std=jnp.asarray(np.log(0.7 / 300.0) * np.ones(D)),
+        phi=jnp.asarray(np.hstack([np.eye(D), 0.1 * rng.standard_normal((D, F))])),
+        b=jnp.asarray(0.1 * rng.standard_normal(D)),
+        log_obs_noise_std=jnp.asarray(np.log(rng.uniform(0.05, 0.3, D))),
+        log_process_noise_std=jnp.asarray(np.log(rng.uniform(0.05, 0.3, D))),
+    )
+    pseudo_inputs = jnp.asarray(rng.standard_normal((N, d)))
+    Z = rng.standard_normal((R, T, D))
+    U = rng.uniform(-1.0, 1.0, (R, T - 1, F))
+    return params, pseudo_inputs, Z, U, np.zeros(D), np.eye(D)
+
+
+def test_worker_shards_add_up_to_the_objective_and_a_dead_worker_is_reported():
+    rng = np.random.default_rng(11)
+    params, pseudo_inputs, Z, U, m0, S0 = _problem(rng)
+    # An SNR limit below s / sigma_bar = 300 makes the barrier large: it must be counted once.
+    snr_limit, snr_power = 250.0, 30.0
+    config = DirectConfig(ar_config=GPTrainConfig(kind="fitc", num_inducing=6))
+    free, fixed = _training_coordinates(params, pseudo_inputs, config)
+    expected_value, expected_grad = _loss_and_gradient(
+        free, fixed, *(jnp.asarray(a) for a in (Z, U, m0, S0)), 1.0, snr_limit, snr_power
+    )
+    assert float(expected_value) > 100.0  # the barrier dominates: (300 / 250)^30 per output
+    template = _template_coordinates(Z, U, config, None)
+    with DirectWorkerPool(Z, U, m0, S0, shard_bounds(3, 2), snr_limit, snr_power,
+                          *template) as pool:
+        pool.set_fixed(_as_numpy(fixed))
+        value, grad = pool.evaluate(_as_numpy(free))
+        assert value == pytest.approx(float(expected_value), rel=1e-12)
+        assert set(grad) == set(expected_grad)
+        for name, expected in expected_grad.items():
+            np.testing.assert_allclose(grad[name], expected, rtol=1e-9, atol=1e-10, err_msg=name)
+        pool._processes[1].kill()
+        pool._processes[1].wait()
+        with pytest.raises(RuntimeError, match="worker 1 ended unexpectedly"):
+            pool.evaluate(_as_numpy(free))
+
+
+def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
+    from harness.simulate import random_policy_trajectories
+
+    Z, U, _ = random_policy_trajectories(3, steps=12, noise_factor=3.0, seed=5)
+    config = DirectConfig(
+        max_iterations=4,
+        ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
+    )
+    alone = train_direct(Z, U, config, seed=3)
+    parallel = DirectConfig(**{**config.__dict__, "workers": 2})
+    first = train_direct(Z, U, parallel, seed=3)
+    again = train_direct(Z, U, parallel, seed=3)
+    np.testing.assert_array_equal(again.loss_history, first.loss_history)
+    np.testing.assert_array_equal(again.params.beta, first.params.beta)
+    # Same objective up to the order of summation: the optimiser takes the same first steps.
+    np.testing.assert_allclose(first.loss_history[:3], alone.loss_history[:3], rtol=1e-7)
+    assert first.final_loss < first.loss_history[0]
