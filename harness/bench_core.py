@@ -127,17 +127,19 @@ def _bench_direct() -> dict[str, Any]:
     memory, the workers' compiled objective from the persistent cache). With its parts, the
     single-process cost of one evaluation, and what it learnt."""
     import algorithms
-    from harness.env import observation_noise_std
+    from harness.env import TaskConfig, observation_noise_std
     from harness.simulate import random_policy_trajectories
 
     Z, U, _ = random_policy_trajectories(episodes=11, steps=60, noise_factor=3.0, seed=0)
+    task = TaskConfig()  # the prior on x_1 is the task's known initial-state distribution
+    prior = {"m0": np.asarray(task.initial_mean), "S0": np.diag(task.initial_std_vector**2)}
     workers = max(1, len(algorithms.ALLOWED_CPUS))
     config = core.DirectConfig(workers=workers)
     start = time.perf_counter()
-    result = core.train_direct(Z, U, config, seed=0)
+    result = core.train_direct(Z, U, config, seed=0, **prior)
     total = time.perf_counter() - start
     start = time.perf_counter()
-    warm = core.train_direct(Z, U, config, seed=0)
+    warm = core.train_direct(Z, U, config, seed=0, **prior)
     warm_total = time.perf_counter() - start
     evaluation_s = _median_seconds(lambda: core.direct_loss_and_gradient(
         result.params, result.pseudo_inputs, Z, U, result.m0, result.S0, config), 5)

@@ -18,6 +18,9 @@ from algorithms.core.direct_train import (
     DirectConfig,
     DirectParams,
     _loss_and_gradient,
+    _split_coordinates,
+    _training_coordinates,
+    coordinate_scales,
     direct_loss,
     direct_loss_and_gradient,
     snr_barrier,
@@ -119,6 +122,44 @@ def test_direct_loss_gradient_matches_finite_differences():
         numeric = (plus - minus) / (2 * step)
         analytic = float(grad @ direction)
         assert analytic == pytest.approx(numeric, rel=1e-6, abs=1e-8)
+
+
+def test_coordinate_units_change_the_coordinates_not_the_objective():
+    """The optimiser's coordinates in units of ``coordinate_scales`` (SPEC §8 objective
+    unchanged): same loss, gradient times the units, parameters recovered exactly."""
+    rng = np.random.default_rng(8)
+    D, F, N, T, R = 2, 1, 6, 7, 2
+    phi = np.hstack([np.eye(D), 0.1 * rng.standard_normal((D, F))])
+    params = _random_params(
+        rng, D, F, N, signal_std=0.7, beta_scale=0.5, phi=phi, b=0.1 * rng.standard_normal(D)
+    )
+    pseudo_inputs = jnp.asarray(rng.standard_normal((N, D + F)))
+    Z = 3.0 + rng.standard_normal((R, T, D))  # inputs off zero: rms != std
+    U = rng.uniform(-1.0, 1.0, (R, T - 1, F))
+    data = (*(jnp.asarray(a) for a in (Z, U, np.zeros(D), np.eye(D))), jnp.ones(R))
+    config = DirectConfig()
+    scales = coordinate_scales(params, Z, U, config)
+    noise = np.sqrt(np.exp(2 * np.asarray(params.log_obs_noise_std))
+                    + np.exp(2 * np.asarray(params.log_process_noise_std)))
+    rms = np.sqrt(np.mean(np.concatenate([Z[:, :-1], U], axis=2).reshape(-1, D + F) ** 2, axis=0))
+    np.testing.assert_allclose(scales["phi"], noise[:, None] / rms[None, :], rtol=1e-12)
+    np.testing.assert_allclose(scales["pseudo_residuals"][:, 3], noise, rtol=1e-12)
+    np.testing.assert_array_equal(scales["log_obs_noise_std"], np.ones(D))
+
+    plain_free, plain_fixed = _training_coordinates(params, pseudo_inputs, config)
+    free, fixed = _training_coordinates(params, pseudo_inputs, config, scales)
+    np.testing.assert_allclose(free["phi"] * scales["phi"], plain_free["phi"], rtol=1e-12)
+    recovered, _ = _split_coordinates(free, fixed)
+    np.testing.assert_allclose(recovered.beta, params.beta, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(recovered.phi, params.phi, rtol=1e-14)
+    plain_value, plain_grad = _loss_and_gradient(plain_free, plain_fixed, *data, 1.0, 2000.0, 30.0)
+    value, grad = _loss_and_gradient(free, fixed, *data, 1.0, 2000.0, 30.0)
+    assert float(value) == pytest.approx(float(plain_value), rel=1e-10)
+    for name in grad:
+        np.testing.assert_allclose(grad[name], plain_grad[name] * scales[name], rtol=1e-7,
+                                   atol=1e-9, err_msg=name)
+    with pytest.raises(ValueError, match="scales"):
+        _training_coordinates(params, pseudo_inputs, config, {"phi": scales["phi"]})
 
 
 def test_train_direct_rejects_bad_inputs():

@@ -61,7 +61,8 @@ def test_worker_shards_add_up_to_the_objective_and_a_dead_worker_is_reported():
     config = DirectConfig(ar_config=GPTrainConfig(kind="fitc", num_inducing=6))
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
     expected_value, expected_grad = _loss_and_gradient(
-        free, fixed, *(jnp.asarray(a) for a in (Z, U, m0, S0)), 1.0, snr_limit, snr_power
+        free, fixed, *(jnp.asarray(a) for a in (Z, U, m0, S0)), jnp.ones(len(Z)), 1.0,
+        snr_limit, snr_power,
     )
     assert float(expected_value) > 100.0  # the barrier dominates: (300 / 250)^30 per output
     template = _template_coordinates(Z, U, config, None)

@@ -56,8 +56,9 @@ def direct_nll(model: GPModel, Z, U, m0, S0, Sw, Seps):
     return jnp.sum(terms), terms
 
 
-def direct_nll_batch(model: GPModel, Z, U, m0, S0, Sw, Seps):
-    """Sum of :func:`direct_nll` over trajectories ``Z (R, T, D)``, ``U (R, T-1, F)`` (vmapped)."""
+def direct_nll_batch(model: GPModel, Z, U, m0, S0, Sw, Seps, weights=None):
+    """Sum of :func:`direct_nll` over trajectories ``Z (R, T, D)``, ``U (R, T-1, F)`` (vmapped),
+    each multiplied by its ``weights (R,)`` if given (0 for padding trajectories)."""
     # G and beta are handed to every trajectory as its own copy: their gradients then accumulate
     # per trajectory inside the scan and are summed once at the end, instead of a reduction over
     # the batch at every step (measured faster on the 11 x 60 cartpole problem).
@@ -68,4 +69,5 @@ def direct_nll_batch(model: GPModel, Z, U, m0, S0, Sw, Seps):
         own_model = replace(model, variance_matrix=own[0], beta=own[1])
         return direct_nll(own_model, z, u, m0, S0, Sw, Seps)[0]
 
-    return jnp.sum(jax.vmap(one_trajectory)(copies, Z, U))
+    nll = jax.vmap(one_trajectory)(copies, Z, U)
+    return jnp.sum(nll) if weights is None else jnp.sum(weights * nll)

@@ -27,6 +27,18 @@ noise 36% low, a memory of 200 -686 with every camera-noise std within 14%. The 
 where the process noise of this deterministic simulator goes to zero, and the loss still falls
 slowly after 250 iterations (memory 50: -836 after 1000 iterations, camera noise within 5%).
 
+Units of the coordinates (:func:`coordinate_scales`): L-BFGS-B starts from a multiple of the
+identity as its Hessian, and the curvature of the objective spanned five orders of magnitude
+(the gradient in ``phi``, which multiplies inputs of size up to pi, was 1200 rms against 0.4-140
+elsewhere). So ``r_a`` and ``b_a`` are measured in units of the initial noise std ``sigma_a`` and
+``phi_aj`` in ``sigma_a / rms(x_j)``; again an invertible linear map, the objective unchanged.
+Measured on ``random_policy_trajectories(11, seed=0)`` with the default prior: loss -495 after
+100 iterations and -650 after 250 unscaled, -658 and -702 scaled. With the task's prior on
+``x_1`` on three data sets (seeds s = 0, 2, 3), scaled: loss after 100 iterations -684, -749,
+-728; after 150 iterations -729, -774, -772 with every camera-noise std within 17% of the truth
+(within 14% after 250 iterations, where the loss is about 65 lower still). Hence the default of
+150 iterations.
+
 Initialisation (SPEC §8, authors' code): an autoregressive FITC GP ``(z_t, u_t) -> z_{t+1}``
 trained by :func:`algorithms.core.train.train_gp` on the absolute next observation with the fixed
 difference-form linear mean ``phi = [I_D, 0]``, ``b = 0`` (SPEC §1.5: the same model as PILCO's
@@ -38,7 +50,10 @@ noise, the mean of ``diag(K_ff - Q_ff) + sigma_a^2`` over the data (see
 40-100x below the camera noise on ``x_c`` and ``xdot_c``.
 
 The prior on ``x_1`` is the caller's ``N(m0, S0)`` (e.g. the task's known initial-state
-distribution); by default ``N(mean_r z_1, I)``.
+distribution); by default ``N(mean_r z_1, I)``. Pass the task's prior where it is known: on the
+data set ``s = 0`` above, the default prior led the optimiser (in scaled coordinates) to a
+solution with the cart-velocity camera noise near zero and its noise explained by the GP's own
+variance instead (loss -702 after 250 iterations, still lower than where it started).
 """
 
 from __future__ import annotations
@@ -67,7 +82,8 @@ class DirectConfig:
     """Configuration of :func:`train_direct` (defaults: SPEC §8 and the paper's sizes).
 
     Attributes:
-        max_iterations: L-BFGS-B iterations on the Direct objective.
+        max_iterations: L-BFGS-B iterations on the Direct objective (150: the noise estimates
+            are as good as after 250, see the module docstring; the loss keeps falling slowly).
         snr_limit: the barrier's signal-to-noise constant (SPEC §8: 2000).
         snr_power: the barrier's power (SPEC §8: 30).
         pseudo_noise_ratio: initial ``s_a / sigma_bar_a`` (SPEC §8 step 4: 300).
@@ -85,7 +101,7 @@ class DirectConfig:
             it to the number of free cores to train one model faster.
     """
 
-    max_iterations: int = 250
+    max_iterations: int = 150
     snr_limit: float = 2000.0
     snr_power: float = 30.0
     pseudo_noise_ratio: float = 300.0
@@ -259,15 +275,18 @@ def direct_loss(
     snr_limit: float = 2000.0,
     snr_power: float = 30.0,
     barrier_weight: float = 1.0,
+    trajectory_weights: jax.Array | None = None,
 ) -> jax.Array:
     """The Direct objective: summed forward-filter NLL plus the SNR barrier (SPEC §8).
 
     Args: pseudo_inputs ``(Nbar, d)``, Z ``(R, T, D)``, U ``(R, T-1, F)``, m0 ``(D,)``,
-        S0 ``(D, D)`` prior on ``x_1``; ``barrier_weight`` scales the barrier (0 for all but one
-        shard when the trajectories are split over workers). Returns a scalar.
+        S0 ``(D, D)`` prior on ``x_1``; ``barrier_weight`` scales the barrier and
+        ``trajectory_weights (R,)`` the trajectories' NLLs (workers: the barrier on one shard
+        only, 0 for padding trajectories). Returns a scalar.
     """
     Seps, Sw = noise_covariances(params)
-    nll = direct_nll_batch(direct_model(params, pseudo_inputs), Z, U, m0, S0, Sw, Seps)
+    nll = direct_nll_batch(direct_model(params, pseudo_inputs), Z, U, m0, S0, Sw, Seps,
+                           trajectory_weights)
     return nll + barrier_weight * snr_barrier(params, snr_limit, snr_power)
 
 
@@ -390,13 +409,47 @@ def _check_finite_params(name: str, params: DirectParams) -> None:
             raise ValueError(f"{name}: parameter {f.name} is not finite")
 
 
+def coordinate_scales(params: DirectParams, Z, U, config: DirectConfig) -> dict:
+    """Units of the optimiser's coordinates (module docstring), numpy arrays keyed like them.
+
+    ``sigma_a = sqrt(sigma_eps_a^2 + sigma_w_a^2)`` of ``params`` (at the initialisation: the
+    AR GP's noise) is the unit of ``pseudo_residuals_a`` and ``b_a``, ``sigma_a / rms(x_j)`` that
+    of ``phi_aj`` (``x = [z_t, u_t]``, root mean square over the data); 1 for the logarithms and
+    the input standard deviation for learnt pseudo-inputs. In these units the curvature of the
+    objective is of the same order in every coordinate (it was 1e5 times larger in ``phi``).
+    """
+    noise = np.sqrt(np.exp(2.0 * np.asarray(params.log_obs_noise_std))
+                    + np.exp(2.0 * np.asarray(params.log_process_noise_std)))
+    X, _ = autoregressive_data(np.asarray(Z), np.asarray(U))
+    rms = np.sqrt(np.mean(X**2, axis=0))
+    std = X.std(axis=0)
+    rms = np.where(rms > 0, rms, 1.0)
+    std = np.where(std > 0, std, 1.0)
+    scales = {
+        f.name: np.ones_like(np.asarray(getattr(params, f.name), dtype=np.float64))
+        for f in fields(DirectParams) if f.name != "beta"
+    }
+    scales["pseudo_residuals"] = np.repeat(noise[:, None], params.beta.shape[1], axis=1)
+    scales["b"] = noise
+    scales["phi"] = noise[:, None] / rms[None, :]
+    scales["pseudo_inputs"] = np.broadcast_to(std, (params.beta.shape[1], X.shape[1])).copy()
+    if not config.learn_linear_mean:
+        del scales["b"], scales["phi"]
+    if not config.learn_pseudo_inputs:
+        del scales["pseudo_inputs"]
+    return scales
+
+
 def _training_coordinates(
-    params: DirectParams, pseudo_inputs: jax.Array, config: DirectConfig
+    params: DirectParams, pseudo_inputs: jax.Array, config: DirectConfig,
+    scales: dict | None = None,
 ) -> tuple[dict, dict]:
     """The optimiser's coordinates ``free`` and the ``fixed`` values of ``params``.
 
     ``beta`` is replaced by the pseudo-residuals ``r_a`` (module docstring); ``phi, b`` are free
     with ``config.learn_linear_mean``, the pseudo-inputs with ``config.learn_pseudo_inputs``.
+    Free values are divided by their ``scales`` (:func:`coordinate_scales`; None: units of 1),
+    which ``fixed["coordinate_scales"]`` keeps.
     """
     free_names = [
         f.name
@@ -411,22 +464,32 @@ def _training_coordinates(
         if f.name not in free_names and f.name != "beta"
     }
     (free if config.learn_pseudo_inputs else fixed)["pseudo_inputs"] = jnp.asarray(pseudo_inputs)
+    if scales is None:
+        scales = {name: np.ones(np.shape(value)) for name, value in free.items()}
+    if set(scales) != set(free):
+        raise ValueError(f"scales for {sorted(scales)}, coordinates {sorted(free)}")
+    fixed["coordinate_scales"] = {name: jnp.asarray(scales[name]) for name in free}
+    free = {name: value / fixed["coordinate_scales"][name] for name, value in free.items()}
     return free, fixed
 
 
 def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array]:
     """:class:`DirectParams` and pseudo-inputs from the optimiser's coordinates ``free`` (with
-    ``pseudo_residuals`` in place of ``beta``) and the ``fixed`` values."""
-    values = {**fixed, **free}
+    ``pseudo_residuals`` in place of ``beta``, in units of ``fixed["coordinate_scales"]``) and
+    the ``fixed`` values."""
+    values = dict(fixed)
+    scales = values.pop("coordinate_scales")
+    values.update({name: value * scales[name] for name, value in free.items()})
     inputs = values.pop("pseudo_inputs")
     residuals = values.pop("pseudo_residuals")
     params = DirectParams(beta=jnp.zeros_like(residuals), **values)
     return with_pseudo_residuals(params, residuals, inputs), inputs
 
 
-def _coordinate_loss(free, fixed, Z, U, m0, S0, barrier_weight, snr_limit, snr_power):
+def _coordinate_loss(free, fixed, Z, U, m0, S0, weights, barrier_weight, snr_limit, snr_power):
     params, inputs = _split_coordinates(free, fixed)
-    return direct_loss(params, inputs, Z, U, m0, S0, snr_limit, snr_power, barrier_weight)
+    return direct_loss(params, inputs, Z, U, m0, S0, snr_limit, snr_power, barrier_weight,
+                       weights)
 
 
 # One module-level jitted function: calls with the same shapes and the same free/fixed split
@@ -449,12 +512,15 @@ def direct_loss_and_gradient(
 
     The same compiled function as the training (shared across calls with equal shapes).
     Args: as :func:`direct_loss`. Returns: the loss and the gradient as a dict of arrays keyed
-    by coordinate (``pseudo_residuals`` in place of ``beta``).
+    by coordinate (``pseudo_residuals`` in place of ``beta``), in the coordinates' own units
+    (:func:`train_direct` also divides them by :func:`coordinate_scales`).
     """
     config = DirectConfig() if config is None else config
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
     data = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (Z, U, m0, S0))
-    return _loss_and_gradient(free, fixed, *data, 1.0, config.snr_limit, config.snr_power)
+    weights = jnp.ones(data[0].shape[0])
+    return _loss_and_gradient(free, fixed, *data, weights, 1.0, config.snr_limit,
+                              config.snr_power)
 
 
 def train_direct(
@@ -510,7 +576,7 @@ def _template_coordinates(Z, U, config: DirectConfig, init_model: GPModel | None
 
 
 def _as_numpy(arrays: dict) -> dict:
-    return {name: np.asarray(value, dtype=np.float64) for name, value in arrays.items()}
+    return jax.tree_util.tree_map(lambda value: np.asarray(value, dtype=np.float64), arrays)
 
 
 def _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start) -> DirectResult:
@@ -518,10 +584,11 @@ def _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start) -> Direct
     _check_finite_params("initialisation", params0)
     init_time = time.perf_counter() - start
 
-    free0, fixed = _training_coordinates(params0, pseudo_inputs0, config)
+    scales = coordinate_scales(params0, Z, U, config)
+    free0, fixed = _training_coordinates(params0, pseudo_inputs0, config, scales)
     flat0, unravel = ravel_pytree(free0)
     if pool is None:
-        data = tuple(jnp.asarray(a) for a in (Z, U, m0, S0))
+        data = (*(jnp.asarray(a) for a in (Z, U, m0, S0)), jnp.ones(Z.shape[0]))
 
         def evaluate(free):
             return _loss_and_gradient(free, fixed, *data, 1.0, config.snr_limit, config.snr_power)

@@ -10,22 +10,29 @@ order, so a training is reproducible for a given number of workers (not bit-iden
 different numbers: the sum is associated differently).
 
 Each worker compiles its shard's objective as soon as it starts, on placeholder parameters of
-the final shapes, so the compilation overlaps the parent's initialisation (the AR GP fit).
+the final shapes, so the compilation overlaps the parent's initialisation (the AR GP fit). The
+shards have equal shapes (a short shard repeats its last trajectory with weight 0, which costs
+nothing: the longest shard sets the pace), so with the persistent compilation cache on (see
+:mod:`algorithms`) the workers compile one at a time and all but the first load the first one's
+program from the cache: one compilation instead of ``W`` competing for the cores.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import pickle
 import signal
 import struct
 import subprocess
 import sys
+import tempfile
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
+import jax
 import numpy as np
 
 import algorithms
@@ -41,11 +48,15 @@ def shard_bounds(num_trajectories: int, num_shards: int) -> list[tuple[int, int]
 
 
 def _worker_cpus(count: int) -> list[int | None]:
-    """The core of each worker: the parent's original cores in turn (None: leave unpinned)."""
+    """The core of each worker (None: leave unpinned): the parent's original cores in turn,
+    those it is not running on first (the first worker compiles while the parent initialises).
+    """
     cpus = algorithms.ALLOWED_CPUS
     if os.environ.get("FPILCO_CPU_AFFINITY", "").lower() == "all" or len(cpus) <= 1:
         return [None] * count
-    return [cpus[i % len(cpus)] for i in range(count)]
+    current = os.sched_getaffinity(0)
+    order = [cpu for cpu in cpus if cpu not in current] + [cpu for cpu in cpus if cpu in current]
+    return [order[i % len(order)] for i in range(count)]
 
 
 def _send(stream, message) -> None:
@@ -71,11 +82,12 @@ def _serve(requests, replies) -> None:
     shard = _receive(requests)
     if shard["cpu"] is not None:
         os.sched_setaffinity(0, {shard["cpu"]})  # before the XLA runtime starts its threads
+    algorithms.configure_compilation_cache(shard["cache_dir"])
     import jax.numpy as jnp
 
     from algorithms.core.direct_train import _loss_and_gradient
 
-    data = tuple(jnp.asarray(shard[name]) for name in ("Z", "U", "m0", "S0"))
+    data = tuple(jnp.asarray(shard[name]) for name in ("Z", "U", "m0", "S0", "weights"))
     static = {"snr_limit": shard["snr_limit"], "snr_power": shard["snr_power"]}
 
     def evaluate(free, fixed):
@@ -84,7 +96,10 @@ def _serve(requests, replies) -> None:
 
     fixed = shard["template_fixed"]
     # Compile while the parent initialises; the placeholder values themselves do not matter.
-    with contextlib.suppress(Exception):
+    # With the persistent cache on, one worker at a time: the shards have equal shapes, so the
+    # first one's compiled program serves the others from the cache.
+    with _compile_lock(shard["lock_path"] if shard["cache_dir"] else None), \
+            contextlib.suppress(Exception):
         evaluate(shard["template_free"], fixed)
     while True:
         try:
@@ -105,6 +120,19 @@ def _serve(requests, replies) -> None:
 
 
 _WORKER_COMMAND = "from algorithms.core.direct_workers import serve_stdio; serve_stdio()"
+
+
+@contextlib.contextmanager
+def _compile_lock(path: str | None):
+    if path is None:
+        yield
+        return
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def _worker_environment() -> dict:
@@ -137,20 +165,29 @@ class DirectWorkerPool:
                  snr_power: float, template_free: dict, template_fixed: dict) -> None:
         self._processes: list[subprocess.Popen] = []
         environment = _worker_environment()
+        cache_dir = jax.config.jax_compilation_cache_dir
+        handle, self._lock_path = tempfile.mkstemp(prefix="fpilco-direct-compile-", suffix=".lock")
+        os.close(handle)
+        shard_size = max(stop - start for start, stop in bounds)
         try:
             for index, ((start, stop), cpu) in enumerate(
                 zip(bounds, _worker_cpus(len(bounds)), strict=True)
             ):
+                # Equal shard shapes (the last trajectory repeated with weight 0) share one
+                # compiled program.
+                rows = np.minimum(np.arange(start, start + shard_size), stop - 1)
+                weights = (np.arange(start, start + shard_size) < stop).astype(np.float64)
                 process = subprocess.Popen(
                     [sys.executable, "-c", _WORKER_COMMAND],
                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=environment,
                 )
                 self._processes.append(process)
                 _send(process.stdin, {
-                    "cpu": cpu, "Z": np.asarray(Z[start:stop]), "U": np.asarray(U[start:stop]),
-                    "m0": np.asarray(m0), "S0": np.asarray(S0),
+                    "cpu": cpu, "Z": np.asarray(Z)[rows], "U": np.asarray(U)[rows],
+                    "m0": np.asarray(m0), "S0": np.asarray(S0), "weights": weights,
                     "snr_limit": snr_limit, "snr_power": snr_power,
                     "barrier_weight": 1.0 if index == 0 else 0.0,
+                    "cache_dir": cache_dir, "lock_path": self._lock_path,
                     "template_free": template_free, "template_fixed": template_fixed,
                 })
         except BaseException:
@@ -210,6 +247,8 @@ class DirectWorkerPool:
                 process.wait()
             process.stdout.close()
         self._processes = []
+        with contextlib.suppress(OSError):
+            os.remove(self._lock_path)
 
 
 def serve_stdio() -> None:
