@@ -587,6 +587,7 @@ def _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start) -> Direct
     scales = coordinate_scales(params0, Z, U, config)
     free0, fixed = _training_coordinates(params0, pseudo_inputs0, config, scales)
     flat0, unravel = ravel_pytree(free0)
+    first_start = time.perf_counter()  # the first evaluation includes the wait for the workers
     if pool is None:
         data = (*(jnp.asarray(a) for a in (Z, U, m0, S0)), jnp.ones(Z.shape[0]))
 
@@ -607,7 +608,6 @@ def _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start) -> Direct
             return 1e20, np.zeros_like(grad)
         return value, grad
 
-    first_start = time.perf_counter()
     initial_value, _ = objective(np.asarray(flat0))
     first_evaluation = time.perf_counter() - first_start
     if initial_value >= 1e20:

@@ -90,17 +90,24 @@ def _serve(requests, replies) -> None:
     data = tuple(jnp.asarray(shard[name]) for name in ("Z", "U", "m0", "S0", "weights"))
     static = {"snr_limit": shard["snr_limit"], "snr_power": shard["snr_power"]}
 
+    arguments = (*data, shard["barrier_weight"])
+    fixed = shard["template_fixed"]
+    # Trace and lower at once, compile while the parent initialises (the placeholder values do
+    # not matter). With the persistent cache on, compile one worker at a time: the shards have
+    # equal shapes, so the first one's program serves the others from the cache.
+    program = None
+    with contextlib.suppress(Exception):
+        lowered = _loss_and_gradient.lower(shard["template_free"], fixed, *arguments, **static)
+        with _compile_lock(shard["lock_path"] if shard["cache_dir"] else None):
+            program = lowered.compile()
+
     def evaluate(free, fixed):
-        value, grad = _loss_and_gradient(free, fixed, *data, shard["barrier_weight"], **static)
+        try:
+            value, grad = program(free, fixed, *arguments)
+        except (TypeError, ValueError):  # no program, or other shapes than the template's
+            value, grad = _loss_and_gradient(free, fixed, *arguments, **static)
         return float(value), {name: np.asarray(g) for name, g in grad.items()}
 
-    fixed = shard["template_fixed"]
-    # Compile while the parent initialises; the placeholder values themselves do not matter.
-    # With the persistent cache on, one worker at a time: the shards have equal shapes, so the
-    # first one's compiled program serves the others from the cache.
-    with _compile_lock(shard["lock_path"] if shard["cache_dir"] else None), \
-            contextlib.suppress(Exception):
-        evaluate(shard["template_free"], fixed)
     while True:
         try:
             request = _receive(requests)
