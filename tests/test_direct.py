@@ -66,6 +66,16 @@ def _random_params(rng, D, F, N, *, signal_std, beta_scale, phi, b):
     )
 
 
+def _random_model_params(rng, D, F, N):
+    """Random nonlinear :class:`DirectParams` (difference-form mean plus a little) and
+    pseudo-inputs ``(N, D + F)``."""
+    phi = np.hstack([np.eye(D), 0.1 * rng.standard_normal((D, F))])
+    params = _random_params(
+        rng, D, F, N, signal_std=0.7, beta_scale=0.5, phi=phi, b=0.1 * rng.standard_normal(D)
+    )
+    return params, jnp.asarray(rng.standard_normal((N, D + F)))
+
+
 def test_linear_limit_equals_exact_kalman_likelihood():
     """beta = 0, s -> 1e-8: f(x, u) = A x + B u + c exactly and the moment-matched filter is an
     exact Kalman filter, so the loss equals the dense Gaussian likelihood (SPEC §8 "Verified")."""
@@ -97,11 +107,7 @@ def test_linear_limit_equals_exact_kalman_likelihood():
 def test_direct_loss_gradient_matches_finite_differences():
     rng = np.random.default_rng(4)
     D, F, N, T, R = 2, 1, 7, 6, 2
-    phi = np.hstack([np.eye(D), 0.1 * rng.standard_normal((D, F))])
-    params = _random_params(
-        rng, D, F, N, signal_std=0.7, beta_scale=0.5, phi=phi, b=0.1 * rng.standard_normal(D)
-    )
-    pseudo_inputs = jnp.asarray(rng.standard_normal((N, D + F)))
+    params, pseudo_inputs = _random_model_params(rng, D, F, N)
     Z = jnp.asarray(rng.standard_normal((R, T, D)))
     U = jnp.asarray(rng.uniform(-1.0, 1.0, (R, T - 1, F)))
     m0, S0 = jnp.zeros(D), jnp.eye(D)
@@ -129,11 +135,7 @@ def test_coordinate_units_change_the_coordinates_not_the_objective():
     unchanged): same loss, gradient times the units, parameters recovered exactly."""
     rng = np.random.default_rng(8)
     D, F, N, T, R = 2, 1, 6, 7, 2
-    phi = np.hstack([np.eye(D), 0.1 * rng.standard_normal((D, F))])
-    params = _random_params(
-        rng, D, F, N, signal_std=0.7, beta_scale=0.5, phi=phi, b=0.1 * rng.standard_normal(D)
-    )
-    pseudo_inputs = jnp.asarray(rng.standard_normal((N, D + F)))
+    params, pseudo_inputs = _random_model_params(rng, D, F, N)
     Z = 3.0 + rng.standard_normal((R, T, D))  # inputs off zero: rms != std
     U = rng.uniform(-1.0, 1.0, (R, T - 1, F))
     data = (*(jnp.asarray(a) for a in (Z, U, np.zeros(D), np.eye(D))), jnp.ones(R))
