@@ -198,14 +198,15 @@ class DirectWorkerPool:
                     "template_free": template_free, "template_fixed": template_fixed,
                 })
         except BaseException:
-            self.close()
+            self.close(wait_s=0.0)
             raise
 
     def __enter__(self) -> DirectWorkerPool:
         return self
 
-    def __exit__(self, *exc_info) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc_value, traceback_) -> None:
+        # After an error or Ctrl-C, do not wait for workers that may still be compiling.
+        self.close(wait_s=0.0 if exc_type is not None else 5.0)
 
     def _lost(self, index: int) -> RuntimeError:
         return RuntimeError(
@@ -241,14 +242,15 @@ class DirectWorkerPool:
         grad = {name: sum(reply[1][name] for reply in replies) for name in replies[0][1]}
         return value, grad
 
-    def close(self) -> None:
+    def close(self, wait_s: float = 5.0) -> None:
+        """End the workers: ask them to stop, wait up to ``wait_s`` seconds each, then kill."""
         for process in self._processes:
             with contextlib.suppress(OSError, ValueError):
                 _send(process.stdin, None)
                 process.stdin.close()
         for process in self._processes:
             try:
-                process.wait(timeout=5)
+                process.wait(timeout=wait_s)
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
