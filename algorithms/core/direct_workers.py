@@ -155,10 +155,10 @@ def _worker_environment() -> dict:
 class DirectWorkerPool:
     """``W`` worker processes, each evaluating the Direct objective on a trajectory shard.
 
-    Workers are fresh interpreters (:func:`serve_stdio`) talking over
-    pipes, so nothing of the caller's ``__main__`` is re-run in them (no ``if __name__ ==
-    "__main__"`` guard needed, unlike multiprocessing's spawn). Use as a context manager; the
-    processes end on exit, also on errors and interrupts.
+    Workers are fresh interpreters (:func:`serve_stdio`) talking over pipes, so nothing of the
+    caller's ``__main__`` is re-run in them (no ``if __name__ == "__main__"`` guard needed,
+    unlike multiprocessing's spawn). Use as a context manager; the processes end on exit, also
+    on errors and interrupts.
 
     Args:
         Z, U, m0, S0: the data and prior of :func:`algorithms.core.direct_train.direct_loss`.
