@@ -58,9 +58,9 @@ def run_benchmarks(targets: Sequence[str] | None = None) -> dict[str, Any]:
     """Run the named benchmarks (all when ``targets`` is empty or None).
 
     Compilation times are cold: the persistent compilation cache (see :mod:`algorithms`) is
-    pointed at a fresh temporary directory for the run, here and in any worker processes, so
-    nothing compiled by earlier runs is reused (functions already compiled in this process
-    stay compiled in memory). The previous cache setting is restored afterwards.
+    pointed at a fresh temporary directory for the run (worker processes take this process's
+    setting), so nothing compiled by earlier runs is reused (functions already compiled in this
+    process stay compiled in memory). The previous cache setting is restored afterwards.
     """
     names = list(targets) if targets else list(BENCHMARKS)
     unknown = [name for name in names if name not in BENCHMARKS]
@@ -72,18 +72,12 @@ def run_benchmarks(targets: Sequence[str] | None = None) -> dict[str, Any]:
 
     figures: dict[str, Any] = {"machine": machine_info(),
                                "compilation_cache": "cold (a fresh temporary directory)"}
-    previous_env = os.environ.get("FPILCO_JAX_CACHE")
     previous_dir = jax.config.jax_compilation_cache_dir
     with tempfile.TemporaryDirectory(prefix="fpilco-bench-cache-") as cache:
-        os.environ["FPILCO_JAX_CACHE"] = cache  # inherited by worker processes
         algorithms.configure_compilation_cache(cache)
         try:
             for name in names:
                 figures[name] = BENCHMARKS[name]()
         finally:
-            if previous_env is None:
-                os.environ.pop("FPILCO_JAX_CACHE", None)
-            else:
-                os.environ["FPILCO_JAX_CACHE"] = previous_env
             algorithms.configure_compilation_cache(previous_dir)
     return figures

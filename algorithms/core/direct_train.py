@@ -499,6 +499,14 @@ _loss_and_gradient = jax.jit(
 )
 
 
+def _objective_data(Z, U, m0, S0, weights=None) -> tuple:
+    """The data arguments of the compiled objective: ``Z, U, m0, S0`` and the trajectory
+    weights ``(R,)`` (ones by default), as float64 arrays."""
+    Z = jnp.asarray(Z, dtype=jnp.float64)
+    weights = jnp.ones(Z.shape[0]) if weights is None else jnp.asarray(weights, dtype=jnp.float64)
+    return (Z, *(jnp.asarray(a, dtype=jnp.float64) for a in (U, m0, S0)), weights)
+
+
 def direct_loss_and_gradient(
     params: DirectParams,
     pseudo_inputs,
@@ -517,10 +525,8 @@ def direct_loss_and_gradient(
     """
     config = DirectConfig() if config is None else config
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
-    data = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (Z, U, m0, S0))
-    weights = jnp.ones(data[0].shape[0])
-    return _loss_and_gradient(free, fixed, *data, weights, 1.0, config.snr_limit,
-                              config.snr_power)
+    return _loss_and_gradient(free, fixed, *_objective_data(Z, U, m0, S0), 1.0,
+                              config.snr_limit, config.snr_power)
 
 
 def train_direct(
@@ -589,7 +595,7 @@ def _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start) -> Direct
     flat0, unravel = ravel_pytree(free0)
     first_start = time.perf_counter()  # the first evaluation includes the wait for the workers
     if pool is None:
-        data = (*(jnp.asarray(a) for a in (Z, U, m0, S0)), jnp.ones(Z.shape[0]))
+        data = _objective_data(Z, U, m0, S0)
 
         def evaluate(free):
             return _loss_and_gradient(free, fixed, *data, 1.0, config.snr_limit, config.snr_power)

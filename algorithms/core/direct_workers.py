@@ -83,11 +83,9 @@ def _serve(requests, replies) -> None:
     if shard["cpu"] is not None:
         os.sched_setaffinity(0, {shard["cpu"]})  # before the XLA runtime starts its threads
     algorithms.configure_compilation_cache(shard["cache_dir"])
-    import jax.numpy as jnp
+    from algorithms.core.direct_train import _loss_and_gradient, _objective_data
 
-    from algorithms.core.direct_train import _loss_and_gradient
-
-    data = tuple(jnp.asarray(shard[name]) for name in ("Z", "U", "m0", "S0", "weights"))
+    data = _objective_data(*(shard[name] for name in ("Z", "U", "m0", "S0", "weights")))
     static = {"snr_limit": shard["snr_limit"], "snr_power": shard["snr_power"]}
 
     arguments = (*data, shard["barrier_weight"])
