@@ -150,25 +150,40 @@ def _q_reductions_fwd(num_traces, terms, weights_a, weights_b, variance_matrix):
     return outputs, (terms, weights_a, weights_b, variance_matrix)
 
 
+def _with_ones_column(x: jax.Array) -> jax.Array:
+    """``[x, 1]`` along the last axis: a matrix product with it also returns the row sums."""
+    return jnp.concatenate([x, jnp.ones((*x.shape[:-1], 1), x.dtype)], axis=-1)
+
+
 def _q_reductions_bwd(num_traces, residuals, cotangents):
     terms, weights_a, weights_b, variance_matrix = residuals
     d_quad, d_traces = cotangents
     Q = _exp_log_Q(terms)
-    # d/d(log Q) of sum_k d_quad_k w_a^T Q w_b + sum_a d_tr_a <G_a, Q^aa>; the trace part is
-    # padded with zeros over the off-diagonal pairs (fusible, unlike a scatter).
-    trace_part = d_traces[:, None, None] * variance_matrix
-    trace_part = jnp.pad(trace_part, ((0, Q.shape[0] - num_traces), (0, 0), (0, 0)))
-    d_log_Q = Q * (d_quad[:, None, None] * weights_a[:, :, None] * weights_b[:, None, :]
-                   + trace_part)
+    # d/d(log Q) of sum_k d_quad_k w_a^T Q w_b + sum_a d_tr_a <G_a, Q^aa>. The trace part only
+    # concerns the leading diagonal pairs: joining the two groups is one fusible concatenate
+    # (padding with zeros materialised a zero array of Q's size).
+    quad_part = d_quad[:, None, None] * weights_a[:, :, None] * weights_b[:, None, :]
+    if num_traces:
+        d_log_Q = jnp.concatenate([
+            Q[:num_traces] * (quad_part[:num_traces] + d_traces[:, None, None] * variance_matrix),
+            Q[num_traces:] * quad_part[num_traces:],
+        ], axis=0)
+    else:
+        d_log_Q = Q * quad_part
+    # The row and column sums of d log Q come out of the two products with a column of ones
+    # appended (separate reductions were two more passes over the K N^2 numbers).
+    left_and_row = jnp.einsum("knm,kmd->knd", d_log_Q, _with_ones_column(terms.right))
+    right_and_col = jnp.einsum("knm,knd->kmd", d_log_Q, _with_ones_column(terms.left))
+    row = left_and_row[..., -1]
     d_terms = LogQTerms(
-        row=jnp.sum(d_log_Q, axis=2),
-        col=jnp.sum(d_log_Q, axis=1),
-        left=jnp.einsum("knm,kmd->knd", d_log_Q, terms.right),
-        right=jnp.einsum("knm,knd->kmd", d_log_Q, terms.left),
-        const=jnp.sum(d_log_Q, axis=(1, 2)),
+        row=row,
+        col=right_and_col[..., -1],
+        left=left_and_row[..., :-1],
+        right=right_and_col[..., :-1],
+        const=jnp.sum(row, axis=-1),
     )
-    d_weights_a = d_quad[:, None] * jnp.sum(Q * weights_b[:, None, :], axis=2)
-    d_weights_b = d_quad[:, None] * jnp.sum(Q * weights_a[:, :, None], axis=1)
+    d_weights_a = d_quad[:, None] * jnp.einsum("knm,km->kn", Q, weights_b)
+    d_weights_b = d_quad[:, None] * jnp.einsum("knm,kn->km", Q, weights_a)
     d_variance = d_traces[:, None, None] * Q[:num_traces]
     return d_terms, d_weights_a, d_weights_b, d_variance
 

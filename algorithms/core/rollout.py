@@ -1,7 +1,12 @@
 """Multi-step trajectory predictions and their expected costs (SPEC §4, §6.6–6.7, §7).
 
 Each rollout is one ``lax.scan`` over ``horizon`` steps with static shapes, so one compiled
-function serves a whole learning run. Rows are ``t = 0 .. horizon`` (``horizon + 1`` rows): the
+function serves a whole learning run. The moment-matching steps are rematerialised in the
+gradient (``jax.checkpoint``): the forward pass keeps only the carry of each step, and the
+backward pass recomputes the step's intermediates next to their use instead of storing some
+180 per step into stacked buffers. Measured on the Intel Xeon 2-core guest, one core, same
+process, alternating calls: filtered value+grad 89.8 -> 83.9 ms and 80.7 -> 74.8 ms (medians
+of two runs), unfiltered 61.5 -> 56.9 ms. Rows are ``t = 0 .. horizon`` (``horizon + 1`` rows): the
 state distribution before the action at ``t`` and its cost. The objective is the sum of the
 expected costs over all rows (``gamma = 1``; the ``t = 0`` row is policy-independent).
 """
@@ -69,6 +74,7 @@ def rollout_unfiltered(
 ) -> UnfilteredRollout:
     """Unfiltered (PILCO, Deisenroth-Peters) prediction from ``X_0 ~ N(mu0, V0)`` (SPEC §7.2)."""
 
+    @jax.checkpoint
     def step(carry, _):
         mu, Sig = unfiltered_step(model, policy, carry[0], carry[1], Seps, Sw)
         return (mu, Sig), (mu, Sig)
@@ -99,6 +105,7 @@ def rollout_filtered(
     hierarchical GP step. The cost is taken on ``N(mu^m, Sigma^m + Vbar)`` at ``t|t-1``.
     """
 
+    @jax.checkpoint
     def step(carry, _):
         nxt = filtered_step(model, policy, *carry, Seps, Sw)
         return nxt, nxt
