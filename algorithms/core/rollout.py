@@ -6,8 +6,10 @@ gradient (``jax.checkpoint``): the forward pass keeps only the carry of each ste
 backward pass recomputes the step's intermediates next to their use instead of storing some
 180 per step into stacked buffers. Measured on the Intel Xeon 2-core guest, one core, same
 process, alternating calls: filtered value+grad 89.8 -> 83.9 ms and 80.7 -> 74.8 ms (medians
-of two runs), unfiltered 61.5 -> 56.9 ms. Rows are ``t = 0 .. horizon`` (``horizon + 1`` rows): the
-state distribution before the action at ``t`` and its cost. The objective is the sum of the
+of two runs), unfiltered 61.5 -> 56.9 ms; ``prevent_cse=False`` another 2-3 %.
+
+Rows are ``t = 0 .. horizon`` (``horizon + 1`` rows): the state distribution before the action
+at ``t`` and its cost. The objective is the sum of the
 expected costs over all rows (``gamma = 1``; the ``t = 0`` row is policy-independent).
 """
 
@@ -74,7 +76,7 @@ def rollout_unfiltered(
 ) -> UnfilteredRollout:
     """Unfiltered (PILCO, Deisenroth-Peters) prediction from ``X_0 ~ N(mu0, V0)`` (SPEC §7.2)."""
 
-    @jax.checkpoint
+    @partial(jax.checkpoint, prevent_cse=False)  # safe in a scan body (no CSE across steps)
     def step(carry, _):
         mu, Sig = unfiltered_step(model, policy, carry[0], carry[1], Seps, Sw)
         return (mu, Sig), (mu, Sig)
@@ -105,7 +107,7 @@ def rollout_filtered(
     hierarchical GP step. The cost is taken on ``N(mu^m, Sigma^m + Vbar)`` at ``t|t-1``.
     """
 
-    @jax.checkpoint
+    @partial(jax.checkpoint, prevent_cse=False)  # safe in a scan body (no CSE across steps)
     def step(carry, _):
         nxt = filtered_step(model, policy, *carry, Seps, Sw)
         return nxt, nxt
