@@ -29,6 +29,48 @@ def machine_info() -> dict[str, Any]:
     }
 
 
+def host_speed() -> dict[str, float]:
+    """Fixed workloads that show how fast the host runs right now (shared virtual machines
+    drift by 2x within hours, which moves every figure).
+
+    ``exp_sum_ns_per_element``: exp-and-sum over a ``(10, 50, 50)`` float64 array (the Q
+    kernels' inner work, in cache); ``small_ops_scan_step_us``: one step of a 60-step scan of
+    small dependent operations (ten 5 x 5 Cholesky factorisations, solves and products, the kind
+    of code the belief updates are made of); ``memory_sum_gb_per_s``: a sum over 32 MB, out of
+    cache, for the shared cache and memory that other guests may be using. In one run here the
+    rollouts slowed 1.8x within a minute while the two in-cache figures stayed put; whether the
+    memory figure catches such phases is not established yet. Measured before and after the
+    benchmarks; compare figures of two runs only together with these."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax import lax
+
+    import algorithms  # noqa: F401  (float64, one core)
+    from harness.bench_core import _median_seconds
+
+    exps = jnp.asarray(np.random.default_rng(0).uniform(-3.0, 0.0, (10, 50, 50)))
+    exp_sum = jax.jit(lambda x: jnp.sum(jnp.exp(x)))
+
+    def small_ops(matrix, _):
+        for _ in range(10):
+            factor = jnp.linalg.cholesky(matrix)
+            solved = jax.scipy.linalg.solve_triangular(factor, matrix, lower=True)
+            matrix = 0.5 * (solved @ solved.T) + jnp.eye(5)
+        return matrix, None
+
+    big = jnp.ones(4 * 1024 * 1024)  # 32 MB of float64
+    big_sum = jax.jit(jnp.sum)
+    steps = 60
+    scan = jax.jit(lambda m: lax.scan(small_ops, m, None, length=steps)[0])
+    start = jnp.eye(5) * 2.0
+    return {
+        "exp_sum_ns_per_element": 1e9 * _median_seconds(lambda: exp_sum(exps), 50) / exps.size,
+        "small_ops_scan_step_us": 1e6 * _median_seconds(lambda: scan(start), 20) / steps,
+        "memory_sum_gb_per_s": big.nbytes / 1e9 / _median_seconds(lambda: big_sum(big), 20),
+    }
+
+
 def _bench_env() -> dict[str, Any]:
     from harness.bench_env import bench_env
 
@@ -76,8 +118,10 @@ def run_benchmarks(targets: Sequence[str] | None = None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="fpilco-bench-cache-") as cache:
         algorithms.configure_compilation_cache(cache)
         try:
+            figures["host_speed_before"] = host_speed()
             for name in names:
                 figures[name] = BENCHMARKS[name]()
+            figures["host_speed_after"] = host_speed()
         finally:
             algorithms.configure_compilation_cache(previous_dir)
     return figures

@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from harness.cli import main
@@ -26,6 +27,10 @@ def test_bench_env_writes_json_with_the_machine(tmp_path, capsys):
     assert figures["machine"]["cores_visible"] >= 1
     assert figures["env"]["mujoco_control_steps_per_s"] > 0
     assert figures["env"]["dm_control_env_steps_per_s"] > 0
+    for key in ("host_speed_before", "host_speed_after"):  # the host's state, for comparisons
+        assert set(figures[key]) == {"exp_sum_ns_per_element", "small_ops_scan_step_us",
+                                    "memory_sum_gb_per_s"}
+        assert all(np.isfinite(value) and value > 0 for value in figures[key].values())
 
 
 def test_unknown_bench_target_is_a_clear_error(capsys):
