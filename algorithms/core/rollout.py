@@ -9,8 +9,8 @@ process, alternating calls: filtered value+grad 89.8 -> 83.9 ms and 80.7 -> 74.8
 of two runs), unfiltered 61.5 -> 56.9 ms; ``prevent_cse=False`` another 2-3 %.
 
 Rows are ``t = 0 .. horizon`` (``horizon + 1`` rows): the state distribution before the action
-at ``t`` and its cost. The objective is the sum of the
-expected costs over all rows (``gamma = 1``; the ``t = 0`` row is policy-independent).
+at ``t`` and its cost. The objective is the sum of the expected costs over all rows
+(``gamma = 1``; the ``t = 0`` row is policy-independent).
 """
 
 from __future__ import annotations
