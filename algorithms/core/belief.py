@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from algorithms.core.gp import GPModel
-from algorithms.core.linalg import spd_solve, symmetrize, zero_action_block
+from algorithms.core.linalg import small_matmul, spd_solve, symmetrize, zero_action_block
 from algorithms.core.moments import gp_moments
 from algorithms.core.policy import RBFPolicy, policy_action
 
@@ -71,6 +71,6 @@ def belief_update(mu_m: jax.Array, Sig_m: jax.Array, Vbar: jax.Array, Seps: jax.
     Args: mu_m ``(D,)``, Sig_m ``(D, D)``, Vbar ``(D, D)``, Seps ``(D, D)`` (all at ``t|t-1``).
     Returns: ``mu_m``, ``Sig_m``, ``Vbar`` at ``t|t``.
     """
-    moved = Vbar @ spd_solve(Vbar + Seps, Vbar)
+    moved = small_matmul(Vbar, spd_solve(Vbar + Seps, Vbar))
     moved = symmetrize(moved)
     return mu_m, symmetrize(Sig_m + moved), symmetrize(Vbar - moved)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from algorithms.core.linalg import cho_solve, logdet_from_cholesky
+from algorithms.core.linalg import cho_solve, cholesky, logdet_from_cholesky
 from algorithms.core.policy import trig_moments
 
 POLE_LENGTH = 0.2
@@ -42,7 +42,7 @@ def _scaled_offset_moments(m, S, l, sigma_c):
 
 def _gaussian_exp_moment(mean: jax.Array, cov: jax.Array, scale: float) -> jax.Array:
     """``E[exp(-scale/2 |z|^2)]`` for ``z ~ N(mean, cov)``."""
-    L = jnp.linalg.cholesky(jnp.eye(mean.shape[0]) + scale * cov)  # eigenvalues >= 1
+    L = cholesky(jnp.eye(mean.shape[0]) + scale * cov)  # eigenvalues >= 1
     return jnp.exp(-0.5 * logdet_from_cholesky(L) - 0.5 * scale * mean @ cho_solve(L, mean))
 
 

@@ -17,7 +17,9 @@ import numpy as np
 from algorithms.core.gp import GPModel
 from algorithms.core.linalg import (
     cho_solve_batched,
+    cholesky,
     logdet_from_cholesky,
+    small_matmul,
     symmetrize,
     tri_solve,
 )
@@ -45,7 +47,7 @@ def _log_q_diagonal(
     ``A + S`` is SPD whenever ``S`` is PSD, so a plain Cholesky suffices in the moment code (the
     jitter ladder of ``safe_cholesky`` would cost five factorisations under ``vmap``).
     """
-    L = jnp.linalg.cholesky(jnp.diag(lengthscales**2) + S)
+    L = cholesky(jnp.diag(lengthscales**2) + S)
     whitened = tri_solve(L, nu.T)  # L^{-1} nu^T
     log_ratio = jnp.sum(jnp.log(lengthscales)) - 0.5 * logdet_from_cholesky(L)
     log_q = log_ratio - 0.5 * jnp.sum(whitened * whitened, axis=0)
@@ -90,12 +92,13 @@ def _log_Q_pairs(
     Returns: the factors of the ``(K, N, N)`` exponents.
     """
     eye = jnp.eye(S.shape[0])
-    L = jnp.linalg.cholesky(precision_a + precision_b)  # Psi = L L^T, batched
-    H = eye + jnp.einsum("kji,jl,klm->kim", L, S, L)  # I + L^T S L, eigenvalues >= 1
-    LH = jnp.linalg.cholesky(H)
+    L = cholesky(precision_a + precision_b)  # Psi = L L^T, batched
+    L_T = jnp.swapaxes(L, -1, -2)
+    H = eye + small_matmul(small_matmul(L_T, S), L)  # I + L^T S L, eigenvalues >= 1
+    LH = cholesky(H)
     L_inv = tri_solve(L, jnp.broadcast_to(eye, L.shape))
     H_inv = cho_solve_batched(LH, jnp.broadcast_to(eye, LH.shape))
-    T = jnp.einsum("kji,kjl,klm->kim", L_inv, eye - H_inv, L_inv)  # R^{-1} S
+    T = small_matmul(small_matmul(jnp.swapaxes(L_inv, -1, -2), eye - H_inv), L_inv)  # R^{-1} S
     nu_a = jnp.einsum("nd,kde->kne", nu, precision_a)
     nu_b = jnp.einsum("nd,kde->kne", nu, precision_b)
     return _log_Q_terms(nu, nu_a, nu_b, T, logdet_from_cholesky(LH))
@@ -111,7 +114,7 @@ def _log_Q_pairs_diagonal(
     eye = jnp.eye(S.shape[0])
     root = jnp.sqrt(inv_sq_a + inv_sq_b)  # (K, d)
     H = eye + root[:, :, None] * S * root[:, None, :]
-    LH = jnp.linalg.cholesky(H)
+    LH = cholesky(H)
     H_inv = cho_solve_batched(LH, jnp.broadcast_to(eye, LH.shape))
     T = (eye - H_inv) / (root[:, :, None] * root[:, None, :])
     nu_a = nu * inv_sq_a[:, None, :]
@@ -262,8 +265,9 @@ def se_network_moments(
 
 def _linear_mean_terms(C_hat: jax.Array, Phi: jax.Array, S: jax.Array) -> jax.Array:
     """``C_hat^T S Phi + Phi^T S C_hat + Phi^T S Phi`` (SPEC §1.4 item 4), ``(E, E)``."""
-    cross = C_hat.T @ S @ Phi
-    return cross + cross.T + Phi.T @ S @ Phi
+    S_Phi = small_matmul(S, Phi)
+    cross = small_matmul(C_hat.T, S_Phi)
+    return cross + cross.T + small_matmul(Phi.T, S_Phi)
 
 
 def gp_moments(model: GPModel, mu: jax.Array, S: jax.Array):
@@ -282,7 +286,7 @@ def gp_moments(model: GPModel, mu: jax.Array, S: jax.Array):
         S,
         (sf2**2)[:, None, None] * model.variance_matrix,
     )
-    M = model.phi @ mu + model.b + mean_gp
+    M = small_matmul(model.phi, mu) + model.b + mean_gp
     cov = cov_gp + jnp.diag(sf2 - traces) + _linear_mean_terms(C_hat_unit, Phi, S)
     return M, symmetrize(cov), C_hat_unit + Phi
 
@@ -312,7 +316,7 @@ def gp_moments_hierarchical(model: GPModel, mu: jax.Array, S: jax.Array, V: jax.
     quad_tilde = cov_total_gp + jnp.outer(mean_gp, mean_gp)
     # Q^ : widths Lambda_a + V (full matrices) and prefactors c_a, at input covariance S.
     widths = _diag_widths(model.lengthscales) + V
-    factors = jnp.linalg.cholesky(widths)
+    factors = cholesky(widths)
     precisions = symmetrize(cho_solve_batched(factors, jnp.broadcast_to(jnp.eye(V.shape[0]),
                                                                         factors.shape)))
     log_c = 0.5 * (2.0 * jnp.sum(jnp.log(model.lengthscales), axis=1)
@@ -320,5 +324,5 @@ def gp_moments_hierarchical(model: GPModel, mu: jax.Array, S: jax.Array, V: jax.
     quad_hat, _ = _pair_quadratics(model.inputs - mu, weights, precisions, S, log_c, None)
     Sigma_m = quad_hat - jnp.outer(mean_gp, mean_gp) + _linear_mean_terms(C_hat, Phi, S)
     Vbar = quad_tilde - quad_hat + jnp.diag(sf2 - traces) + _linear_mean_terms(C_hat, Phi, V)
-    M = model.phi @ mu + model.b + mean_gp
+    M = small_matmul(model.phi, mu) + model.b + mean_gp
     return M, symmetrize(Sigma_m), symmetrize(Vbar), C_hat + Phi

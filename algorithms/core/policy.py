@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from algorithms.core.linalg import symmetrize
+from algorithms.core.linalg import small_matmul, symmetrize
 from algorithms.core.moments import se_network_moments
 
 
@@ -160,7 +160,7 @@ def augmented_moments(m: jax.Array, S: jax.Array, angle_idx, input_idx):
     m, S = jnp.asarray(m), jnp.asarray(S)
     M_t, V_t, C_t = trig_moments(m, S, tuple(angle_idx))
     D = m.shape[0]
-    cross = S @ C_t
+    cross = small_matmul(S, C_t)
     mean = jnp.concatenate([m, M_t])
     cov = jnp.block([[S, cross], [cross.T, V_t]])
     C_full = jnp.concatenate([jnp.eye(D), C_t], axis=1)
@@ -180,4 +180,4 @@ def policy_moments(policy: RBFPolicy | LinearPolicy, m: jax.Array, S: jax.Array)
         policy.centers, policy.weights, policy.lengthscales, mu_y, S_y
     )
     M_u, S_u, C_ru = squash_moments(mean_r, cov_r, policy.umax)
-    return M_u, S_u, C_xy @ C_yr @ C_ru
+    return M_u, S_u, small_matmul(small_matmul(C_xy, C_yr), C_ru)

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from algorithms.core.belief import belief_update
 from algorithms.core.gp import GPModel, gp_predict
-from algorithms.core.linalg import symmetrize, zero_action_block
+from algorithms.core.linalg import small_matmul, symmetrize, zero_action_block
 from algorithms.core.moments import gp_moments, gp_moments_hierarchical
 from algorithms.core.policy import RBFPolicy, policy_action, policy_moments
 
@@ -21,7 +21,7 @@ def joint_with_action(mu: jax.Array, Sigma: jax.Array, policy_input_cov: jax.Arr
     ``Sigma~ (d, d)`` and the policy's ``(M_u, S_u, C)``.
     """
     M_u, S_u, C = policy_moments(policy, mu, policy_input_cov)
-    cross = Sigma @ C
+    cross = small_matmul(Sigma, C)
     mu_tilde = jnp.concatenate([mu, M_u])
     Sigma_tilde = jnp.block([[Sigma, cross], [cross.T, S_u]])
     return mu_tilde, symmetrize(Sigma_tilde), (M_u, S_u, C)
