@@ -290,6 +290,7 @@ def direct_loss(
     return nll + barrier_weight * snr_barrier(params, snr_limit, snr_power)
 
 
+@jax.jit
 def params_from_model(
     model: GPModel, obs_noise_var, process_noise_var, pseudo_noise_ratio: float = 300.0
 ) -> DirectParams:
@@ -297,7 +298,8 @@ def params_from_model(
 
     The pseudo-targets are the model's predictive means at its own inputs, ``beta`` is
     re-solved with the pseudo-noise ``sigma_bar_a = s_a / pseudo_noise_ratio``.
-    Args: obs_noise_var, process_noise_var ``(D,)``.
+    Args: obs_noise_var, process_noise_var ``(D,)``. Compiled as one program (op by op, its
+    compilations took about 2 s of a cold initialisation).
     """
     X = jnp.asarray(model.inputs)
     y_bar, _ = gp_predict(model, X)  # (Nbar, E)
@@ -333,8 +335,14 @@ def fitc_effective_noise_var(model: GPModel, X) -> np.ndarray:
     noise (the heteroscedastic ``diag(K_ff - Q_ff)`` absorbs it), so the Direct initialisation
     splits this effective noise variance, not ``sigma_a^2``.
     """
-    X = jnp.asarray(X, dtype=jnp.float64)
-    Xu = jnp.asarray(model.inputs)
+    return np.asarray(_fitc_effective_noise_var(model, jnp.asarray(X, dtype=jnp.float64)),
+                      dtype=np.float64)
+
+
+@jax.jit
+def _fitc_effective_noise_var(model: GPModel, X: jax.Array) -> jax.Array:
+    # One compiled program: op by op, its compilations took 2.6 s of a cold initialisation.
+    Xu = model.inputs
     M = Xu.shape[0]
 
     def one_output(ell, sf2, sn2):
@@ -342,8 +350,7 @@ def fitc_effective_noise_var(model: GPModel, X) -> np.ndarray:
         V = tri_solve(safe_cholesky(Kuu), se_kernel(Xu, X, ell, sf2))
         return jnp.mean(jnp.maximum(sf2 - jnp.sum(V * V, axis=0), 0.0)) + sn2
 
-    noise = jax.vmap(one_output)(model.lengthscales, model.signal_var, model.noise_var)
-    return np.asarray(noise, dtype=np.float64)
+    return jax.vmap(one_output)(model.lengthscales, model.signal_var, model.noise_var)
 
 
 def default_prior(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
