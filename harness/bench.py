@@ -71,6 +71,31 @@ def host_speed() -> dict[str, float]:
     }
 
 
+def cpu_times() -> tuple[float, float] | None:
+    """``(steal, total)`` clock ticks of all CPUs so far (``/proc/stat``), None elsewhere.
+
+    ``steal`` is the time the virtual CPUs were ready to run but the hypervisor ran something
+    else; ``total`` sums user, nice, system, idle, iowait, irq, softirq and steal.
+    """
+    try:
+        with open("/proc/stat") as handle:
+            fields = handle.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    ticks = [float(value) for value in fields[1:9]]
+    return ticks[7], sum(ticks)
+
+
+def steal_percent(before: tuple[float, float] | None,
+                  after: tuple[float, float] | None) -> float | None:
+    """Percentage of all CPU time between two :func:`cpu_times` readings that was stolen."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return 100.0 * (after[0] - before[0]) / (after[1] - before[1])
+
+
 def _bench_env() -> dict[str, Any]:
     from harness.bench_env import bench_env
 
@@ -103,6 +128,10 @@ def run_benchmarks(targets: Sequence[str] | None = None) -> dict[str, Any]:
     pointed at a fresh temporary directory for the run (worker processes take this process's
     setting), so nothing compiled by earlier runs is reused (functions already compiled in this
     process stay compiled in memory). The previous cache setting is restored afterwards.
+    ``host_cpu_steal_percent`` is the share of all CPU time, per benchmark and for the whole
+    run, that the hypervisor gave to other guests (None where ``/proc/stat`` is missing): on
+    the shared machines we use, runs that measured up to 1.8x slower coincided with the host
+    being busy, and this tells such runs apart.
     """
     names = list(targets) if targets else list(BENCHMARKS)
     unknown = [name for name in names if name not in BENCHMARKS]
@@ -118,10 +147,16 @@ def run_benchmarks(targets: Sequence[str] | None = None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="fpilco-bench-cache-") as cache:
         algorithms.configure_compilation_cache(cache)
         try:
+            steal: dict[str, float | None] = {}
+            run_start = cpu_times()
             figures["host_speed_before"] = host_speed()
             for name in names:
+                start = cpu_times()
                 figures[name] = BENCHMARKS[name]()
+                steal[name] = steal_percent(start, cpu_times())
             figures["host_speed_after"] = host_speed()
+            steal["whole_run"] = steal_percent(run_start, cpu_times())
+            figures["host_cpu_steal_percent"] = steal
         finally:
             algorithms.configure_compilation_cache(previous_dir)
     return figures

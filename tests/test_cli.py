@@ -31,6 +31,21 @@ def test_bench_env_writes_json_with_the_machine(tmp_path, capsys):
         assert set(figures[key]) == {"exp_sum_ns_per_element", "small_ops_scan_step_us",
                                     "memory_sum_gb_per_s"}
         assert all(np.isfinite(value) and value > 0 for value in figures[key].values())
+    steal = figures["host_cpu_steal_percent"]
+    assert set(steal) == {"env", "whole_run"}
+    assert all(value is None or 0.0 <= value <= 100.0 for value in steal.values())
+
+
+def test_steal_percent_of_two_readings():
+    from harness.bench import cpu_times, steal_percent
+
+    assert steal_percent((10.0, 1000.0), (30.0, 1400.0)) == pytest.approx(5.0)
+    assert steal_percent(None, (1.0, 2.0)) is None
+    assert steal_percent((1.0, 2.0), (1.0, 2.0)) is None  # no time passed
+    reading = cpu_times()
+    if reading is not None:  # Linux
+        steal, total = reading
+        assert 0.0 <= steal <= total
 
 
 def test_unknown_bench_target_is_a_clear_error(capsys):
