@@ -129,9 +129,9 @@ def run_benchmarks(targets: Sequence[str] | None = None) -> dict[str, Any]:
     setting), so nothing compiled by earlier runs is reused (functions already compiled in this
     process stay compiled in memory). The previous cache setting is restored afterwards.
     ``host_cpu_steal_percent`` is the share of all CPU time, per benchmark and for the whole
-    run, that the hypervisor gave to other guests (None where ``/proc/stat`` is missing): on
-    the shared machines we use, runs that measured up to 1.8x slower coincided with the host
-    being busy, and this tells such runs apart.
+    run, that the hypervisor gave to other guests (None where ``/proc/stat`` is missing). The
+    same code measures up to 1.8x slower in some phases of the shared machines we use; whether
+    steal explains those phases is not established (one run at middling speed had 0.6 %).
     """
     names = list(targets) if targets else list(BENCHMARKS)
     unknown = [name for name in names if name not in BENCHMARKS]
