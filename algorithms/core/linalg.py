@@ -82,17 +82,20 @@ def _safe_cholesky_fwd(matrix):
     return factor, factor
 
 
-def _safe_cholesky_bwd(factor, factor_bar):
+def _cholesky_bwd(factor, factor_bar):
+    """The VJP rule of :func:`safe_cholesky` and :func:`_small_cholesky` (residual: the factor)."""
     return (cholesky_gradient(factor, factor_bar),)
 
 
-safe_cholesky.defvjp(_safe_cholesky_fwd, _safe_cholesky_bwd)
+safe_cholesky.defvjp(_safe_cholesky_fwd, _cholesky_bwd)
 
 
 def cho_solve(factor: jax.Array, rhs: jax.Array) -> jax.Array:
-    """Solve ``(L L^T) X = rhs`` for a lower Cholesky factor ``L``; ``rhs (n,)`` or ``(n, m)``."""
-    if factor.shape[-1] > SMALL_MATRIX_SIZE:
-        return jax.scipy.linalg.cho_solve((factor, True), rhs)
+    """Solve ``(L L^T) X = rhs`` for a lower Cholesky factor ``L``; ``rhs (n,)`` or ``(n, m)``.
+
+    The two triangular solves of :func:`tri_solve` (as in ``jax.scipy.linalg.cho_solve``), so
+    small systems take the unrolled path and larger ones LAPACK.
+    """
     return cho_solve_batched(factor, rhs)
 
 
@@ -193,10 +196,6 @@ def _small_cholesky_fwd(matrix):
     return factor, factor
 
 
-def _small_cholesky_bwd(factor, factor_bar):
-    return (cholesky_gradient(factor, factor_bar),)
-
-
 def cholesky_gradient(factor: jax.Array, factor_bar: jax.Array) -> jax.Array:
     """``A_bar`` of ``L = chol(A)``: ``sym(L^{-T} Phi(L^T L_bar) L^{-1})`` (Murray 2016).
 
@@ -213,7 +212,7 @@ def cholesky_gradient(factor: jax.Array, factor_bar: jax.Array) -> jax.Array:
     return symmetrize(matrix_bar)
 
 
-_small_cholesky.defvjp(_small_cholesky_fwd, _small_cholesky_bwd)
+_small_cholesky.defvjp(_small_cholesky_fwd, _cholesky_bwd)
 
 
 def logdet_from_cholesky(factor: jax.Array) -> jax.Array:
