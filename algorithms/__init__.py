@@ -10,6 +10,12 @@ Importing this package
   (``shared/PERFORMANCE.md``). Run independent jobs (seeds, methods) as separate processes.
   ``FPILCO_CPU=<n>`` chooses the core; by default the process id picks one of the allowed cores,
   which spreads concurrent processes.
+* on CPUs with AVX-512, asks XLA's CPU compiler for 512-bit vectors
+  (``--xla_cpu_prefer_vector_width=512`` appended to ``XLA_FLAGS``; XLA's default prefers
+  256-bit ones). Measured on the Intel Xeon (AVX-512) 2-core guest, same process, programs
+  compiled both ways and called alternately: value+gradient of the 60-step filtered rollout
+  0.945x the time, of the unfiltered one 0.944x. Left alone when ``XLA_FLAGS`` already sets
+  a vector width, and without effect when JAX's CPU backend started before this import.
 * turns on JAX's persistent compilation cache (compiled programs kept on disk, so a new
   process running the same functions on the same shapes skips XLA's compiler: the Direct
   objective's 15 s became 3 s), in ``$XDG_CACHE_HOME/fpilco/jax/<machine>`` (default
@@ -53,6 +59,26 @@ def _pin_to_one_core() -> None:
 
 _pin_to_one_core()
 jax.config.update("jax_enable_x64", True)
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo") as handle:
+            for line in handle:
+                if line.startswith("flags"):
+                    return set(line.partition(":")[2].split())
+    except OSError:
+        pass
+    return set()
+
+
+def _prefer_wide_vectors() -> None:
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "avx512f" in _cpu_flags() and "xla_cpu_prefer_vector_width" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_prefer_vector_width=512".strip()
+
+
+_prefer_wide_vectors()
 
 
 def _machine_tag() -> str:

@@ -3,11 +3,13 @@ add up to the in-process objective, trainings are reproducible, failures are rep
 
 from __future__ import annotations
 
+import os
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import algorithms  # noqa: F401  (float64)
+import algorithms  # float64; ALLOWED_CPUS
 from algorithms.core.direct_train import (
     DirectConfig,
     DirectParams,
@@ -17,7 +19,7 @@ from algorithms.core.direct_train import (
     _training_coordinates,
     train_direct,
 )
-from algorithms.core.direct_workers import DirectWorkerPool, shard_bounds
+from algorithms.core.direct_workers import DirectWorkerPool, _worker_cpus, shard_bounds
 from algorithms.core.train import GPTrainConfig
 
 
@@ -97,3 +99,19 @@ def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
     # Same objective up to the order of summation: the optimiser takes the same first steps.
     np.testing.assert_allclose(first.loss_history[:3], alone.loss_history[:3], rtol=1e-7)
     assert first.final_loss < first.loss_history[0]
+
+
+@pytest.mark.skipif(len(algorithms.ALLOWED_CPUS) < 2 or not hasattr(os, "sched_getaffinity"),
+                    reason="needs two usable cores")
+def test_workers_start_on_their_own_cores():
+    # A child inherits the parent's single pinned core; the workers' start-up (interpreter,
+    # imports, tracing) must not share it with the parent's initialisation.
+    rng = np.random.default_rng(2)
+    _, _, Z, U, m0, S0 = _problem(rng, R=2)
+    config = DirectConfig(ar_config=GPTrainConfig(kind="fitc", num_inducing=6))
+    template = _template_coordinates(Z, U, config, None)
+    with DirectWorkerPool(Z, U, m0, S0, shard_bounds(2, 2), 2000.0, 30.0, *template) as pool:
+        # Checked at once: a worker that pinned itself later would still be on the parent's.
+        cores = [os.sched_getaffinity(process.pid) for process in pool._processes]
+        assert cores == [{cpu} for cpu in _worker_cpus(2)]
+        assert os.sched_getaffinity(0) not in cores[:1]  # the first worker has a core of its own

@@ -59,6 +59,15 @@ def _worker_cpus(count: int) -> list[int | None]:
     return [order[i % len(order)] for i in range(count)]
 
 
+def _set_affinity(pid: int, cpu: int | None) -> None:
+    """Move a just-started worker to its core at once: a child inherits the parent's single
+    pinned core, and the workers' interpreter start-up and imports (about 2 s of CPU each)
+    used to share it with the parent's initialisation until each worker pinned itself."""
+    if cpu is not None:
+        with contextlib.suppress(OSError):  # the worker re-pins itself when it reads its shard
+            os.sched_setaffinity(pid, {cpu})
+
+
 def _send(stream, message) -> None:
     payload = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
     stream.write(struct.pack("<Q", len(payload)) + payload)
@@ -187,6 +196,7 @@ class DirectWorkerPool:
                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=environment,
                 )
                 self._processes.append(process)
+                _set_affinity(process.pid, cpu)
                 _send(process.stdin, {
                     "cpu": cpu, "Z": np.asarray(Z)[rows], "U": np.asarray(U)[rows],
                     "m0": np.asarray(m0), "S0": np.asarray(S0), "weights": weights,
