@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import algorithms  # float64; ALLOWED_CPUS
+from algorithms.core import direct_train
 from algorithms.core.direct_train import (
     DirectConfig,
     DirectParams,
@@ -92,7 +93,17 @@ def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
     )
     alone = train_direct(Z, U, config, seed=3)
     parallel = DirectConfig(**{**config.__dict__, "workers": 2})
-    first = train_direct(Z, U, parallel, seed=3)
+    started = []
+
+    class CountingPool(DirectWorkerPool):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            started.append(len(self._processes))
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(direct_train, "DirectWorkerPool", CountingPool)
+        first = train_direct(Z, U, parallel, seed=3)
+    assert started == [1]  # this process evaluates the first shard itself
     again = train_direct(Z, U, parallel, seed=3)
     np.testing.assert_array_equal(again.loss_history, first.loss_history)
     np.testing.assert_array_equal(again.params.beta, first.params.beta)

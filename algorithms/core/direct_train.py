@@ -96,9 +96,10 @@ class DirectConfig:
         history_size: L-BFGS-B memory (``maxcor``, correction pairs kept). scipy's default of 10
             was measured to converge far more slowly on this ill-conditioned objective.
         workers: processes that evaluate the objective, each on a shard of the trajectories
-            and pinned to its own core (:mod:`algorithms.core.direct_workers`). The default 1
-            evaluates in this process, which suits running independent jobs side by side; set
-            it to the number of free cores to train one model faster.
+            and pinned to its own core: this process and ``workers - 1`` worker processes
+            (:mod:`algorithms.core.direct_workers`). The default 1 evaluates in this process
+            alone, which suits running independent jobs side by side; set it to the number of
+            free cores to train one model faster.
     """
 
     max_iterations: int = 150
@@ -533,7 +534,7 @@ def direct_loss_and_gradient(
     config = DirectConfig() if config is None else config
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
     return _loss_and_gradient(free, fixed, *_objective_data(Z, U, m0, S0), 1.0,
-                              config.snr_limit, config.snr_power)
+                              snr_limit=config.snr_limit, snr_power=config.snr_power)
 
 
 def train_direct(
@@ -565,13 +566,16 @@ def train_direct(
     Z, U, m0, S0 = _validate_data(Z, U, m0, S0)
     bounds = shard_bounds(Z.shape[0], config.workers)
     with contextlib.ExitStack() as stack:
-        pool = None
+        pool = template = None
         if len(bounds) > 1:  # started first: the workers compile during the initialisation
+            # This process evaluates the first (largest) shard, with the barrier.
+            template = _template_coordinates(Z, U, config, init_model)
             pool = stack.enter_context(DirectWorkerPool(
-                Z, U, m0, S0, bounds, config.snr_limit, config.snr_power,
-                *_template_coordinates(Z, U, config, init_model),
+                Z, U, m0, S0, bounds[1:], config.snr_limit, config.snr_power, *template,
+                with_barrier=False, shard_size=bounds[0][1] - bounds[0][0],
             ))
-        return _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start)
+        return _train_direct(Z, U, m0, S0, config, seed, init_model, pool, bounds[0], template,
+                             start)
 
 
 def _template_coordinates(Z, U, config: DirectConfig, init_model: GPModel | None):
@@ -592,7 +596,16 @@ def _as_numpy(arrays: dict) -> dict:
     return jax.tree_util.tree_map(lambda value: np.asarray(value, dtype=np.float64), arrays)
 
 
-def _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start) -> DirectResult:
+def _train_direct(
+    Z, U, m0, S0, config, seed, init_model, pool, own_shard, template, start
+) -> DirectResult:
+    static = {"snr_limit": config.snr_limit, "snr_power": config.snr_power}
+    if pool is not None:
+        # This process's shard (the first, with the barrier), traced now while the workers
+        # start; it is compiled (or loaded from the cache) once they have compiled theirs.
+        first, stop = own_shard  # the largest shard: no padding
+        own_data = _objective_data(Z[first:stop], U[first:stop], m0, S0)
+        own_program = _loss_and_gradient.lower(*template, *own_data, 1.0, **static)
     params0, pseudo_inputs0, ar_model = _initial_params(Z, U, config, seed, init_model)
     _check_finite_params("initialisation", params0)
     init_time = time.perf_counter() - start
@@ -605,12 +618,19 @@ def _train_direct(Z, U, m0, S0, config, seed, init_model, pool, start) -> Direct
         data = _objective_data(Z, U, m0, S0)
 
         def evaluate(free):
-            return _loss_and_gradient(free, fixed, *data, 1.0, config.snr_limit, config.snr_power)
+            return _loss_and_gradient(free, fixed, *data, 1.0, **static)
     else:
+        # The workers answer once they have compiled: with the persistent cache on, this
+        # process then loads their program (the shards have equal shapes) instead of compiling.
         pool.set_fixed(_as_numpy(fixed))
+        own_program.compile()
 
         def evaluate(free):
-            return pool.evaluate(_as_numpy(free))
+            pool.submit(_as_numpy(free))  # the workers' shards run while this one does
+            value, grad = _loss_and_gradient(free, fixed, *own_data, 1.0, **static)
+            value, grad = float(value), {name: np.asarray(g) for name, g in grad.items()}
+            other_value, other_grad = pool.collect()
+            return value + other_value, {name: g + other_grad[name] for name, g in grad.items()}
 
     def objective(x):
         value, grad = evaluate(unravel(jnp.asarray(x)))

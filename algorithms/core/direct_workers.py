@@ -2,19 +2,27 @@
 
 The Direct objective (SPEC §8) is a sum over trajectories, so ``W`` processes, each pinned to
 its own core and holding a contiguous shard of the trajectories, evaluate it ``W`` times
-faster per L-BFGS-B iteration than one process (``DirectConfig.workers``). Processes, not
-threads: one thread per XLA runtime is both the fastest setting and the one that does not
-deadlock in LAPACK (see :mod:`algorithms`). The first shard also carries the SNR barrier, so
-the shards' values and gradients add up to the whole objective; they are summed in shard
-order, so a training is reproducible for a given number of workers (not bit-identical across
-different numbers: the sum is associated differently).
+faster per L-BFGS-B iteration than one process (``DirectConfig.workers``). The training's own
+process evaluates the first shard and ``W - 1`` worker processes the others (it would
+otherwise sit idle while they compute, and one process fewer starts on the shared cores).
+Processes, not threads: one thread per XLA runtime is both the fastest setting and the one
+that does not deadlock in LAPACK (see :mod:`algorithms`). The first shard also carries the SNR
+barrier, so the shards' values and gradients add up to the whole objective; they are summed in
+shard order, so a training is reproducible for a given number of workers (not bit-identical
+across different numbers: the sum is associated differently).
 
 Each worker compiles its shard's objective as soon as it starts, on placeholder parameters of
 the final shapes, so the compilation overlaps the parent's initialisation (the AR GP fit). The
 shards have equal shapes (a short shard repeats its last trajectory with weight 0, which costs
 nothing: the longest shard sets the pace), so with the persistent compilation cache on (see
 :mod:`algorithms`) the workers compile one at a time and all but the first load the first one's
-program from the cache: one compilation instead of ``W`` competing for the cores.
+program from the cache, and so does the training's own process once the workers have answered:
+one compilation instead of ``W`` competing for the cores.
+
+Measured on the Intel Xeon 2-core guest (same data and seed, runs alternated, the host slow at
+the time): with the parent evaluating the first shard instead of a second worker, a warm
+2-way training's initialisation plus first evaluation took 6.6-7.1 s against 12.2-13.2 s; cold
+(fresh cache) 31.5-33.9 s against 29.0-34.3 s, bound by the one worker's compilation.
 """
 
 from __future__ import annotations
@@ -36,6 +44,15 @@ import jax
 import numpy as np
 
 import algorithms
+
+
+def padded_shard(Z, U, start: int, stop: int, size: int):
+    """Trajectories ``start:stop`` of ``Z, U`` padded to ``size`` by repeating the last one,
+    and their weights ``(size,)`` (1, and 0 for the padding): equal shard shapes share one
+    compiled program."""
+    rows = np.minimum(np.arange(start, start + size), stop - 1)
+    weights = (np.arange(start, start + size) < stop).astype(np.float64)
+    return np.asarray(Z)[rows], np.asarray(U)[rows], weights
 
 
 def shard_bounds(num_trajectories: int, num_shards: int) -> list[tuple[int, int]]:
@@ -173,24 +190,26 @@ class DirectWorkerPool:
         snr_limit, snr_power: the barrier's constants.
         template_free, template_fixed: placeholder coordinates (numpy dicts) of the final
             shapes, compiled for by each worker at start.
+        with_barrier: whether the first worker's shard carries the SNR barrier (False when
+            the caller evaluates another shard with it).
+        shard_size: the padded size of every shard (default: the largest of ``bounds``).
     """
 
     def __init__(self, Z, U, m0, S0, bounds: Sequence[tuple[int, int]], snr_limit: float,
-                 snr_power: float, template_free: dict, template_fixed: dict) -> None:
+                 snr_power: float, template_free: dict, template_fixed: dict,
+                 with_barrier: bool = True, shard_size: int | None = None) -> None:
         self._processes: list[subprocess.Popen] = []
         environment = _worker_environment()
         cache_dir = jax.config.jax_compilation_cache_dir
         handle, self._lock_path = tempfile.mkstemp(prefix="fpilco-direct-compile-", suffix=".lock")
         os.close(handle)
-        shard_size = max(stop - start for start, stop in bounds)
+        if shard_size is None:
+            shard_size = max(stop - start for start, stop in bounds)
         try:
             for index, ((start, stop), cpu) in enumerate(
                 zip(bounds, _worker_cpus(len(bounds)), strict=True)
             ):
-                # Equal shard shapes (the last trajectory repeated with weight 0) share one
-                # compiled program.
-                rows = np.minimum(np.arange(start, start + shard_size), stop - 1)
-                weights = (np.arange(start, start + shard_size) < stop).astype(np.float64)
+                shard_Z, shard_U, weights = padded_shard(Z, U, start, stop, shard_size)
                 process = subprocess.Popen(
                     [sys.executable, "-c", _WORKER_COMMAND],
                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=environment,
@@ -198,10 +217,10 @@ class DirectWorkerPool:
                 self._processes.append(process)
                 _set_affinity(process.pid, cpu)
                 _send(process.stdin, {
-                    "cpu": cpu, "Z": np.asarray(Z)[rows], "U": np.asarray(U)[rows],
+                    "cpu": cpu, "Z": shard_Z, "U": shard_U,
                     "m0": np.asarray(m0), "S0": np.asarray(S0), "weights": weights,
                     "snr_limit": snr_limit, "snr_power": snr_power,
-                    "barrier_weight": 1.0 if index == 0 else 0.0,
+                    "barrier_weight": 1.0 if index == 0 and with_barrier else 0.0,
                     "cache_dir": cache_dir, "lock_path": self._lock_path,
                     "template_free": template_free, "template_fixed": template_fixed,
                 })
@@ -223,11 +242,17 @@ class DirectWorkerPool:
         )
 
     def _broadcast(self, message) -> list:
+        self._send_all(message)
+        return self._receive_all()
+
+    def _send_all(self, message) -> None:
         for index, process in enumerate(self._processes):
             try:
                 _send(process.stdin, message)
             except OSError as error:
                 raise self._lost(index) from error
+
+    def _receive_all(self) -> list:
         replies = []
         for index, process in enumerate(self._processes):
             try:
@@ -244,8 +269,18 @@ class DirectWorkerPool:
         self._broadcast(("fixed", fixed))
 
     def evaluate(self, free: dict) -> tuple[float, dict]:
-        """The whole objective and its gradient (dict by coordinate) at ``free`` (numpy)."""
-        replies = self._broadcast(("evaluate", free))
+        """The workers' shards' objective and gradient (dict by coordinate) at ``free`` (numpy)."""
+        self.submit(free)
+        return self.collect()
+
+    def submit(self, free: dict) -> None:
+        """Start an evaluation at ``free`` (numpy) in every worker; :meth:`collect` its result.
+        The caller can evaluate a shard of its own meanwhile."""
+        self._send_all(("evaluate", free))
+
+    def collect(self) -> tuple[float, dict]:
+        """The summed value and gradient of the evaluation :meth:`submit` started."""
+        replies = self._receive_all()
         value = sum(reply[0] for reply in replies)
         grad = {name: sum(reply[1][name] for reply in replies) for name in replies[0][1]}
         return value, grad
