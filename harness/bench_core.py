@@ -121,11 +121,12 @@ def bench_belief() -> dict[str, Any]:
 
 
 def _bench_direct() -> dict[str, Any]:
-    """One Direct-method training on 11 x 60 = 660 noisy points (goal: under 60 s), with one
-    worker process per usable core: first cold (compilation included, empty compilation
-    cache), then again as the next training of a learning run would be (compiled functions in
-    memory, the workers' compiled objective from the persistent cache). With its parts, the
-    single-process cost of one evaluation, and what it learnt."""
+    """One Direct-method training on 11 x 60 = 660 noisy points (goal: under 60 s), on one
+    shard of the trajectories per usable core (this process and worker processes): first cold
+    (compilation included, empty compilation cache), then again as the next training of a
+    learning run would be (compiled functions in memory, the worker's compiled objective from
+    the persistent cache). With its parts, the single-process cost of one evaluation, and what
+    it learnt."""
     import algorithms
     from harness.env import TaskConfig, observation_noise_std
     from harness.simulate import random_policy_trajectories

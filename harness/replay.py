@@ -23,6 +23,7 @@ and keeps a core busy.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -368,10 +369,21 @@ def default_output(first_log: Path) -> Path:
     return first_log.parent / f"{stem}.rrd"
 
 
-def _free_loopback_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
+def _free_loopback_ports(count: int, taken: Sequence[int] = ()) -> list[int]:
+    """``count`` distinct free loopback ports, none of them in ``taken``.
+
+    The probe sockets stay bound until all are chosen: probing one port at a time let the
+    system hand the same port out twice (seen once in CI: the gRPC and web ports collided).
+    """
+    with contextlib.ExitStack() as stack:
+        ports: list[int] = []
+        while len(ports) < count:
+            probe = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_STREAM))
+            probe.bind(("127.0.0.1", 0))
+            port = int(probe.getsockname()[1])
+            if port not in taken:
+                ports.append(port)
+        return ports
 
 
 def viewer_url(web_port: int, grpc_port: int) -> str:
@@ -433,9 +445,14 @@ def start_viewer_server(
 
     Raises:
         RuntimeError: the server exited or did not listen within ``timeout_s``.
+        ValueError: the two ports given are the same.
     """
-    grpc_port = grpc_port or _free_loopback_port()
-    web_port = web_port or _free_loopback_port()
+    if grpc_port and web_port and grpc_port == web_port:
+        raise ValueError(f"the gRPC and web ports must differ, both are {grpc_port}")
+    given = [port for port in (grpc_port, web_port) if port]
+    free = iter(_free_loopback_ports(2 - len(given), taken=given))
+    grpc_port = grpc_port or next(free)
+    web_port = web_port or next(free)
     command = [
         str(rerun_cli()), "--serve-web", "--bind", "127.0.0.1",
         "--port", str(grpc_port), "--web-viewer-port", str(web_port),

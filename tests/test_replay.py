@@ -313,3 +313,15 @@ def test_viewer_server_listens_on_loopback_only(tmp_path: Path) -> None:
         server.close()
     assert server.process.returncode is not None
     assert set(read_recordings(out)["streamed"]) >= SCENE_ENTITIES | BELIEF_SCENE_ENTITIES
+
+
+def test_free_loopback_ports_are_distinct_and_avoid_the_taken_ones():
+    from harness.replay import _free_loopback_ports
+
+    for _ in range(200):  # one port at a time, the system handed the same port out twice
+        first, second = _free_loopback_ports(2)
+        assert first != second
+    taken = _free_loopback_ports(1)
+    assert taken[0] not in _free_loopback_ports(3, taken=taken)
+    with pytest.raises(ValueError, match="must differ"):
+        start_viewer_server(grpc_port=taken[0], web_port=taken[0])
