@@ -61,15 +61,18 @@ _pin_to_one_core()
 jax.config.update("jax_enable_x64", True)
 
 
-def _cpu_flags() -> set[str]:
+def _cpuinfo_lines(*prefixes: str) -> list[str] | None:
+    """The lines of ``/proc/cpuinfo`` that start with one of ``prefixes`` (None without it)."""
     try:
         with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith("flags"):
-                    return set(line.partition(":")[2].split())
+            return [line for line in handle if line.startswith(prefixes)]
     except OSError:
-        pass
-    return set()
+        return None
+
+
+def _cpu_flags() -> set[str]:
+    lines = _cpuinfo_lines("flags")
+    return set(lines[0].partition(":")[2].split()) if lines else set()
 
 
 def _prefer_wide_vectors() -> None:
@@ -83,15 +86,13 @@ _prefer_wide_vectors()
 
 def _machine_tag() -> str:
     """A short name of this CPU (model and feature flags): compiled code is specific to it."""
-    description = ""
-    try:
-        with open("/proc/cpuinfo") as handle:
-            lines = [line for line in handle if line.startswith(("model name", "flags"))]
-        description = "".join(sorted(set(lines)))
-    except OSError:
+    lines = _cpuinfo_lines("model name", "flags")
+    if lines is None:
         import platform
 
         description = platform.processor() + platform.machine()
+    else:
+        description = "".join(sorted(set(lines)))
     return hashlib.sha256(description.encode()).hexdigest()[:16]
 
 
