@@ -4,6 +4,7 @@ input validation, and learning the camera noise and the dynamics of the noisy ca
 from __future__ import annotations
 
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +22,7 @@ from algorithms.core.direct_train import (
     _split_coordinates,
     _training_coordinates,
     coordinate_scales,
+    default_prior,
     direct_loss,
     direct_loss_and_gradient,
     snr_barrier,
@@ -194,10 +196,16 @@ def test_train_direct_is_deterministic_and_reuses_its_compilation():
         max_iterations=6,
         ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
     )
-    first = train_direct(Z, U, config, seed=3)
+    with pytest.warns(UserWarning, match="without a prior on x_1"):
+        first = train_direct(Z, U, config, seed=3)
     compiled = _loss_and_gradient._cache_size()
-    again = train_direct(Z, U, config, seed=3)
-    other = train_direct(Z, U, config, seed=4)
+    m0, S0 = default_prior(Z)
+    np.testing.assert_array_equal(first.m0, m0)
+    np.testing.assert_array_equal(first.S0, S0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning once the prior is given
+        again = train_direct(Z, U, config, seed=3, m0=m0, S0=S0)
+        other = train_direct(Z, U, config, seed=4, m0=m0, S0=S0)
     print(f"\nfirst training {first.wall_time_s:.1f} s, the same again {again.wall_time_s:.2f} s")
     loss, gradient = direct_loss_and_gradient(
         first.params, first.pseudo_inputs, Z, U, first.m0, first.S0, config

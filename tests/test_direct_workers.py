@@ -91,7 +91,8 @@ def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
         max_iterations=4,
         ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
     )
-    alone = train_direct(Z, U, config, seed=3)
+    prior = dict(zip(("m0", "S0"), direct_train.default_prior(Z), strict=True))
+    alone = train_direct(Z, U, config, seed=3, **prior)
     parallel = DirectConfig(**{**config.__dict__, "workers": 2})
     started = []
 
@@ -102,9 +103,9 @@ def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(direct_train, "DirectWorkerPool", CountingPool)
-        first = train_direct(Z, U, parallel, seed=3)
+        first = train_direct(Z, U, parallel, seed=3, **prior)
     assert started == [1]  # this process evaluates the first shard itself
-    again = train_direct(Z, U, parallel, seed=3)
+    again = train_direct(Z, U, parallel, seed=3, **prior)
     np.testing.assert_array_equal(again.loss_history, first.loss_history)
     np.testing.assert_array_equal(again.params.beta, first.params.beta)
     # Same objective up to the order of summation: the optimiser takes the same first steps.

@@ -50,16 +50,26 @@ noise, the mean of ``diag(K_ff - Q_ff) + sigma_a^2`` over the data (see
 40-100x below the camera noise on ``x_c`` and ``xdot_c``.
 
 The prior on ``x_1`` is the caller's ``N(m0, S0)`` (e.g. the task's known initial-state
-distribution); by default ``N(mean_r z_1, I)``. Pass the task's prior where it is known: on the
-data set ``s = 0`` above, the default prior led the optimiser (in scaled coordinates) to a
-solution with the cart-velocity camera noise near zero and its noise explained by the GP's own
-variance instead (loss -702 after 250 iterations, still lower than where it started).
+distribution); by default ``N(mean_r z_1, I)``, with a warning. Pass the task's prior where it
+is known. Measured on ``random_policy_trajectories(11, seed=s)`` (k = 3, true camera-noise stds
+[0.03, 0.03, 0.9, 0.9]), 150 iterations, 2 workers: with the task's prior ``N([0, pi, 0, 0],
+0.2^2 I)`` every camera-noise std came out within 17% of the truth on s = 0, 2, 3 (cart velocity
+0.890, 0.862, 0.947; the largest errors on the cart position, 0.0271 on s = 0 and 0.0251 on s =
+2). With the default prior the cart-velocity std came out 0.052 on s = 0 and 0.021 on s = 2 (the
+filter then follows the noisy velocity observations and the dynamics model has to carry their
+noise), and right only on s = 3 (0.913). A prior with the empirical variance of ``z_1`` did the
+same (0.053, 0.021; 0.918). This is a poor local optimum, not the objective's choice: on s = 0
+the task-prior solution scores -680.3 under the default prior itself, lower than the -672.2 the
+optimiser reached after 150 iterations. An informative prior on ``x_1`` makes the first
+observations pin the camera noise (their spread about ``m0`` is mostly noise), which steers the
+optimiser clear of it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import time
+import warnings
 from dataclasses import dataclass, field, fields, replace
 
 import jax
@@ -369,7 +379,8 @@ def _validate_data(Z, U, m0, S0):
         raise ValueError(
             f"U must be (R, T-1, F) = ({R}, {T - 1}, F) for Z {Z.shape}; got {U.shape}"
         )
-    if m0 is None and S0 is None:
+    use_default_prior = m0 is None and S0 is None
+    if use_default_prior:
         m0, S0 = default_prior(Z)
     elif m0 is None or S0 is None:
         raise ValueError("pass both m0 and S0 (the prior on x_1) or neither")
@@ -382,6 +393,13 @@ def _validate_data(Z, U, m0, S0):
             raise ValueError(f"{name} contains NaN or inf")
     if np.any(np.linalg.eigvalsh(0.5 * (S0 + S0.T)) <= 0):
         raise ValueError("S0 must be symmetric positive definite")
+    if use_default_prior:
+        warnings.warn(
+            "train_direct without a prior on x_1 (m0, S0): using N(mean of z_1, I), with which "
+            "the observation noise can end in a poor local optimum (see the docstring of "
+            "algorithms.core.direct_train); pass the task's initial-state distribution",
+            UserWarning, stacklevel=3,
+        )
     return Z, U, m0, S0
 
 
