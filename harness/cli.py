@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -122,9 +123,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         print(f"fpilco {args.command}: interrupted; finished work is kept", file=sys.stderr)
-        return 130
+        return INTERRUPTED
     return 0
 
 
+INTERRUPTED = 130
+
+
+def console_main() -> None:
+    """The ``fpilco`` command: :func:`main`, leaving at once after an interrupt.
+
+    After Ctrl-C the command ends without the interpreter's teardown (``os._exit``), once the
+    streams are flushed: finished work is already written by then (results are written
+    atomically and the interrupted step's context managers have run). With jax 0.10.2 an
+    interrupt during an XLA compilation otherwise crashed the teardown (SIGSEGV, exit code
+    -11) after the message; measured on ``fpilco bench belief`` interrupted 18-25 s in, 5 of 5.
+    """
+    code = main()
+    if code == INTERRUPTED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

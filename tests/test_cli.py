@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -58,3 +59,31 @@ def test_negative_noise_is_refused_by_the_parser(capsys):
         main(["simulate", "--noise", "-1", "--out", "x"])
     assert exit_.value.code == 2
     assert "must be a finite number >= 0" in capsys.readouterr().err
+
+
+def test_interrupt_exits_130_with_the_streams_flushed():
+    # The command leaves by os._exit after Ctrl-C (interpreter teardown crashed after an
+    # interrupted XLA compilation); what it printed before must still come out.
+    script = (
+        "import harness.cli as cli\n"
+        "def interrupted(args):\n"
+        "    print('partial output before the interrupt')\n"
+        "    raise KeyboardInterrupt\n"
+        "cli._COMMANDS['render'] = interrupted\n"
+        "import sys; sys.argv = ['fpilco', 'render', 'missing.mcap', '--out', 'x.gif']\n"
+        "cli.console_main()\n"
+    )
+    environment = {key: value for key, value in os.environ.items() if key != "PYTHONUNBUFFERED"}
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         env=environment)  # stdout block-buffered, as in a pipe
+    assert run.returncode == 130
+    assert "partial output before the interrupt" in run.stdout
+    assert "fpilco render: interrupted; finished work is kept" in run.stderr
+
+
+def test_console_exit_code_of_a_clear_error(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "harness", "render", str(tmp_path / "none.mcap"),
+                          "--out", str(tmp_path / "x.gif")],
+                         capture_output=True, text=True)
+    assert run.returncode == 2
+    assert "fpilco render: error:" in run.stderr
