@@ -23,7 +23,7 @@ def test_wheel_contains_the_model_and_the_packages(tmp_path):
         assert module in names
     assert not any(name.startswith("tests/") for name in names)
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
-    assert "fpilco = harness.cli:main" in zipfile.ZipFile(wheel).read(entry_points).decode()
+    assert "fpilco = harness.cli:console_main" in zipfile.ZipFile(wheel).read(entry_points).decode()
 
 
 def test_installed_model_path_points_at_the_shipped_file():
