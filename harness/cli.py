@@ -114,6 +114,9 @@ _COMMANDS = {
 }
 
 
+INTERRUPTED = 130  # exit code after Ctrl-C (128 + SIGINT)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -127,9 +130,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-INTERRUPTED = 130
-
-
 def console_main() -> None:
     """The ``fpilco`` command: :func:`main`, leaving at once after an interrupt.
 
@@ -137,7 +137,9 @@ def console_main() -> None:
     streams are flushed: finished work is already written by then (results are written
     atomically and the interrupted step's context managers have run). With jax 0.10.2 an
     interrupt during an XLA compilation otherwise crashed the teardown (SIGSEGV, exit code
-    -11) after the message; measured on ``fpilco bench belief`` interrupted 18-25 s in, 5 of 5.
+    -11) after the message: 5 of 5 runs of ``fpilco bench belief`` interrupted 18-25 s in (its
+    first compilation, of the filtered rollout's gradient, takes 27-38 s cold there); runs
+    interrupted at 5, 10 and 40 s ended normally.
     """
     code = main()
     if code == INTERRUPTED:
