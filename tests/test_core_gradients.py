@@ -11,7 +11,14 @@ import pytest
 from jax.test_util import check_grads
 
 import algorithms.core as core
-from tests.problems import D, random_gp, random_input, random_policy, random_spd
+from tests.problems import (
+    D,
+    random_fitc,
+    random_gp,
+    random_input,
+    random_policy,
+    random_spd,
+)
 
 # Central differences in float64 with eps = 1e-6 reach ~1e-8 relative accuracy.
 TOL = dict(atol=1e-6, rtol=1e-6, eps=1e-6)
@@ -48,6 +55,36 @@ def test_gp_moments_gradients_wrt_parameters():
         return flat_outputs(core.gp_moments(m, mu, S))
 
     check_jitted_grads(f, (model.lengthscales, model.signal_var, model.beta, model.phi))
+
+
+@pytest.mark.parametrize("kind", ["exact", "fitc"])
+def test_gp_moments_known_action_equals_the_zero_action_block(kind):
+    """``gp_moments_known_action(m, V, u)`` is ``gp_moments([m; u], blkdiag(V, 0))``: the same
+    values (C: its state rows) and the same gradients w.r.t. the input and the model, the
+    action's length-scales included."""
+    model = random_gp(10) if kind == "exact" else random_fitc(10)
+    mu, S = random_input(10)
+    m, u, V = mu[:D], mu[D:], S[:D, :D]
+
+    def both(m, V, u, lengthscales, signal_var, beta):
+        moved = dataclasses.replace(model, lengthscales=lengthscales, signal_var=signal_var,
+                                    beta=beta)
+        M, Sf, C = core.gp_moments_known_action(moved, m, sym(V), u)
+        joint = jnp.zeros((D + u.shape[0],) * 2).at[:D, :D].set(sym(V))  # blkdiag(V, 0)
+        M_ref, S_ref, C_ref = core.gp_moments(moved, jnp.concatenate([m, u]), joint)
+        return flat_outputs((M, Sf, C)), flat_outputs((M_ref, S_ref, C_ref[:D]))
+
+    args = (m, V, u, model.lengthscales, model.signal_var, model.beta)
+    got, want = jax.jit(both)(*args)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-13)
+    weights = np.random.default_rng(10).standard_normal(got.shape)
+    grads = [jax.jit(jax.grad(lambda *a, i=i: jnp.dot(weights, both(*a)[i]),
+                              argnums=tuple(range(len(args)))))(*args) for i in (0, 1)]
+    for g_got, g_want in zip(*grads, strict=True):
+        np.testing.assert_allclose(g_got, g_want, rtol=1e-10, atol=1e-12)
+    check_jitted_grads(lambda m, V, u: flat_outputs(core.gp_moments_known_action(model, m,
+                                                                                 sym(V), u)),
+                       (m, V, u))
 
 
 def test_gp_training_data_gradient_through_gp_exact():

@@ -14,7 +14,15 @@ import pytest
 
 import algorithms.core as core
 from tests.mc_stats import assert_mc_agrees, batch_statistics, sample_cov, sample_gaussian
-from tests.problems import D, random_fitc, random_gp, random_input, random_policy, random_spd
+from tests.problems import (
+    D,
+    block_state,
+    random_fitc,
+    random_gp,
+    random_input,
+    random_policy,
+    random_spd,
+)
 
 SAMPLES = 200_000
 
@@ -62,6 +70,20 @@ def test_gp_moments_fitc(seed, singular):
     model = random_fitc(seed)
     mu, S = random_input(seed, singular)
     check_gp_moments(f"fitc seed={seed} {singular}", model, mu, S, seed)
+
+
+@pytest.mark.parametrize("kind", ["exact", "fitc"])
+def test_gp_moments_known_action(kind):
+    """The execution filter's prediction at ``N([m; u], blkdiag(V, 0))`` in D dimensions."""
+    seed = 8 if kind == "exact" else 9
+    model = random_gp(seed) if kind == "exact" else random_fitc(seed)
+    mu, S = random_input(seed)
+    m, u, V = mu[:D], mu[D:], S[:D, :D]
+    M, Sf, C = core.gp_moments_known_action(model, m, V, u)
+    (eM, sM), (eS, sS), (eX, sX) = gp_moment_estimates(model, mu, block_state(V), seed)
+    assert_mc_agrees(f"known action {kind} M", M, eM, sM)
+    assert_mc_agrees(f"known action {kind} S", Sf, eS, sS)
+    assert_mc_agrees(f"known action {kind} V C", V @ np.asarray(C), eX[:D], sX[:D])
 
 
 def test_gp_moments_sampling_f_too():

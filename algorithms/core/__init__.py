@@ -33,7 +33,12 @@ from algorithms.core.gp import (
     gp_predict,
     se_kernel,
 )
-from algorithms.core.moments import gp_moments, gp_moments_hierarchical, se_network_moments
+from algorithms.core.moments import (
+    gp_moments,
+    gp_moments_hierarchical,
+    gp_moments_known_action,
+    se_network_moments,
+)
 from algorithms.core.policy import (
     LinearPolicy,
     RBFPolicy,
@@ -103,6 +108,7 @@ __all__ = [
     "gp_fitc",
     "gp_moments",
     "gp_moments_hierarchical",
+    "gp_moments_known_action",
     "gp_predict",
     "map_step",
     "policy_action",

@@ -7,8 +7,8 @@ import jax
 import jax.numpy as jnp
 
 from algorithms.core.gp import GPModel
-from algorithms.core.linalg import small_matmul, spd_solve, symmetrize, zero_action_block
-from algorithms.core.moments import gp_moments
+from algorithms.core.linalg import small_matmul, spd_solve, symmetrize
+from algorithms.core.moments import gp_moments_known_action
 from algorithms.core.policy import RBFPolicy, policy_action
 
 
@@ -32,7 +32,7 @@ def filter_predict(model: GPModel, m: jax.Array, V: jax.Array, u: jax.Array, Sw:
 
     Returns: ``m_next (D,)``, ``V_next (D, D)`` including the process noise ``Sw``.
     """
-    m_next, V_next, _ = gp_moments(model, jnp.concatenate([m, u]), zero_action_block(V, u.shape[0]))
+    m_next, V_next, _ = gp_moments_known_action(model, m, V, u)
     return m_next, symmetrize(V_next + Sw)
 
 

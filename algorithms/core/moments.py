@@ -201,12 +201,14 @@ def _pair_quadratics(
     S: jax.Array,
     log_prefactor: jax.Array,
     variance_matrix: jax.Array | None,
+    log_factors: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array | None]:
     """``w_a^T Q^{ab} w_b`` for all pairs as an ``(E, E)`` matrix and ``tr(G_a Q^{aa})`` ``(E,)``.
 
     ``precisions`` are ``(E, d, d)`` inverse widths, or ``(E, d)`` diagonals of diagonal ones.
     ``log_prefactor (E,)`` multiplies ``Q^{ab}`` by ``exp(log_prefactor_a + log_prefactor_b)``
-    (the ``c_a c_b`` of SPEC §6.4; zeros in the standard case).
+    (the ``c_a c_b`` of SPEC §6.4; zeros in the standard case). ``log_factors (E, N)``, if
+    given, multiply ``Q^{ab}_ij`` by ``exp(log_factors_ai + log_factors_bj)``.
     """
     E = weights.shape[0]
     ia, ib = _pair_indices(E)
@@ -215,6 +217,8 @@ def _pair_quadratics(
     else:
         terms = _log_Q_pairs(nu, precisions[ia], precisions[ib], S)
     terms = terms._replace(const=terms.const + log_prefactor[ia] + log_prefactor[ib])
+    if log_factors is not None:
+        terms = terms._replace(row=terms.row + log_factors[ia], col=terms.col + log_factors[ib])
     if variance_matrix is None:  # no traces
         num_traces = 0
         num_inputs = nu.shape[0]
@@ -263,6 +267,44 @@ def se_network_moments(
     return mean, cov, C_hat, traces
 
 
+def _se_network_moments_known_tail(
+    inputs: jax.Array,
+    weights: jax.Array,
+    lengthscales: jax.Array,
+    mu: jax.Array,
+    S: jax.Array,
+    tail: jax.Array,
+    variance_matrix: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """:func:`se_network_moments` at ``N([mu; tail], blkdiag(S, 0))``, in ``D`` dimensions.
+
+    With no variance in the last ``F`` input dimensions, the Gaussian integrals of SPEC §1.2
+    factorise: ``q_ai = g_ai q_ai(D)`` and ``Q^{ab}_ij = g_ai g_bj Q^{ab}_ij(D)`` with
+    ``log g_ai = -1/2 |(x_i,tail - tail) / ell_a,tail|^2``, where ``(D)`` marks the integrals over
+    the first ``D`` dimensions alone (for diagonal widths ``R = blkdiag(R_D, I)`` and ``T = R^{-1}
+    S`` is zero outside its ``D x D`` block). The same numbers as the ``D + F`` form with
+    ``D x D`` instead of ``(D+F) x (D+F)`` width algebra.
+
+    Args: inputs ``(N, D + F)``, weights ``(E, N)``, lengthscales ``(E, D + F)``, mu ``(D,)``,
+        S ``(D, D)`` PSD, tail ``(F,)``, variance_matrix ``(E, N, N)``.
+    Returns: mean ``(E,)``, covariance of the mean ``(E, E)``, ``Chat (D, E)`` (the state rows),
+        ``tr(G_a Q^{aa})`` ``(E,)``.
+    """
+    D = mu.shape[0]
+    nu = inputs[:, :D] - mu
+    state_scales, tail_scales = lengthscales[:, :D], lengthscales[:, D:]
+    log_tail = -0.5 * jnp.sum(((inputs[None, :, D:] - tail) / tail_scales[:, None, :]) ** 2,
+                              axis=-1)  # (E, N)
+    log_q, solved = jax.vmap(lambda ell: _log_q_diagonal(nu, ell, S))(state_scales)
+    weighted_q = weights * jnp.exp(log_q + log_tail)
+    mean = jnp.sum(weighted_q, axis=1)
+    C_hat = jnp.einsum("edn,en->de", solved, weighted_q)
+    quad, traces = _pair_quadratics(nu, weights, state_scales**-2, S, jnp.zeros(weights.shape[0]),
+                                    variance_matrix, log_tail)
+    cov = symmetrize(quad - jnp.outer(mean, mean))
+    return mean, cov, C_hat, traces
+
+
 def _linear_mean_terms(C_hat: jax.Array, Phi: jax.Array, S: jax.Array) -> jax.Array:
     """``C_hat^T S Phi + Phi^T S C_hat + Phi^T S Phi`` (SPEC §1.4 item 4), ``(E, E)``."""
     S_Phi = small_matmul(S, Phi)
@@ -289,6 +331,40 @@ def gp_moments(model: GPModel, mu: jax.Array, S: jax.Array):
     M = small_matmul(model.phi, mu) + model.b + mean_gp
     cov = cov_gp + jnp.diag(sf2 - traces) + _linear_mean_terms(C_hat_unit, Phi, S)
     return M, symmetrize(cov), C_hat_unit + Phi
+
+
+def gp_moments_known_action(model: GPModel, m: jax.Array, V: jax.Array, u: jax.Array):
+    """Moments of the latent GP output at ``N([m; u], blkdiag(V, 0))`` (SPEC §5, §1.3–1.4).
+
+    The same ``M`` and ``S`` as ``gp_moments(model, [m; u], blkdiag(V, 0))`` with the width
+    algebra in the ``D`` state dimensions only (:func:`_se_network_moments_known_tail`): the
+    execution filter's and the Direct method's prediction, where the action is known. Measured
+    on the Intel Xeon 2-core guest, one core, against the ``D + F`` form (same process, runs
+    alternated): the Direct objective's value+grad on 6 trajectories x 60 steps (one worker's
+    shard) 0.867x and 0.885x the time in two sessions of 15 rounds, one execution-filter step
+    of 100 vmapped controllers 0.949x. The results agree to rounding: 1e-13 relative in one
+    prediction; the Direct loss at the initial parameters to 1e-8 relative, as its filter
+    amplifies rounding through ``G = (Kbar + sigma_bar^2 I)^{-1}`` with ``sigma_bar = s / 300``.
+
+    Args: model (``E`` outputs on ``D + F`` inputs), m ``(D,)``, V ``(D, D)`` PSD, u ``(F,)``.
+    Returns: ``M (E,)``, ``S (E, E)`` (latent, no GP noise), ``C (D, E)`` (the state rows of
+        :func:`gp_moments`'s ``C``).
+    """
+    sf2 = model.signal_var
+    D = m.shape[0]
+    Phi = model.phi.T
+    mean_gp, cov_gp, C_hat_unit, traces = _se_network_moments_known_tail(
+        model.inputs,
+        sf2[:, None] * model.beta,
+        model.lengthscales,
+        m,
+        V,
+        u,
+        (sf2**2)[:, None, None] * model.variance_matrix,
+    )
+    M = small_matmul(model.phi, jnp.concatenate([m, u])) + model.b + mean_gp
+    cov = cov_gp + jnp.diag(sf2 - traces) + _linear_mean_terms(C_hat_unit, Phi[:D], V)
+    return M, symmetrize(cov), C_hat_unit + Phi[:D]
 
 
 def gp_moments_hierarchical(model: GPModel, mu: jax.Array, S: jax.Array, V: jax.Array):
