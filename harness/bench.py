@@ -20,10 +20,16 @@ def machine_info() -> dict[str, Any]:
                     break
     except OSError:
         pass
+    import algorithms  # pins this process to one of the cores it was allowed
+
+    pinned = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     return {
         "cpu": cpu,
         "cores_visible": os.cpu_count(),
-        "cores_usable": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        # The cores this command may use (the Direct training's workers spread over them), and
+        # the cores of each of its processes: one, see `algorithms`.
+        "cores_usable": len(algorithms.ALLOWED_CPUS) or None,
+        "cores_per_process": None if pinned is None else len(pinned),
         "python": platform.python_version(),
         "platform": platform.platform(),
     }

@@ -21,6 +21,12 @@ NUM_CENTERS = 100
 
 
 def _median_seconds(fn: Callable[[], Any], repeats: int, min_total: float = 0.5) -> float:
+    return float(np.median(_call_seconds(fn, repeats, min_total)))
+
+
+def _call_seconds(fn: Callable[[], Any], repeats: int, min_total: float = 0.5) -> np.ndarray:
+    """Seconds of each timed call of ``fn`` after one untimed call: at least ``repeats`` calls
+    and ``min_total`` seconds, at most ``10 * repeats`` calls."""
     jax.block_until_ready(fn())
     times = []
     start_all = time.perf_counter()
@@ -30,7 +36,12 @@ def _median_seconds(fn: Callable[[], Any], repeats: int, min_total: float = 0.5)
         times.append(time.perf_counter() - start)
         if len(times) >= 10 * repeats:
             break
-    return float(np.median(times))
+    return np.asarray(times)
+
+
+def _milliseconds(times: np.ndarray) -> tuple[float, list[float]]:
+    """Median and quartiles ``[q1, q3]`` of call times, in milliseconds."""
+    return 1e3 * float(np.median(times)), [1e3 * float(q) for q in np.percentile(times, [25, 75])]
 
 
 def _compile_seconds(fn: Callable[[], Any]) -> float:
@@ -95,10 +106,10 @@ def bench_belief() -> dict[str, Any]:
     map_vg = core.value_and_grad_map
     compile_filtered = _compile_seconds(lambda: filtered(policy, model, mu0, V0, Seps, Sw,
                                                          horizon=HORIZON))
-    filtered_ms = 1e3 * _median_seconds(
-        lambda: filtered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20)
-    unfiltered_ms = 1e3 * _median_seconds(
-        lambda: unfiltered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20)
+    filtered_ms, filtered_quartiles = _milliseconds(_call_seconds(
+        lambda: filtered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20))
+    unfiltered_ms, unfiltered_quartiles = _milliseconds(_call_seconds(
+        lambda: unfiltered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20))
     map_ms = 1e3 * _median_seconds(lambda: map_vg(policy, model, mu0, horizon=HORIZON), 50)
     filter_batch = jax.jit(jax.vmap(core.filter_step, in_axes=(None, None, 0, 0, 0, None, None)))
     batch = 100
@@ -109,8 +120,10 @@ def bench_belief() -> dict[str, Any]:
         lambda: filter_batch(model, policy, m_batch, V_batch, z_batch, Seps, Sw), 50)
     figures = {
         "filtered_value_and_grad_ms": filtered_ms,
+        "filtered_value_and_grad_ms_quartiles": filtered_quartiles,
         "filtered_value_and_grad_compile_s": compile_filtered,
         "unfiltered_value_and_grad_ms": unfiltered_ms,
+        "unfiltered_value_and_grad_ms_quartiles": unfiltered_quartiles,
         "filtered_over_unfiltered": filtered_ms / unfiltered_ms,
         "map_value_and_grad_ms": map_ms,
         "execution_filter_step_100_controllers_us": filter_us,

@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+import algorithms
 from harness.cli import main
 
 
@@ -26,6 +27,9 @@ def test_bench_env_writes_json_with_the_machine(tmp_path, capsys):
     figures = json.loads(out.read_text())
     assert json.loads(capsys.readouterr().out) == figures
     assert figures["machine"]["cores_visible"] >= 1
+    # The cores the command was allowed, and those of its (pinned) process: see algorithms.
+    assert figures["machine"]["cores_usable"] == len(algorithms.ALLOWED_CPUS)
+    assert figures["machine"]["cores_per_process"] == len(os.sched_getaffinity(0))
     assert figures["env"]["mujoco_control_steps_per_s"] > 0
     assert figures["env"]["dm_control_env_steps_per_s"] > 0
     for key in ("host_speed_before", "host_speed_after"):  # the host's state, for comparisons
