@@ -3,11 +3,13 @@
 Importing this package
 
 * switches JAX to float64 (the core's formulas subtract close numbers), and
-* pins the process to one CPU core before JAX starts its CPU runtime, unless
-  ``FPILCO_CPU_AFFINITY=all`` is set. Two reasons, both measured on the 2-core machines we run
-  on: XLA's CPU runtime deadlocked when two of its threads ran LAPACK factorisations of the
-  same program concurrently (jax 0.10.2), and one thread per job was also the fastest setting
-  (``shared/PERFORMANCE.md``). Run independent jobs (seeds, methods) as separate processes.
+* pins the process (every thread of it) to one CPU core before JAX starts its CPU runtime,
+  and asks OpenBLAS for one thread (``OPENBLAS_NUM_THREADS=1`` unless set; its idle threads
+  spin), unless ``FPILCO_CPU_AFFINITY=all`` is set. Two reasons, both measured on the 2-core
+  machines we run on: XLA's CPU runtime deadlocked when two of its threads ran LAPACK
+  factorisations of the same program concurrently (jax 0.10.2), and one thread per job was
+  also the fastest setting (``shared/PERFORMANCE.md``). Run independent jobs (seeds,
+  methods) as separate processes.
   ``FPILCO_CPU=<n>`` chooses the core; by default the process id picks one of the allowed cores,
   which spreads concurrent processes.
 * on CPUs with AVX-512, asks XLA's CPU compiler for 512-bit vectors
@@ -26,9 +28,15 @@ Importing this package
   the compiled ones, so results are bit-identical with and without the cache.
 """
 
+import contextlib
 import hashlib
 import os
 from pathlib import Path
+
+if os.environ.get("FPILCO_CPU_AFFINITY", "").lower() != "all":
+    # One BLAS thread in a process pinned to one core (see the module docstring): effective when
+    # numpy is first imported after this line (``harness`` sets it too, for the command line).
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import jax
 
@@ -44,7 +52,23 @@ def _allowed_cpus() -> tuple[int, ...]:
 ALLOWED_CPUS = _allowed_cpus()
 
 
+def _process_thread_ids() -> list[int]:
+    """Every thread of this process (Linux ``/proc``), or just this one (0) elsewhere."""
+    try:
+        return [int(name) for name in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+
+
 def _pin_to_one_core() -> None:
+    """Pin every thread of the process to one of the allowed cores.
+
+    ``sched_setaffinity`` moves one thread only, and the threads started before this import
+    (those of numpy's and scipy's OpenBLAS, when they were imported first) kept every core:
+    measured in ``fpilco bench belief`` (Intel Xeon 2-core guest), one of them spun at 59 % of
+    a core, also on the core of the Direct training's worker, whose computation then had 67 %
+    of it, and an evaluation with workers took 237-244 ms instead of 188 ms.
+    """
     if os.environ.get("FPILCO_CPU_AFFINITY", "").lower() == "all":
         return
     if not hasattr(os, "sched_setaffinity"):
@@ -54,7 +78,9 @@ def _pin_to_one_core() -> None:
         return
     choice = os.environ.get("FPILCO_CPU")
     core = allowed[int(choice) % len(allowed)] if choice else allowed[os.getpid() % len(allowed)]
-    os.sched_setaffinity(0, {core})
+    for thread in _process_thread_ids():
+        with contextlib.suppress(OSError):  # the thread ended meanwhile
+            os.sched_setaffinity(thread, {core})
 
 
 _pin_to_one_core()
