@@ -4,8 +4,10 @@ Importing this package
 
 * switches JAX to float64 (the core's formulas subtract close numbers), and
 * pins the process (every thread of it) to one CPU core before JAX starts its CPU runtime,
-  and asks OpenBLAS for one thread (``OPENBLAS_NUM_THREADS=1`` unless set; its idle threads
-  spin), unless ``FPILCO_CPU_AFFINITY=all`` is set. Two reasons, both measured on the 2-core
+  and limits BLAS to one thread (``OPENBLAS_NUM_THREADS=1`` for the libraries loaded later,
+  ``threadpoolctl`` for those already loaded: OpenBLAS's idle threads spin, and on one core a
+  BLAS call split over threads waits for the scheduler), unless ``FPILCO_CPU_AFFINITY=all``
+  is set. Two reasons, both measured on the 2-core
   machines we run on: XLA's CPU runtime deadlocked when two of its threads ran LAPACK
   factorisations of the same program concurrently (jax 0.10.2), and one thread per job was
   also the fastest setting (``shared/PERFORMANCE.md``). Run independent jobs (seeds,
@@ -34,11 +36,12 @@ import os
 from pathlib import Path
 
 if os.environ.get("FPILCO_CPU_AFFINITY", "").lower() != "all":
-    # One BLAS thread in a process pinned to one core (see the module docstring): effective when
-    # numpy is first imported after this line (``harness`` sets it too, for the command line).
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    # One BLAS thread in a process pinned to one core (see the module docstring), for the BLAS
+    # libraries loaded from now on; _pin_to_one_core limits those loaded before.
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
 import jax
+import threadpoolctl
 
 
 def _allowed_cpus() -> tuple[int, ...]:
@@ -78,6 +81,10 @@ def _pin_to_one_core() -> None:
         return
     choice = os.environ.get("FPILCO_CPU")
     core = allowed[int(choice) % len(allowed)] if choice else allowed[os.getpid() % len(allowed)]
+    # BLAS libraries loaded before this import started their threads for every core; on one
+    # core, a BLAS call split between two of them waits for the scheduler (an AR GP fit took
+    # 74-78 s instead of 3-6 s with numpy imported first and every thread pinned).
+    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     for thread in _process_thread_ids():
         with contextlib.suppress(OSError):  # the thread ended meanwhile
             os.sched_setaffinity(thread, {core})

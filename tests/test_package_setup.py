@@ -42,18 +42,23 @@ def _run_python(code: str, environment: dict) -> dict:
 def test_threads_started_before_the_import_are_pinned_too():
     """numpy's and scipy's OpenBLAS start their threads when imported; imported before
     ``algorithms``, those threads used to keep every core (one of them spun against the Direct
-    workers)."""
+    workers). Pinned, they must also be idle."""
     report = _run_python(
         "import numpy, scipy.linalg\n"
         "before = len(os.listdir('/proc/self/task'))\n"
-        "import algorithms\n"
+        "import algorithms, threadpoolctl\n"
         "cores = [sorted(os.sched_getaffinity(int(t))) for t in os.listdir('/proc/self/task')]\n"
-        "print(json.dumps({'before': before, 'cores': cores}))\n",
+        "blas = [info['num_threads'] for info in threadpoolctl.threadpool_info()\n"
+        "        if info['user_api'] == 'blas']\n"
+        "print(json.dumps({'before': before, 'cores': cores, 'blas': blas}))\n",
         dict(os.environ),
     )
     assert report["before"] >= 2  # the OpenBLAS threads this test is about exist
     assert len({tuple(cores) for cores in report["cores"]}) == 1
     assert all(len(cores) == 1 for cores in report["cores"])
+    # ... and BLAS uses one of them: split over threads on one core, a BLAS call waits for the
+    # scheduler (an AR GP fit took 74-78 s instead of 3-6 s).
+    assert report["blas"] and all(threads == 1 for threads in report["blas"])
 
 
 def test_harness_asks_openblas_for_one_thread_before_numpy_starts():
