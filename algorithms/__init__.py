@@ -70,7 +70,7 @@ def _pin_to_one_core() -> None:
     (those of numpy's and scipy's OpenBLAS, when they were imported first) kept every core:
     measured in ``fpilco bench belief`` (Intel Xeon 2-core guest), one of them spun at 59 % of
     a core, also on the core of the Direct training's worker, whose computation then had 67 %
-    of it, and an evaluation with workers took 237-244 ms instead of 188 ms.
+    of it, and an evaluation with workers took 237-257 ms instead of 156-194 ms.
     """
     if os.environ.get("FPILCO_CPU_AFFINITY", "").lower() == "all":
         return
