@@ -27,7 +27,6 @@ def test_wide_vectors_are_asked_for_only_on_avx512_and_never_over_the_users_flag
     assert "XLA_FLAGS" not in os.environ
 
 
-
 def _run_python(code: str, environment: dict) -> dict:
     """Run ``code`` in a fresh interpreter allowed every core; it prints one JSON object."""
     for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "FPILCO_CPU", "FPILCO_CPU_AFFINITY"):

@@ -244,6 +244,7 @@ def se_network_moments(
     mu: jax.Array,
     S: jax.Array,
     variance_matrix: jax.Array | None = None,
+    log_factors: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array | None]:
     """Moments of ``g_a(x) = sum_i w_ai exp(-0.5 |(x_i - x)/ell_a|^2)`` at ``x ~ N(mu, S)``.
 
@@ -251,56 +252,24 @@ def se_network_moments(
     the RBF network of §3.1.
 
     Args: inputs ``(N, d)``, weights ``(E, N)``, lengthscales ``(E, d)``, mu ``(d,)``,
-        S ``(d, d)``; variance_matrix ``(E, N, N)`` (already scaled by ``s_a^4``) or None.
+        S ``(d, d)``; variance_matrix ``(E, N, N)`` (already scaled by ``s_a^4``) or None;
+        log_factors ``(E, N)`` or None: each basis function ``i`` of output ``a`` multiplied by
+        ``exp(log_factors_ai)`` (``q_ai`` by it, ``Q^{ab}_ij`` by its product with
+        ``exp(log_factors_bj)``; :func:`gp_moments_known_action`).
     Returns: mean ``(E,)``, covariance of the mean ``(E, E)``, ``Chat (d, E)`` with
         ``Cov[x, g] = S Chat``, and ``tr(G_a Q^{aa})`` ``(E,)`` (None without variance matrix).
     """
     nu = inputs - mu
     log_q, solved = jax.vmap(lambda ell: _log_q_diagonal(nu, ell, S))(lengthscales)
+    if log_factors is not None:
+        log_q = log_q + log_factors
     weighted_q = weights * jnp.exp(log_q)  # (E, N)
     mean = jnp.sum(weighted_q, axis=1)
     C_hat = jnp.einsum("edn,en->de", solved, weighted_q)
     quad, traces = _pair_quadratics(
-        nu, weights, lengthscales**-2, S, jnp.zeros(weights.shape[0]), variance_matrix
+        nu, weights, lengthscales**-2, S, jnp.zeros(weights.shape[0]), variance_matrix,
+        log_factors,
     )
-    cov = symmetrize(quad - jnp.outer(mean, mean))
-    return mean, cov, C_hat, traces
-
-
-def _se_network_moments_known_tail(
-    inputs: jax.Array,
-    weights: jax.Array,
-    lengthscales: jax.Array,
-    mu: jax.Array,
-    S: jax.Array,
-    tail: jax.Array,
-    variance_matrix: jax.Array,
-) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-    """:func:`se_network_moments` at ``N([mu; tail], blkdiag(S, 0))``, in ``D`` dimensions.
-
-    With no variance in the last ``F`` input dimensions, the Gaussian integrals of SPEC §1.2
-    factorise: ``q_ai = g_ai q_ai(D)`` and ``Q^{ab}_ij = g_ai g_bj Q^{ab}_ij(D)`` with
-    ``log g_ai = -1/2 |(x_i,tail - tail) / ell_a,tail|^2``, where ``(D)`` marks the integrals over
-    the first ``D`` dimensions alone (for diagonal widths ``R = blkdiag(R_D, I)`` and ``T = R^{-1}
-    S`` is zero outside its ``D x D`` block). The same numbers as the ``D + F`` form with
-    ``D x D`` instead of ``(D+F) x (D+F)`` width algebra.
-
-    Args: inputs ``(N, D + F)``, weights ``(E, N)``, lengthscales ``(E, D + F)``, mu ``(D,)``,
-        S ``(D, D)`` PSD, tail ``(F,)``, variance_matrix ``(E, N, N)``.
-    Returns: mean ``(E,)``, covariance of the mean ``(E, E)``, ``Chat (D, E)`` (the state rows),
-        ``tr(G_a Q^{aa})`` ``(E,)``.
-    """
-    D = mu.shape[0]
-    nu = inputs[:, :D] - mu
-    state_scales, tail_scales = lengthscales[:, :D], lengthscales[:, D:]
-    log_tail = -0.5 * jnp.sum(((inputs[None, :, D:] - tail) / tail_scales[:, None, :]) ** 2,
-                              axis=-1)  # (E, N)
-    log_q, solved = jax.vmap(lambda ell: _log_q_diagonal(nu, ell, S))(state_scales)
-    weighted_q = weights * jnp.exp(log_q + log_tail)
-    mean = jnp.sum(weighted_q, axis=1)
-    C_hat = jnp.einsum("edn,en->de", solved, weighted_q)
-    quad, traces = _pair_quadratics(nu, weights, state_scales**-2, S, jnp.zeros(weights.shape[0]),
-                                    variance_matrix, log_tail)
     cov = symmetrize(quad - jnp.outer(mean, mean))
     return mean, cov, C_hat, traces
 
@@ -337,7 +306,7 @@ def gp_moments_known_action(model: GPModel, m: jax.Array, V: jax.Array, u: jax.A
     """Moments of the latent GP output at ``N([m; u], blkdiag(V, 0))`` (SPEC §5, §1.3–1.4).
 
     The same ``M`` and ``S`` as ``gp_moments(model, [m; u], blkdiag(V, 0))`` with the width
-    algebra in the ``D`` state dimensions only (:func:`_se_network_moments_known_tail`): the
+    algebra in the ``D`` state dimensions only (the action folded into factors of q and Q): the
     execution filter's and the Direct method's prediction, where the action is known. Measured
     on the Intel Xeon 2-core guest, one core, against the ``D + F`` form (same process, runs
     alternated): the Direct objective's value+grad on 6 trajectories x 60 steps (one worker's
@@ -353,14 +322,21 @@ def gp_moments_known_action(model: GPModel, m: jax.Array, V: jax.Array, u: jax.A
     sf2 = model.signal_var
     D = m.shape[0]
     Phi = model.phi.T
-    mean_gp, cov_gp, C_hat_unit, traces = _se_network_moments_known_tail(
-        model.inputs,
+    # With no variance in the action dimensions the Gaussian integrals of SPEC §1.2 factorise:
+    # q_ai = g_ai q_ai(D) and Q^ab_ij = g_ai g_bj Q^ab_ij(D), log g_ai = -1/2 |(x_i,u - u) /
+    # ell_a,u|^2, where (D) marks the integrals over the state dimensions alone (for diagonal
+    # widths R = blkdiag(R_D, I) and T = R^{-1} S is zero outside its D x D block).
+    log_action = -0.5 * jnp.sum(
+        ((model.inputs[None, :, D:] - u) / model.lengthscales[:, None, D:]) ** 2, axis=-1
+    )  # (E, N)
+    mean_gp, cov_gp, C_hat_unit, traces = se_network_moments(
+        model.inputs[:, :D],
         sf2[:, None] * model.beta,
-        model.lengthscales,
+        model.lengthscales[:, :D],
         m,
         V,
-        u,
         (sf2**2)[:, None, None] * model.variance_matrix,
+        log_action,
     )
     M = small_matmul(model.phi, jnp.concatenate([m, u])) + model.b + mean_gp
     cov = cov_gp + jnp.diag(sf2 - traces) + _linear_mean_terms(C_hat_unit, Phi[:D], V)
