@@ -1,22 +1,32 @@
-"""The simulated system, episode logs, replay and the command line of fpilco.
+"""The simulated system, episode records, viewing, runs and the command line of fpilco.
 
-``harness`` sets ``MUJOCO_GL`` (egl, else osmesa) before MuJoCo is imported, so rendering works
-headless, and ``OPENBLAS_NUM_THREADS=1`` unless it is set (or ``FPILCO_CPU_AFFINITY=all``),
-before numpy is imported. The core (``algorithms``) never imports ``harness``.
+``import harness`` chooses MuJoCo's OpenGL backend (``MUJOCO_GL``: egl, else osmesa; yours is
+kept) before MuJoCo can be imported, so rendering works headless; nothing else. The names
+below are loaded on first use. The core (``algorithms``) never imports ``harness``.
+
+Layout: ``simulation`` (the cartpole, episode runners), ``records`` (episode logs, run
+folders), ``viewing`` (rerun replay, rendering), ``runs`` (``fpilco simulate``/``run``/
+``experiment``), ``report`` (``fpilco report``), ``bench`` (``fpilco bench``).
 """
 
-import os
-
-if os.environ.get("FPILCO_CPU_AFFINITY", "").lower() != "all":
-    # Before numpy is imported: one OpenBLAS thread, as `algorithms` asks for (its processes
-    # run on one core each, where OpenBLAS's idle threads would spin against the computation).
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-from harness._gl import configure_gl
+from harness.simulation.gl import configure_gl
 
 configure_gl()
 
-from harness.env import CartpolePhysics, NoisyCartpoleTask, make_env  # noqa: E402
-from harness.episode import Episode  # noqa: E402
+__all__ = ["CartpolePhysics", "Episode", "NoisyCartpoleTask", "TaskConfig", "make_env"]
 
-__all__ = ["CartpolePhysics", "Episode", "NoisyCartpoleTask", "make_env"]
+_LAZY = {
+    "CartpolePhysics": "harness.simulation.env",
+    "NoisyCartpoleTask": "harness.simulation.env",
+    "TaskConfig": "harness.simulation.env",
+    "make_env": "harness.simulation.env",
+    "Episode": "harness.records.episode",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'harness' has no attribute {name!r}")

@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run_simulate(args: argparse.Namespace) -> None:
-    from harness.simulate import simulate_random
+    from harness.runs.simulate import simulate_random
 
     paths = simulate_random(
         episodes=args.episodes,
@@ -80,7 +80,7 @@ def _run_simulate(args: argparse.Namespace) -> None:
 
 
 def _run_bench(args: argparse.Namespace) -> None:
-    from harness.bench import run_benchmarks
+    from harness.bench.run import run_benchmarks
 
     figures = run_benchmarks(args.targets or None)
     text = json.dumps(figures, indent=2)
@@ -91,7 +91,7 @@ def _run_bench(args: argparse.Namespace) -> None:
 
 
 def _run_replay(args: argparse.Namespace) -> None:
-    from harness.replay import replay
+    from harness.viewing.replay import replay
 
     out = replay(args.logs, out=args.out, serve=args.serve)
     if out is not None:
@@ -99,7 +99,7 @@ def _run_replay(args: argparse.Namespace) -> None:
 
 
 def _run_render(args: argparse.Namespace) -> None:
-    from harness.render import render_log
+    from harness.viewing.render import render_log
 
     out = render_log(args.log, args.out, episode=args.episode,
                      width=args.width, height=args.height)
@@ -119,6 +119,11 @@ INTERRUPTED = 130  # exit code after Ctrl-C (128 + SIGINT)
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from algorithms import runtime
+
+    # Before numpy or JAX start: one core, one BLAS thread, the compilation cache (see
+    # algorithms.runtime for why).
+    runtime.configure()
     try:
         _COMMANDS[args.command](args)
     except (ValueError, FileNotFoundError) as error:

@@ -1,12 +1,20 @@
 """Test-session set-up, run before any test module imports numpy or JAX.
 
-Each pytest-xdist worker gets its own CPU core (``algorithms`` pins the process to one core; see
-its docstring) and single-threaded BLAS, so two workers never oversubscribe two cores.
+Each pytest-xdist worker (or a run without workers) runs on its own CPU core with one BLAS
+thread (``algorithms.runtime.configure``), so two workers never oversubscribe two cores. The
+xdist controller itself is left unpinned: the workers it starts inherit its affinity.
 """
 
 import os
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-_worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-os.environ.setdefault("FPILCO_CPU", _worker.removeprefix("gw") or "0")
+from algorithms import runtime  # imports neither numpy nor JAX
+
+
+def pytest_configure(config) -> None:
+    worker = getattr(config, "workerinput", None)
+    if worker is None and getattr(config.option, "numprocesses", None):
+        return  # the xdist controller
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    index = worker["workerid"].removeprefix("gw") if worker else "0"
+    os.environ.setdefault("FPILCO_CPU", index or "0")
+    runtime.configure()

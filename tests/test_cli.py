@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-import algorithms
+from algorithms import runtime
 from harness.cli import main
 
 
@@ -28,7 +28,7 @@ def test_bench_env_writes_json_with_the_machine(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out) == figures
     assert figures["machine"]["cores_visible"] >= 1
     # The cores the command was allowed, and those of its (pinned) process: see algorithms.
-    assert figures["machine"]["cores_usable"] == len(algorithms.ALLOWED_CPUS)
+    assert figures["machine"]["cores_usable"] == len(runtime.allowed_cpus())
     assert figures["machine"]["cores_per_process"] == len(os.sched_getaffinity(0))
     assert figures["env"]["mujoco_control_steps_per_s"] > 0
     assert figures["env"]["dm_control_env_steps_per_s"] > 0
@@ -42,7 +42,7 @@ def test_bench_env_writes_json_with_the_machine(tmp_path, capsys):
 
 
 def test_steal_percent_of_two_readings():
-    from harness.bench import cpu_times, steal_percent
+    from harness.bench.run import cpu_times, steal_percent
 
     assert steal_percent((10.0, 1000.0), (30.0, 1400.0)) == pytest.approx(5.0)
     assert steal_percent(None, (1.0, 2.0)) is None

@@ -13,7 +13,7 @@ import pytest
 from jax import lax
 from jax.flatten_util import ravel_pytree
 
-import algorithms  # noqa: F401  (float64)
+import algorithms.core  # noqa: F401  (float64)
 from algorithms.core.belief import filter_predict, filter_update
 from algorithms.core.direct_train import (
     DirectConfig,
@@ -189,7 +189,7 @@ def test_train_direct_rejects_bad_inputs():
 def test_train_direct_is_deterministic_and_reuses_its_compilation():
     """One seed determines a training (SPEC §8 initialisation included); a second training on
     data of the same shapes reuses the compiled objective."""
-    from harness.simulate import random_policy_trajectories
+    from harness.runs.simulate import random_policy_trajectories
 
     Z, U, _ = random_policy_trajectories(3, steps=12, noise_factor=3.0, seed=5)
     config = DirectConfig(
@@ -231,7 +231,7 @@ PRIOR_COV = 0.2**2 * np.eye(4)
 def _random_action_episodes(episodes: int, seed: int):
     """Episodes of uniform random forces in [-10, 10] N (the harness's random policy, k = 3):
     Z, X ``(R, 61, 4)``, U ``(R, 60, 1)``."""
-    from harness.simulate import random_policy_trajectories
+    from harness.runs.simulate import random_policy_trajectories
 
     Z, U, X = random_policy_trajectories(episodes, steps=60, noise_factor=NOISE_FACTOR, seed=seed)
     return Z, X, U

@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import algorithms  # float64; ALLOWED_CPUS
+import algorithms.core  # noqa: F401  (float64)
+from algorithms import runtime
 from algorithms.core import direct_train
 from algorithms.core.direct_train import (
     DirectConfig,
@@ -84,7 +85,7 @@ def test_worker_shards_add_up_to_the_objective_and_a_dead_worker_is_reported():
 
 
 def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
-    from harness.simulate import random_policy_trajectories
+    from harness.runs.simulate import random_policy_trajectories
 
     Z, U, _ = random_policy_trajectories(3, steps=12, noise_factor=3.0, seed=5)
     config = DirectConfig(
@@ -113,7 +114,7 @@ def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
     assert first.final_loss < first.loss_history[0]
 
 
-@pytest.mark.skipif(len(algorithms.ALLOWED_CPUS) < 2 or not hasattr(os, "sched_getaffinity"),
+@pytest.mark.skipif(len(runtime.allowed_cpus()) < 2 or not hasattr(os, "sched_getaffinity"),
                     reason="needs two usable cores")
 def test_workers_start_on_their_own_cores():
     # A child inherits the parent's single pinned core; the workers' start-up (interpreter,

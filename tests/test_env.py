@@ -8,8 +8,8 @@ import dm_env
 import numpy as np
 import pytest
 
-from harness.bench_env import bench_env
-from harness.env import (
+from harness.bench.env import bench_env
+from harness.simulation.env import (
     OBSERVATION_KEY,
     NoisyCartpoleTask,
     TaskConfig,

@@ -11,8 +11,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from harness.episode import Episode
-from harness.logs import (
+from harness.records.episode import Episode
+from harness.records.logs import (
     CONFIG_METADATA_NAME,
     EPISODE_METADATA_NAME,
     MJCF_ATTACHMENT_NAME,
@@ -237,7 +237,7 @@ def test_mcap_with_the_profile_but_a_foreign_schema_is_rejected(tmp_path: Path) 
 
 def test_missing_messages_are_detected(tmp_path: Path) -> None:
     """A file whose metadata promises more steps than it holds is rejected."""
-    import harness.logs as logs
+    import harness.records.logs as logs
 
     path = tmp_path / "short.mcap"
     with open(path, "wb") as stream:

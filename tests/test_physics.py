@@ -8,8 +8,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from harness.cartpole_ode import PAPER_PARAMS, CartpoleParams, cartpole_derivative, simulate_ode
-from harness.env import CartpolePhysics, TaskConfig, make_env
+from harness.simulation.cartpole_ode import (
+    PAPER_PARAMS,
+    CartpoleParams,
+    cartpole_derivative,
+    simulate_ode,
+)
+from harness.simulation.env import CartpolePhysics, TaskConfig, make_env
 
 HANGING = np.array([0.0, math.pi, 0.0, 0.0])
 NEAR_UPRIGHT = np.array([0.05, 0.1, -0.2, 0.3])

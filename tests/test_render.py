@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from fpilco_models import model_path
 
-from harness.env import cartpole_mjcf
-from harness.episode import Episode
-from harness.logs import write_episode
-from harness.render import (
+from harness.records.episode import Episode
+from harness.records.logs import write_episode
+from harness.simulation.env import cartpole_mjcf
+from harness.viewing.render import (
     model_for,
     render_episode,
     render_log,
@@ -26,7 +26,7 @@ from harness.render import (
     save_png,
     set_latent_state,
 )
-from harness.replay import pole_geometry
+from harness.viewing.replay import pole_geometry
 
 STEPS = 12
 WIDTH, HEIGHT = 160, 120
@@ -167,8 +167,8 @@ def test_missing_gl_backend_gives_a_clear_error() -> None:
     script = textwrap.dedent(
         """
         import numpy as np
-        from harness.render import render_episode
-        from harness.episode import Episode
+        from harness.viewing.render import render_episode
+        from harness.records.episode import Episode
         steps = 2
         episode = Episode(np.arange(1, steps + 1), np.zeros((steps, 4)), np.zeros((steps, 4)),
                           np.zeros((steps, 1)), np.zeros(steps))

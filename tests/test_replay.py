@@ -13,10 +13,10 @@ import pytest
 import rerun as rr
 from fpilco_models import model_path
 
-from harness.env import cartpole_mjcf
-from harness.episode import Episode
-from harness.logs import LogFormatError, read_episodes, write_episode
-from harness.replay import (
+from harness.records.episode import Episode
+from harness.records.logs import LogFormatError, read_episodes, write_episode
+from harness.simulation.env import cartpole_mjcf
+from harness.viewing.replay import (
     covariance_ellipse,
     pole_geometry,
     pole_length_of,
@@ -316,7 +316,7 @@ def test_viewer_server_listens_on_loopback_only(tmp_path: Path) -> None:
 
 
 def test_free_loopback_ports_are_distinct_and_avoid_the_taken_ones():
-    from harness.replay import _free_loopback_ports
+    from harness.viewing.replay import _free_loopback_ports
 
     for _ in range(200):  # one port at a time, the system handed the same port out twice
         first, second = _free_loopback_ports(2)

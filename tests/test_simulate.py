@@ -11,10 +11,10 @@ import pytest
 from fpilco_models import model_path
 
 from harness.cli import main
-from harness.env import cartpole_cost_np, observation_noise_std
-from harness.episode import Episode
-from harness.logs import partial_path_for, read_episode, read_episodes
-from harness.simulate import simulate_random
+from harness.records.episode import Episode
+from harness.records.logs import partial_path_for, read_episode, read_episodes
+from harness.runs.simulate import simulate_random
+from harness.simulation.env import cartpole_cost_np, observation_noise_std
 
 STEPS = 60
 ARRAY_FIELDS = ("time_ns", "latent_state", "observation", "action", "cost")

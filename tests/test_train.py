@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-import algorithms  # noqa: F401  (float64)
+import algorithms.core  # noqa: F401  (float64)
 from algorithms.core import train as train_module
 from algorithms.core.gp import exact_nlml, fitc_nlml, gp_predict, se_kernel
 from algorithms.core.train import GPTrainConfig, TrainReport, train_gp

@@ -5,7 +5,12 @@ float64 (``import algorithms`` enables x64). State order ``[x_c, theta, xdot_c, 
 ``theta = 0`` upright. ``C`` is always ``Sigma_in^{-1} Cov[in, out]`` in closed form.
 """
 
-import algorithms  # noqa: F401  (enables float64 before any array is made)
+import jax
+
+jax.config.update("jax_enable_x64", True)  # before any array is made: the formulas subtract
+# close numbers (float32 gives negative variances)
+
+# ruff: noqa: E402
 from algorithms.core.belief import (
     belief_observation_joint,
     belief_update,

@@ -44,6 +44,7 @@ import jax
 import numpy as np
 
 import algorithms
+from algorithms import runtime
 
 
 def _padded_shard(Z, U, start: int, stop: int, size: int):
@@ -68,7 +69,7 @@ def _worker_cpus(count: int) -> list[int | None]:
     """The core of each worker (None: leave unpinned): the parent's original cores in turn,
     those it is not running on first (the first worker compiles while the parent initialises).
     """
-    cpus = algorithms.ALLOWED_CPUS
+    cpus = runtime.allowed_cpus()
     if os.environ.get("FPILCO_CPU_AFFINITY", "").lower() == "all" or len(cpus) <= 1:
         return [None] * count
     current = os.sched_getaffinity(0)
@@ -106,9 +107,12 @@ def _serve(requests, replies) -> None:
     """Worker loop: a shard message, then ``("fixed", fixed)`` / ``("evaluate", free)`` until
     ``None`` or the end of the input."""
     shard = _receive(requests)
+    # Every thread on the worker's core (before the XLA runtime starts its threads), one BLAS
+    # thread, the parent's compilation cache.
     if shard["cpu"] is not None:
-        os.sched_setaffinity(0, {shard["cpu"]})  # before the XLA runtime starts its threads
-    algorithms.configure_compilation_cache(shard["cache_dir"])
+        os.sched_setaffinity(0, {shard["cpu"]})
+    runtime.configure(cpu=None if shard["cpu"] is None else "auto",
+                      compilation_cache=shard["cache_dir"])
     from algorithms.core.direct_train import _loss_and_gradient, _objective_data
 
     data = _objective_data(*(shard[name] for name in ("Z", "U", "m0", "S0", "weights")))

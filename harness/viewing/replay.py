@@ -46,8 +46,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 import rerun_cli as rerun_cli_package
 
-from harness.episode import Episode
-from harness.logs import read_episodes
+from harness.records.episode import Episode
+from harness.records.logs import read_episodes
 
 APPLICATION_ID = "fpilco"
 PAPER_POLE_LENGTH = 0.2
@@ -503,8 +503,9 @@ def replay(paths: Sequence[Path], out: Path | None = None, serve: bool = False) 
     """Convert episode logs into one rerun recording file, one recording id per episode.
 
     Args:
-        paths: MCAP episode logs or folders of them (read with :func:`harness.logs.read_episodes`;
-            a truncated or foreign file raises :class:`harness.logs.LogFormatError`).
+        paths: MCAP episode logs or folders of them (read with
+            :func:`harness.records.logs.read_episodes`; a truncated or foreign file raises
+            :class:`harness.records.logs.LogFormatError`).
         out: the ``.rrd`` to write; default ``<name>.rrd`` beside the first log.
         serve: also stream the recordings to a rerun web viewer served on 127.0.0.1 only, print
             its URL and block until Ctrl-C.

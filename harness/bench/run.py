@@ -20,7 +20,7 @@ def machine_info() -> dict[str, Any]:
                     break
     except OSError:
         pass
-    import algorithms  # pins this process to one of the cores it was allowed
+    from algorithms import runtime
 
     pinned = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     return {
@@ -28,7 +28,7 @@ def machine_info() -> dict[str, Any]:
         "cores_visible": os.cpu_count(),
         # The cores this command may use (the Direct training's workers spread over them), and
         # the cores of each of its processes: one, see `algorithms`.
-        "cores_usable": len(algorithms.ALLOWED_CPUS) or None,
+        "cores_usable": len(runtime.allowed_cpus()) or None,
         "cores_per_process": None if pinned is None else len(pinned),
         "python": platform.python_version(),
         "platform": platform.platform(),
@@ -52,8 +52,7 @@ def host_speed() -> dict[str, float]:
     import numpy as np
     from jax import lax
 
-    import algorithms  # noqa: F401  (float64, one core)
-    from harness.bench_core import _median_seconds
+    from algorithms.benchmarks import median_seconds
 
     exps = jnp.asarray(np.random.default_rng(0).uniform(-3.0, 0.0, (10, 50, 50)))
     exp_sum = jax.jit(lambda x: jnp.sum(jnp.exp(x)))
@@ -71,9 +70,9 @@ def host_speed() -> dict[str, float]:
     scan = jax.jit(lambda m: lax.scan(small_ops, m, None, length=steps)[0])
     start = jnp.eye(5) * 2.0
     return {
-        "exp_sum_ns_per_element": 1e9 * _median_seconds(lambda: exp_sum(exps), 50) / exps.size,
-        "small_ops_scan_step_us": 1e6 * _median_seconds(lambda: scan(start), 20) / steps,
-        "memory_sum_gb_per_s": big.nbytes / 1e9 / _median_seconds(lambda: big_sum(big), 20),
+        "exp_sum_ns_per_element": 1e9 * median_seconds(lambda: exp_sum(exps), 50) / exps.size,
+        "small_ops_scan_step_us": 1e6 * median_seconds(lambda: scan(start), 20) / steps,
+        "memory_sum_gb_per_s": big.nbytes / 1e9 / median_seconds(lambda: big_sum(big), 20),
     }
 
 
@@ -103,21 +102,22 @@ def steal_percent(before: tuple[float, float] | None,
 
 
 def _bench_env() -> dict[str, Any]:
-    from harness.bench_env import bench_env
+    from harness.bench.env import bench_env
 
     return bench_env()
 
 
 def _bench_core() -> dict[str, Any]:
-    from harness.bench_core import bench_core
+    from algorithms.benchmarks import bench_core
 
     return bench_core()
 
 
 def _bench_belief() -> dict[str, Any]:
-    from harness.bench_core import bench_belief
+    from algorithms.benchmarks import bench_belief
+    from harness.bench.direct import bench_direct
 
-    return bench_belief()
+    return {**bench_belief(), **bench_direct()}
 
 
 BENCHMARKS: dict[str, Callable[[], dict[str, Any]]] = {
@@ -145,13 +145,13 @@ def run_benchmarks(targets: Sequence[str] | None = None) -> dict[str, Any]:
         raise ValueError(f"unknown benchmark(s) {unknown}; choose from {sorted(BENCHMARKS)}")
     import jax
 
-    import algorithms
+    from algorithms import runtime
 
     figures: dict[str, Any] = {"machine": machine_info(),
                                "compilation_cache": "cold (a fresh temporary directory)"}
     previous_dir = jax.config.jax_compilation_cache_dir
     with tempfile.TemporaryDirectory(prefix="fpilco-bench-cache-") as cache:
-        algorithms.configure_compilation_cache(cache)
+        runtime.set_compilation_cache(cache)
         try:
             steal: dict[str, float | None] = {}
             run_start = cpu_times()
@@ -164,5 +164,5 @@ def run_benchmarks(targets: Sequence[str] | None = None) -> dict[str, Any]:
             steal["whole_run"] = steal_percent(run_start, cpu_times())
             figures["host_cpu_steal_percent"] = steal
         finally:
-            algorithms.configure_compilation_cache(previous_dir)
+            runtime.set_compilation_cache(previous_dir)
     return figures

@@ -20,7 +20,7 @@ NUM_INDUCING = 50
 NUM_CENTERS = 100
 
 
-def _median_seconds(fn: Callable[[], Any], repeats: int, min_total: float = 0.5) -> float:
+def median_seconds(fn: Callable[[], Any], repeats: int, min_total: float = 0.5) -> float:
     return float(np.median(_call_seconds(fn, repeats, min_total)))
 
 
@@ -87,11 +87,11 @@ def bench_core() -> dict[str, Any]:
     return {
         "sizes": {"inducing": NUM_INDUCING, "d": 5, "E": 4, "rbf_centers": NUM_CENTERS,
                   "horizon": HORIZON},
-        "gp_moments_fitc_us": 1e6 * _median_seconds(lambda: gp_moments(model, mu, S), 200),
-        "policy_moments_us": 1e6 * _median_seconds(lambda: policy_moments(policy, mu0, V0), 200),
-        "unfiltered_forward_ms": 1e3 * _median_seconds(
+        "gp_moments_fitc_us": 1e6 * median_seconds(lambda: gp_moments(model, mu, S), 200),
+        "policy_moments_us": 1e6 * median_seconds(lambda: policy_moments(policy, mu0, V0), 200),
+        "unfiltered_forward_ms": 1e3 * median_seconds(
             lambda: forward(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20),
-        "unfiltered_value_and_grad_ms": 1e3 * _median_seconds(
+        "unfiltered_value_and_grad_ms": 1e3 * median_seconds(
             lambda: value_grad(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20),
         "unfiltered_value_and_grad_compile_s": compile_vg,
         "goal_unfiltered_value_and_grad_ms": 25.0,
@@ -110,13 +110,13 @@ def bench_belief() -> dict[str, Any]:
         lambda: filtered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20))
     unfiltered_ms, unfiltered_quartiles = _milliseconds(_call_seconds(
         lambda: unfiltered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20))
-    map_ms = 1e3 * _median_seconds(lambda: map_vg(policy, model, mu0, horizon=HORIZON), 50)
+    map_ms = 1e3 * median_seconds(lambda: map_vg(policy, model, mu0, horizon=HORIZON), 50)
     filter_batch = jax.jit(jax.vmap(core.filter_step, in_axes=(None, None, 0, 0, 0, None, None)))
     batch = 100
     m_batch = np.tile(mu0, (batch, 1))
     V_batch = np.tile(V0, (batch, 1, 1))
     z_batch = m_batch + 0.01 * np.random.default_rng(1).standard_normal((batch, 4))
-    filter_us = 1e6 * _median_seconds(
+    filter_us = 1e6 * median_seconds(
         lambda: filter_batch(model, policy, m_batch, V_batch, z_batch, Seps, Sw), 50)
     figures = {
         "filtered_value_and_grad_ms": filtered_ms,
@@ -129,51 +129,4 @@ def bench_belief() -> dict[str, Any]:
         "execution_filter_step_100_controllers_us": filter_us,
         "goals_ms": {"filtered_value_and_grad": 60.0, "map_rollout": 5.0},
     }
-    figures.update(_bench_direct())
     return figures
-
-
-def _bench_direct() -> dict[str, Any]:
-    """One Direct-method training on 11 x 60 = 660 noisy points (goal: under 60 s), on one
-    shard of the trajectories per usable core (this process and worker processes): first cold
-    (compilation included, empty compilation cache), then again as the next training of a
-    learning run would be (compiled functions in memory, the worker's compiled objective from
-    the persistent cache). With its parts, the single-process cost of one evaluation, and what
-    it learnt."""
-    import algorithms
-    from harness.env import TaskConfig, observation_noise_std
-    from harness.simulate import random_policy_trajectories
-
-    Z, U, _ = random_policy_trajectories(episodes=11, steps=60, noise_factor=3.0, seed=0)
-    task = TaskConfig()  # the prior on x_1 is the task's known initial-state distribution
-    prior = {"m0": np.asarray(task.initial_mean), "S0": np.diag(task.initial_std_vector**2)}
-    workers = max(1, len(algorithms.ALLOWED_CPUS))
-    config = core.DirectConfig(workers=workers)
-    start = time.perf_counter()
-    result = core.train_direct(Z, U, config, seed=0, **prior)
-    total = time.perf_counter() - start
-    start = time.perf_counter()
-    warm = core.train_direct(Z, U, config, seed=0, **prior)
-    warm_total = time.perf_counter() - start
-    evaluation_s = _median_seconds(lambda: core.direct_loss_and_gradient(
-        result.params, result.pseudo_inputs, Z, U, result.m0, result.S0, config), 5)
-    optimisation_s = result.wall_time_s - result.init_time_s - result.first_evaluation_s
-    return {
-        "direct_training_660_points_s": total,
-        "direct_training_660_points_warm_s": warm_total,
-        "direct_workers": workers,
-        "direct_initialisation_s": result.init_time_s,
-        "direct_first_evaluation_s": result.first_evaluation_s,
-        "direct_iterations": result.iterations,
-        "direct_evaluations": result.evaluations,
-        "direct_ms_per_evaluation_with_workers": 1e3 * optimisation_s
-        / max(1, result.evaluations - 1),
-        "direct_value_and_grad_ms_one_process": 1e3 * evaluation_s,
-        "direct_warm_initialisation_s": warm.init_time_s,
-        "direct_warm_first_evaluation_s": warm.first_evaluation_s,
-        "direct_same_result_warm": bool(np.array_equal(warm.loss_history, result.loss_history)),
-        "direct_final_loss": result.final_loss,
-        "direct_obs_noise_std": result.obs_noise_std.tolist(),
-        "true_obs_noise_std": observation_noise_std(3.0).tolist(),
-        "goal_direct_training_s": 60.0,
-    }

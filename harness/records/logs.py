@@ -57,7 +57,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY_IDENTIFIER
 from mcap.writer import CompressionType, Writer
 
-from harness.episode import Episode
+from harness.records.episode import Episode
 
 FORMAT_VERSION = 1
 PROFILE = "fpilco"

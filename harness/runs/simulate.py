@@ -3,7 +3,7 @@
 Policy: at every control step a new force ``u_t ~ U[-10, 10]`` N, held for the step by the
 zero-order hold of the environment.
 
-What a log holds (see ``harness.logs``): for ``t = 0 .. steps-1`` the simulated time
+What a log holds (see ``harness.records.logs``): for ``t = 0 .. steps-1`` the simulated time
 ``round(t * 1e9 / 30)`` ns, the latent state ``x_t``, the observation ``z_t``, the force applied
 from ``t`` to ``t+1`` and the cost ``c(x_t)``. The final state ``x_steps`` reached by the last
 action is simulated but not logged: every logged state comes with the action taken from it, so
@@ -50,8 +50,8 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from harness.env import OBSERVATION_KEY, cartpole_cost_np, cartpole_mjcf, make_env
-from harness.logs import (
+from harness.simulation.env import OBSERVATION_KEY, cartpole_cost_np, cartpole_mjcf, make_env
+from harness.records.logs import (
     EpisodeLogWriter,
     LogFormatError,
     encode_metadata,

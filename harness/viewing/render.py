@@ -3,8 +3,8 @@
 Each step sets the latent state into the model (``qpos = [x_c, theta]``, ``qvel = [xdot_c,
 thetadot]``, the slider and hinge joints of ``models/cartpole.xml``) and renders the named camera.
 Where the log has belief channels, a semi-transparent cyan pole at the belief mean and a flat
-ellipse at its tip (the 2-sigma contour of :func:`harness.replay.tip_covariance`) are added to
-the scene as extra geoms after ``update_scene``. Rendering is headless: ``harness`` sets
+ellipse at its tip (the 2-sigma contour of :func:`harness.viewing.replay.tip_covariance`) are
+added to the scene as extra geoms after ``update_scene``. Rendering is headless: ``harness`` sets
 ``MUJOCO_GL`` (egl, else osmesa) before MuJoCo is imported.
 """
 
@@ -21,9 +21,9 @@ import mujoco
 import numpy as np
 from fpilco_models import model_path
 
-from harness.episode import Episode
-from harness.logs import read_episodes
-from harness.replay import pole_geometry, pole_length_of, tip_covariance
+from harness.records.episode import Episode
+from harness.records.logs import read_episodes
+from harness.viewing.replay import pole_geometry, pole_length_of, tip_covariance
 
 VIDEO_FPS = 30
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -272,7 +272,7 @@ def render_log(
 
     Raises:
         ValueError: unknown suffix, or no episode with that index in the log.
-        harness.logs.LogFormatError: the log is truncated or not an fpilco log.
+        harness.records.logs.LogFormatError: the log is truncated or not an fpilco log.
     """
     out = Path(out)
     if out.suffix.lower() not in VIDEO_SUFFIXES:

@@ -8,7 +8,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from harness.env import TaskConfig, cartpole_mjcf, make_env
+from harness.simulation.env import TaskConfig, cartpole_mjcf, make_env
 
 SUB_STEPS = 10  # RK4 steps of 1/300 s per 1/30 s control step (models/cartpole.xml)
 

@@ -10,7 +10,8 @@ def configure_gl() -> str:
     """Set ``MUJOCO_GL`` (and ``PYOPENGL_PLATFORM``) unless the user already chose one.
 
     Picks ``egl`` when libEGL is found, else ``osmesa`` when libOSMesa is found, else ``egl``
-    (rendering then fails with a clear error in ``harness.render``; simulation never needs GL).
+    (rendering then fails with a clear error in ``harness.viewing.render``; simulation never
+    needs GL).
     Returns the backend in force.
     """
     chosen = os.environ.get("MUJOCO_GL")

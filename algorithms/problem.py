@@ -1,0 +1,131 @@
+"""The control problem as the learning methods see it: state layout, start, horizon and cost.
+
+The simulator (``harness``) builds one :class:`ControlProblem` from its task configuration
+(``TaskConfig.problem()``); the methods, the policy optimiser and the controllers read
+everything they know about the task from it, so no constant has two sources. It holds only
+what a learner may know: not the true observation noise (the Direct method learns it).
+
+Timeline (one convention everywhere): an episode of ``T`` control steps visits the states
+``x_0 .. x_T`` and applies the actions ``u_0 .. u_{T-1}``; ``u_t`` is held from ``t`` to
+``t + 1``. Costs are ``c(x_t)`` for ``t = 0 .. T`` (``T + 1`` of them): the predictions have
+``T + 1`` rows, the policy objective is their sum (``gamma = 1``; the ``t = 0`` row does not
+depend on the policy), and episode logs hold ``T + 1`` rows, the last without an action.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+STATE_NAMES = ("x_c", "theta", "xdot_c", "thetadot")  # paper order, theta = 0 upright
+STATE_UNITS = ("m", "rad", "m/s", "rad/s")
+ANGLE_INDICES = (1,)
+# The RBF policy's inputs, indices into aug(x) = [x_c, theta, xdot_c, thetadot, sin, cos].
+POLICY_INPUT_INDICES = (0, 2, 3, 4, 5)
+POLICY_INPUT_NAMES = ("x_c", "xdot_c", "thetadot", "sin theta", "cos theta")
+CONTROL_RATE_HZ = 30
+CONTROL_TIMESTEP = 1.0 / CONTROL_RATE_HZ  # paper: dt = 1/30 s
+POLE_LENGTH = 0.2  # m (paper section 5)
+COST_WIDTH = 0.25  # m, sigma_c of the saturating cost
+FORCE_LIMIT = 10.0  # N
+EPISODE_STEPS = 60  # 2 s
+
+
+@dataclass(frozen=True)
+class ControlProblem:
+    """What a learner knows of the task (defaults: the paper's cartpole, section 5).
+
+    Attributes:
+        initial_mean: ``(D,)`` mean ``mu_0`` of the initial state ``x_0``.
+        initial_cov: ``(D, D)`` covariance ``V_0`` of ``x_0`` (also the filter's prior).
+        horizon: control steps ``T`` per episode (predictions have ``T + 1`` rows).
+        action_limit: ``(F,)`` bounds ``u_max`` of the actions (the policy squashes into them).
+        pole_length: ``l`` (m), in the cost.
+        cost_width: ``sigma_c`` (m), in the cost.
+        dt: control period (s).
+    """
+
+    initial_mean: tuple[float, ...] = (0.0, math.pi, 0.0, 0.0)
+    initial_cov: tuple[tuple[float, ...], ...] = tuple(
+        tuple(0.04 if i == j else 0.0 for j in range(4)) for i in range(4)
+    )
+    horizon: int = EPISODE_STEPS
+    action_limit: tuple[float, ...] = (FORCE_LIMIT,)
+    pole_length: float = POLE_LENGTH
+    cost_width: float = COST_WIDTH
+    dt: float = CONTROL_TIMESTEP
+
+    def __post_init__(self) -> None:
+        mean = np.asarray(self.initial_mean, dtype=np.float64)
+        cov = np.asarray(self.initial_cov, dtype=np.float64)
+        if mean.ndim != 1 or cov.shape != (mean.size, mean.size):
+            raise ValueError(f"initial_mean must be (D,) and initial_cov (D, D); got "
+                             f"{mean.shape}, {cov.shape}")
+        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+            raise ValueError("initial_mean and initial_cov must be finite")
+        if not np.allclose(cov, cov.T) or np.any(np.linalg.eigvalsh(cov) < 0):
+            raise ValueError("initial_cov must be symmetric positive semi-definite")
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {self.horizon!r}")
+        limit = np.asarray(self.action_limit, dtype=np.float64)
+        if limit.ndim != 1 or limit.size < 1 or np.any(~np.isfinite(limit)) or np.any(limit <= 0):
+            raise ValueError(
+                f"action_limit must be positive finite numbers, got {self.action_limit}"
+            )
+        for name in ("pole_length", "cost_width", "dt"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value}")
+        object.__setattr__(self, "initial_mean", tuple(float(v) for v in mean))
+        object.__setattr__(self, "initial_cov", tuple(tuple(float(v) for v in row) for row in cov))
+        object.__setattr__(self, "action_limit", tuple(float(v) for v in limit))
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.initial_mean)
+
+    @property
+    def action_dim(self) -> int:
+        return len(self.action_limit)
+
+    @property
+    def mu0(self) -> np.ndarray:
+        """``(D,)`` float64 ``mu_0``."""
+        return np.array(self.initial_mean, dtype=np.float64)
+
+    @property
+    def V0(self) -> np.ndarray:
+        """``(D, D)`` float64 ``V_0``."""
+        return np.array(self.initial_cov, dtype=np.float64)
+
+    @property
+    def umax(self) -> np.ndarray:
+        """``(F,)`` float64 ``u_max``."""
+        return np.array(self.action_limit, dtype=np.float64)
+
+    def to_record(self) -> dict:
+        """A JSON-able description (for configs and checkpoints)."""
+        return {
+            "initial_mean": list(self.initial_mean),
+            "initial_cov": [list(row) for row in self.initial_cov],
+            "horizon": self.horizon,
+            "action_limit": list(self.action_limit),
+            "pole_length": self.pole_length,
+            "cost_width": self.cost_width,
+            "dt": self.dt,
+        }
+
+    @classmethod
+    def from_record(cls, record: dict) -> ControlProblem:
+        """Inverse of :meth:`to_record`."""
+        return cls(
+            initial_mean=tuple(record["initial_mean"]),
+            initial_cov=tuple(tuple(row) for row in record["initial_cov"]),
+            horizon=int(record["horizon"]),
+            action_limit=tuple(record["action_limit"]),
+            pole_length=float(record["pole_length"]),
+            cost_width=float(record["cost_width"]),
+            dt=float(record["dt"]),
+        )
