@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +32,18 @@ POLE_LENGTH = 0.2  # m (paper section 5)
 COST_WIDTH = 0.25  # m, sigma_c of the saturating cost
 FORCE_LIMIT = 10.0  # N
 EPISODE_STEPS = 60  # 2 s
+
+
+def saturating_cost(x: Any, l: float = POLE_LENGTH, sigma_c: float = COST_WIDTH, xp: Any = np):
+    """The paper's cost ``1 - exp(-d^2 / (2 sigma_c^2))`` of states ``x (..., 4)``, in [0, 1].
+
+    ``d^2 = (x_c - l sin theta)^2 + (l - l cos theta)^2`` is the squared distance from the
+    pole's tip to the upright goal ``(0, l)``. ``xp`` is the array namespace (numpy for the
+    simulator's reward, ``jax.numpy`` in the core), so both use this one definition.
+    """
+    dx = x[..., 0] - l * xp.sin(x[..., 1])
+    dy = l - l * xp.cos(x[..., 1])
+    return 1.0 - xp.exp(-0.5 * (dx * dx + dy * dy) / sigma_c**2)
 
 
 @dataclass(frozen=True)

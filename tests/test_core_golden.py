@@ -209,7 +209,7 @@ def rollout_steps() -> int:
 
 
 def test_rollout_filtered():
-    out = core.rollout_filtered(full_model(), policy(), *rollout_inputs(), rollout_steps())
+    out = core.rollout_filtered(policy(), full_model(), *rollout_inputs(), rollout_steps())
     H = rollout_steps() + 1
     rows = np.concatenate(
         [out.mu_m, out.Sig_m.reshape(H, -1), out.Vbar.reshape(H, -1), out.cost_mean[:, None]], 1
@@ -218,15 +218,14 @@ def test_rollout_filtered():
 
 
 def test_rollout_unfiltered():
-    out = core.rollout_unfiltered(full_model(), policy(), *rollout_inputs(), rollout_steps())
+    out = core.rollout_unfiltered(policy(), full_model(), *rollout_inputs(), rollout_steps())
     H = rollout_steps() + 1
     rows = np.concatenate([out.mean, out.cov.reshape(H, -1), out.cost_mean[:, None]], 1)
     close(rows, "rollout_unfiltered/out/rows")
 
 
 def test_rollout_map():
-    mu0 = rollout_inputs()[0]
-    out = core.rollout_map(full_model(), policy(), mu0, rollout_steps())
+    out = core.rollout_map(policy(), full_model(), *rollout_inputs(), rollout_steps())
     close(np.concatenate([out.mean, out.cost[:, None]], 1), "rollout_map/out/rows")
 
 

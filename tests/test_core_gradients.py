@@ -164,7 +164,7 @@ def test_value_and_grad_helpers_agree_with_the_objective():
     leaves = jax.tree_util.tree_leaves(grad)
     assert all(np.all(np.isfinite(leaf)) for leaf in leaves)
     assert float(jnp.linalg.norm(grad.weights)) > 0
-    value_map, grad_map = core.value_and_grad_map(policy, model, mu0, horizon=10)
+    value_map, grad_map = core.value_and_grad_map(policy, model, mu0, V0, Seps, Sw, horizon=10)
     assert np.isfinite(value_map)
     assert all(np.all(np.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(grad_map))
 

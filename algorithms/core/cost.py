@@ -11,17 +11,12 @@ import jax.numpy as jnp
 
 from algorithms.core.linalg import cho_solve, cholesky, logdet_from_cholesky
 from algorithms.core.policy import trig_moments
-
-POLE_LENGTH = 0.2
-COST_WIDTH = 0.25
+from algorithms.problem import COST_WIDTH, POLE_LENGTH, saturating_cost
 
 
 def cartpole_cost(x: jax.Array, l: float = POLE_LENGTH, sigma_c: float = COST_WIDTH) -> jax.Array:
     """Point cost of states ``x (..., 4)`` (paper order), in ``[0, 1]``, shape ``(...)``."""
-    x = jnp.asarray(x, dtype=jnp.float64)
-    dx = x[..., 0] - l * jnp.sin(x[..., 1])
-    dy = l - l * jnp.cos(x[..., 1])
-    return 1.0 - jnp.exp(-0.5 * (dx * dx + dy * dy) / sigma_c**2)
+    return saturating_cost(jnp.asarray(x, dtype=jnp.float64), l, sigma_c, xp=jnp)
 
 
 def _scaled_offset_moments(m, S, l, sigma_c):

@@ -97,7 +97,8 @@ class RBFPolicy:
         centers: ``(P, p)`` RBF centres in policy-input space.
         weights: ``(F, P)`` output weights.
         lengthscales: ``(F, p)`` RBF length-scales (not squared).
-        umax: ``(F,)`` action bounds.
+        umax: ``(F,)`` action bounds: a property of the plant, not a parameter, so it is held
+            as a static tuple of floats (no gradient flows into it, and changing it recompiles).
         angle_idx: static state indices that are angles (augmented by sin, cos).
         input_idx: static indices into ``aug(x) = [x, sin x_a1, cos x_a1, ...]``.
     """
@@ -112,12 +113,13 @@ class RBFPolicy:
     def __post_init__(self) -> None:
         object.__setattr__(self, "angle_idx", static_indices(self.angle_idx))
         object.__setattr__(self, "input_idx", static_indices(self.input_idx))
+        object.__setattr__(self, "umax", tuple(float(u) for u in np.atleast_1d(self.umax)))
 
 
 jax.tree_util.register_dataclass(
     RBFPolicy,
-    data_fields=["centers", "weights", "lengthscales", "umax"],
-    meta_fields=["angle_idx", "input_idx"],
+    data_fields=["centers", "weights", "lengthscales"],
+    meta_fields=["umax", "angle_idx", "input_idx"],
 )
 
 
@@ -152,7 +154,7 @@ def policy_action(policy: RBFPolicy | LinearPolicy, x: jax.Array) -> jax.Array:
     # scaled: (..., F, P, p)
     activation = jnp.exp(-0.5 * jnp.sum(scaled * scaled, axis=-1))
     r = jnp.sum(policy.weights * activation, axis=-1)
-    return squash(r, policy.umax)
+    return squash(r, jnp.asarray(policy.umax))
 
 
 def augmented_moments(m: jax.Array, S: jax.Array, angle_idx, input_idx):
@@ -179,5 +181,5 @@ def policy_moments(policy: RBFPolicy | LinearPolicy, m: jax.Array, S: jax.Array)
     mean_r, cov_r, C_yr, _ = se_network_moments(
         policy.centers, policy.weights, policy.lengthscales, mu_y, S_y
     )
-    M_u, S_u, C_ru = squash_moments(mean_r, cov_r, policy.umax)
+    M_u, S_u, C_ru = squash_moments(mean_r, cov_r, jnp.asarray(policy.umax))
     return M_u, S_u, small_matmul(small_matmul(C_xy, C_yr), C_ru)

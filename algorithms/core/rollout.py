@@ -1,16 +1,15 @@
-"""Multi-step trajectory predictions and their expected costs (SPEC §4, §6.6–6.7, §7).
+"""Multi-step trajectory predictions and their expected costs (paper section 4, eqs. 5-10).
 
 Each rollout is one ``lax.scan`` over ``horizon`` steps with static shapes, so one compiled
 function serves a whole learning run. The moment-matching steps are rematerialised in the
-gradient (``jax.checkpoint``): the forward pass keeps only the carry of each step, and the
-backward pass recomputes the step's intermediates next to their use instead of storing some
-180 per step into stacked buffers. Measured on the Intel Xeon 2-core guest, one core, same
-process, alternating calls: filtered value+grad 89.8 -> 83.9 ms and 80.7 -> 74.8 ms (medians
-of two runs), unfiltered 61.5 -> 56.9 ms; ``prevent_cse=False`` another 2-3 %.
+gradient (``jax.checkpoint``): the backward pass recomputes each step's intermediates instead
+of storing them (faster here, see ``docs/performance.md``).
 
-Rows are ``t = 0 .. horizon`` (``horizon + 1`` rows): the state distribution before the action
-at ``t`` and its cost. The objective is the sum of the expected costs over all rows
-(``gamma = 1``; the ``t = 0`` row is policy-independent).
+All take ``(policy, model, mu0, V0, Seps, Sw, horizon)``: the policy first, as the argument the
+``value_and_grad_*`` functions differentiate. Rows are ``t = 0 .. horizon`` (``horizon + 1``
+rows): the state distribution before the action at ``t`` and its cost. The objective is the
+sum of the expected costs over all rows (``gamma = 1``; the ``t = 0`` row is
+policy-independent). See ``docs/timeline.md``.
 """
 
 from __future__ import annotations
@@ -22,10 +21,11 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from algorithms.core.cost import COST_WIDTH, POLE_LENGTH, cartpole_cost, cartpole_cost_moments
+from algorithms.core.cost import cartpole_cost, cartpole_cost_moments
 from algorithms.core.gp import GPModel
 from algorithms.core.policy import RBFPolicy
 from algorithms.core.prediction import filtered_step, map_step, unfiltered_step
+from algorithms.problem import COST_WIDTH, POLE_LENGTH
 
 
 class UnfilteredRollout(NamedTuple):
@@ -64,8 +64,8 @@ def _stack_first(first, rest):
 
 @partial(jax.jit, static_argnames=("horizon",))
 def rollout_unfiltered(
-    model: GPModel,
     policy: RBFPolicy,
+    model: GPModel,
     mu0: jax.Array,
     V0: jax.Array,
     Seps: jax.Array,
@@ -74,7 +74,10 @@ def rollout_unfiltered(
     l: float = POLE_LENGTH,
     sigma_c: float = COST_WIDTH,
 ) -> UnfilteredRollout:
-    """Unfiltered (PILCO, Deisenroth-Peters) prediction from ``X_0 ~ N(mu0, V0)`` (SPEC §7.2)."""
+    """Unfiltered (PILCO, Deisenroth-Peters) prediction from ``X_0 ~ N(mu0, V0)``.
+
+    The policy sees the observation ``Z_t = X_t + eps_t`` (``Seps``); ``Sw`` is process noise.
+    """
 
     @partial(jax.checkpoint, prevent_cse=False)  # safe in a scan body (no CSE across steps)
     def step(carry, _):
@@ -91,8 +94,8 @@ def rollout_unfiltered(
 
 @partial(jax.jit, static_argnames=("horizon",))
 def rollout_filtered(
-    model: GPModel,
     policy: RBFPolicy,
+    model: GPModel,
     mu0: jax.Array,
     V0: jax.Array,
     Seps: jax.Array,
@@ -101,10 +104,12 @@ def rollout_filtered(
     l: float = POLE_LENGTH,
     sigma_c: float = COST_WIDTH,
 ) -> FilteredRollout:
-    """Filtered PILCO prediction, timeline choice (B) of SPEC §6.7.
+    """Filtered PILCO prediction: a distribution over beliefs (paper eqs. 5-10).
 
-    Starts from ``(mu^m, Sigma^m, Vbar)_{0|-1} = (mu0, 0, V0)``; each step is update, policy,
-    hierarchical GP step. The cost is taken on ``N(mu^m, Sigma^m + Vbar)`` at ``t|t-1``.
+    Starts from ``(mu^m, Sigma^m, Vbar)_{0|-1} = (mu0, 0, V0)``, the prior updated with ``z_0``
+    before ``u_0`` as in execution (``docs/timeline.md``); each step is update, policy on the
+    belief mean, hierarchical GP step. The cost is taken on ``N(mu^m, Sigma^m + Vbar)`` at
+    ``t|t-1``, the implied distribution of the latent state.
     """
 
     @partial(jax.checkpoint, prevent_cse=False)  # safe in a scan body (no CSE across steps)
@@ -123,14 +128,23 @@ def rollout_filtered(
 
 @partial(jax.jit, static_argnames=("horizon",))
 def rollout_map(
-    model: GPModel,
     policy: RBFPolicy,
+    model: GPModel,
     mu0: jax.Array,
+    V0: jax.Array,
+    Seps: jax.Array,
+    Sw: jax.Array,
     horizon: int,
     l: float = POLE_LENGTH,
     sigma_c: float = COST_WIDTH,
 ) -> MapRollout:
-    """Deterministic MAP rollout (SPEC §7.1) with point costs ``c(m_t)``."""
+    """Dallaire's MAP prediction: ``m_{t+1} = E_f f([m_t; pi(m_t)])`` with point costs ``c(m_t)``.
+
+    The most probable observation leaves a filter's mean unchanged, so the belief mean follows
+    the GP's posterior mean; ``V0``, ``Seps`` and ``Sw`` do not enter the mean recursion or a
+    point cost (they are taken for the same signature as the other rollouts).
+    """
+    del V0, Seps, Sw
 
     def step(m, _):
         m_next, u = map_step(model, policy, m)
@@ -145,19 +159,19 @@ def rollout_map(
 
 def expected_cost_unfiltered(policy, model, mu0, V0, Seps, Sw, horizon: int, **cost_kw):
     """Total expected cost ``sum_t E[c(X_t)]`` of the unfiltered prediction (a scalar)."""
-    return jnp.sum(rollout_unfiltered(model, policy, mu0, V0, Seps, Sw, horizon, **cost_kw)
+    return jnp.sum(rollout_unfiltered(policy, model, mu0, V0, Seps, Sw, horizon, **cost_kw)
                    .cost_mean)
 
 
 def expected_cost_filtered(policy, model, mu0, V0, Seps, Sw, horizon: int, **cost_kw):
     """Total expected cost of the filtered prediction (a scalar)."""
-    return jnp.sum(rollout_filtered(model, policy, mu0, V0, Seps, Sw, horizon, **cost_kw)
+    return jnp.sum(rollout_filtered(policy, model, mu0, V0, Seps, Sw, horizon, **cost_kw)
                    .cost_mean)
 
 
-def total_cost_map(policy, model, mu0, horizon: int, **cost_kw):
+def total_cost_map(policy, model, mu0, V0, Seps, Sw, horizon: int, **cost_kw):
     """Total (deterministic) cost of the MAP prediction (a scalar)."""
-    return jnp.sum(rollout_map(model, policy, mu0, horizon, **cost_kw).cost)
+    return jnp.sum(rollout_map(policy, model, mu0, V0, Seps, Sw, horizon, **cost_kw).cost)
 
 
 value_and_grad_unfiltered = jax.jit(

@@ -1,16 +1,19 @@
 """MCAP episode logs: one crash-safe file per episode, readable by Foxglove and by ``read_episode``.
 
-File layout (``FORMAT_VERSION`` 1):
+File layout (``FORMAT_VERSION`` 2):
 
 * header: profile ``"fpilco"``, library ``"fpilco/<version> (mcap-python/<version>)"``;
 * one JSON Schema (``jsonschema`` schema encoding) named ``"fpilco.CartpoleStep"`` and one channel
-  ``/cartpole/step`` (``json`` message encoding); one message per control step, with log time and
-  publish time equal to the simulated time of the step in nanoseconds and ``sequence`` equal to the
-  step index. A message holds ``timestamp`` ({sec, nsec}, Foxglove's time), ``time_ns``, ``step``,
-  ``episode``, ``latent_state`` (4), ``observation`` (4), ``action`` (F), ``cost`` and, only when a
-  filter ran, ``belief_mean`` (4) and ``belief_cov`` (16 numbers: the 4x4 covariance row-major);
+  ``/cartpole/step`` (``json`` message encoding); one message per state ``x_0 .. x_T`` of an
+  episode of ``T`` control steps, with log time and publish time equal to the simulated time in
+  nanoseconds and ``sequence`` equal to ``t``. A message holds ``timestamp`` ({sec, nsec},
+  Foxglove's time), ``time_ns``, ``step``, ``episode``, ``latent_state`` (4), ``observation`` (4),
+  ``cost`` and, only when a filter ran, ``belief_mean`` (4) and ``belief_cov`` (16 numbers: the
+  4x4 covariance row-major); every message but the last holds the ``action`` (F) applied from
+  ``t`` to ``t + 1``, the last (the state the final action reached) none;
 * metadata ``"fpilco.config"``: the run configuration (string values; other values JSON-encoded);
-* metadata ``"fpilco.episode"``: format version, episode index, number of steps, action size and
+* metadata ``"fpilco.episode"``: format version, episode index, number of control steps ``T``
+  (``T + 1`` messages), action size and
   whether belief fields are present, written when the episode is finished so the reader can check
   that no message is missing;
 * attachment ``"cartpole.xml"`` (``application/xml``): the MJCF of the simulated model.
@@ -57,9 +60,10 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY_IDENTIFIER
 from mcap.writer import CompressionType, Writer
 
-from harness.records.episode import Episode
+from algorithms.problem import STATE_NAMES
+from harness.records.episode import STATE_DIM, Episode
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 PROFILE = "fpilco"
 LIBRARY_PREFIX = "fpilco/"
 STEP_TOPIC = "/cartpole/step"
@@ -70,8 +74,6 @@ CONFIG_METADATA_NAME = "fpilco.config"
 EPISODE_METADATA_NAME = "fpilco.episode"
 MJCF_ATTACHMENT_NAME = "cartpole.xml"
 MJCF_MEDIA_TYPE = "application/xml"
-STATE_NAMES = ("x_c", "theta", "xdot_c", "thetadot")
-STATE_DIM = len(STATE_NAMES)
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_RECORD_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, record length, summary_start, offset_start, crc
@@ -101,8 +103,8 @@ def _number_array(size: int, description: str) -> dict[str, Any]:
 STEP_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": STEP_SCHEMA_NAME,
-    "description": "One control step of the noisy cartpole (state order "
-    "[x_c, theta, xdot_c, thetadot]).",
+    "description": "One state x_t of the noisy cartpole (state order "
+    "[x_c, theta, xdot_c, thetadot]) and the action taken from it (none after the last).",
     "type": "object",
     "properties": {
         "timestamp": {
@@ -125,7 +127,8 @@ STEP_SCHEMA: dict[str, Any] = {
             "type": "array",
             "items": {"type": "number"},
             "minItems": 1,
-            "description": "Force applied from t to t+1 (N), after clipping",
+            "description": "Force applied from t to t+1 (N), after clipping; absent in the "
+            "last message",
         },
         "cost": {"type": "number", "description": "Saturating cost c(x_t)"},
         "belief_mean": _number_array(STATE_DIM, "Filter mean m_{t|t}"),
@@ -134,7 +137,7 @@ STEP_SCHEMA: dict[str, Any] = {
         ),
     },
     "required": [
-        "timestamp", "time_ns", "step", "episode", "latent_state", "observation", "action", "cost",
+        "timestamp", "time_ns", "step", "episode", "latent_state", "observation", "cost",
     ],
     "dependentRequired": {"belief_mean": ["belief_cov"], "belief_cov": ["belief_mean"]},
     "additionalProperties": False,
@@ -216,10 +219,11 @@ class EpisodeLogWriter:
         self._last_time_ns = -1
         self._action_size: int | None = None
         self._has_belief: bool | None = None
+        self._final_logged = False
 
     @property
     def num_steps(self) -> int:
-        """Number of steps logged so far."""
+        """Number of states logged so far."""
         return self._num_steps
 
     def __enter__(self) -> EpisodeLogWriter:
@@ -261,24 +265,27 @@ class EpisodeLogWriter:
         time_ns: int,
         latent_state: np.ndarray,
         observation: np.ndarray,
-        action: np.ndarray | float,
+        action: np.ndarray | float | None,
         cost: float,
         belief_mean: np.ndarray | None = None,
         belief_cov: np.ndarray | None = None,
     ) -> None:
-        """Log control step ``t = num_steps``.
+        """Log the state ``x_t``, ``t = num_steps``, and the action taken from it.
 
         Args:
-            time_ns: simulated time of the step (ns), >= 0 and increasing from step to step.
+            time_ns: simulated time of the state (ns), >= 0 and increasing from step to step.
             latent_state: ``(4,)`` noise-free state ``x_t``.
             observation: ``(4,)`` noisy observation ``z_t``.
-            action: ``(F,)`` (or a scalar for ``F = 1``) force applied from ``t`` to ``t+1``.
+            action: ``(F,)`` (or a scalar for ``F = 1``) force applied from ``t`` to ``t+1``;
+                None for the final state ``x_T``, which must be the last one logged.
             cost: ``c(x_t)``.
             belief_mean: ``(4,)`` filter mean, or None; given at every step or at none.
             belief_cov: ``(4, 4)`` filter covariance, given together with ``belief_mean``.
         """
         if self._writer is None:
             raise RuntimeError("log_step called outside the EpisodeLogWriter context")
+        if self._final_logged:
+            raise ValueError("the final state (logged without an action) must be the last one")
         if isinstance(time_ns, bool) or not isinstance(time_ns, int | np.integer):
             raise ValueError(f"time_ns must be an int number of nanoseconds, got {time_ns!r}")
         time_ns = int(time_ns)
@@ -289,14 +296,18 @@ class EpisodeLogWriter:
             )
         latent = _finite_vector("latent_state", latent_state, (STATE_DIM,))
         observed = _finite_vector("observation", observation, (STATE_DIM,))
-        action_array = np.atleast_1d(np.asarray(action, dtype=np.float64))
-        if action_array.ndim != 1 or action_array.size == 0:
-            raise ValueError(f"action has shape {np.shape(action)}, expected (F,) with F >= 1")
-        if self._action_size is not None and action_array.size != self._action_size:
-            raise ValueError(
-                f"action has size {action_array.size}, earlier steps had {self._action_size}"
-            )
-        applied = _finite_vector("action", action_array, action_array.shape)
+        applied = None
+        if action is not None:
+            action_array = np.atleast_1d(np.asarray(action, dtype=np.float64))
+            if action_array.ndim != 1 or action_array.size == 0:
+                raise ValueError(f"action has shape {np.shape(action)}, expected (F,) with F >= 1")
+            if self._action_size is not None and action_array.size != self._action_size:
+                raise ValueError(
+                    f"action has size {action_array.size}, earlier steps had {self._action_size}"
+                )
+            applied = _finite_vector("action", action_array, action_array.shape)
+        elif self._num_steps == 0:
+            raise ValueError("the first state needs an action: an episode has at least one step")
         step_cost = float(_finite_vector("cost", cost, ()))
         if (belief_mean is None) != (belief_cov is None):
             raise ValueError("belief_mean and belief_cov must be given together")
@@ -313,9 +324,10 @@ class EpisodeLogWriter:
             "episode": self.episode_index,
             "latent_state": _float_list(latent),
             "observation": _float_list(observed),
-            "action": _float_list(applied),
             "cost": step_cost,
         }
+        if applied is not None:
+            message["action"] = _float_list(applied)
         if has_belief:
             mean = _finite_vector("belief_mean", belief_mean, (STATE_DIM,))
             cov = _finite_vector("belief_cov", belief_cov, (STATE_DIM, STATE_DIM))
@@ -331,7 +343,10 @@ class EpisodeLogWriter:
         )
         self._num_steps += 1
         self._last_time_ns = time_ns
-        self._action_size = applied.size
+        if applied is None:
+            self._final_logged = True
+        else:
+            self._action_size = applied.size
         self._has_belief = has_belief
 
     def __exit__(
@@ -352,15 +367,16 @@ class EpisodeLogWriter:
     def _finish(self) -> None:
         if self._writer is None or self._stream is None:
             raise RuntimeError("EpisodeLogWriter is not open")
-        if self._num_steps == 0:
-            raise ValueError(f"{self.path}: an episode log needs at least one step")
+        if not self._final_logged:
+            raise ValueError(f"{self.path}: an episode log ends with its final state, logged "
+                             "without an action")
         self._writer.add_metadata(
             EPISODE_METADATA_NAME,
             encode_metadata(
                 {
                     "format_version": FORMAT_VERSION,
                     "episode_index": self.episode_index,
-                    "num_steps": self._num_steps,
+                    "num_steps": self._num_steps - 1,
                     "action_size": self._action_size,
                     "has_belief": bool(self._has_belief),
                 }
@@ -411,12 +427,12 @@ def write_episode(
         mjcf=episode.mjcf if mjcf is None else mjcf,
         episode_index=episode.episode_index,
     ) as writer:
-        for t in range(episode.num_steps):
+        for t in range(episode.num_states):
             writer.log_step(
                 time_ns=int(episode.time_ns[t]),
                 latent_state=episode.latent_state[t],
                 observation=episode.observation[t],
-                action=episode.action[t],
+                action=episode.action[t] if t < episode.num_steps else None,
                 cost=float(episode.cost[t]),
                 belief_mean=None if episode.belief_mean is None else episode.belief_mean[t],
                 belief_cov=None if episode.belief_cov is None else episode.belief_cov[t],
@@ -551,7 +567,8 @@ def _check_fpilco_identity(path: Path, records: _Records) -> None:
 
 
 def _episode_facts(path: Path, records: _Records) -> tuple[int, int, int, bool]:
-    """(episode_index, num_steps, action_size, has_belief) from the ``fpilco.episode`` record."""
+    """(episode_index, num_steps, action_size, has_belief) from the ``fpilco.episode`` record
+    (``num_steps`` control steps, ``num_steps + 1`` messages)."""
     if CONFIG_METADATA_NAME not in records.metadata:
         raise LogFormatError(path, f"metadata record {CONFIG_METADATA_NAME!r} is missing")
     facts = records.metadata.get(EPISODE_METADATA_NAME)
@@ -569,7 +586,8 @@ def _episode_facts(path: Path, records: _Records) -> tuple[int, int, int, bool]:
         ) from error
     if format_version != FORMAT_VERSION:
         raise LogFormatError(
-            path, f"log format version {format_version}, this fpilco reads {FORMAT_VERSION}"
+            path, f"log format version {format_version}, this fpilco reads {FORMAT_VERSION} "
+            "(version 1 logs lack the final state; simulate them again)"
         )
     counts_are_ints = all(
         isinstance(value, int) and not isinstance(value, bool)
@@ -593,24 +611,25 @@ def read_episode(path: Path | str) -> Episode:
     _check_fpilco_identity(path, records)
     episode_index, num_steps, action_size, has_belief = _episode_facts(path, records)
 
-    if len(records.messages) != num_steps:
+    num_states = num_steps + 1
+    if len(records.messages) != num_states:
         raise LogFormatError(
-            path, f"{len(records.messages)} step messages, but {num_steps} were written"
+            path, f"{len(records.messages)} step messages, but {num_states} were written"
         )
     statistics = records.statistics
-    if statistics is None or statistics.message_count != num_steps:
+    if statistics is None or statistics.message_count != num_states:
         counted = None if statistics is None else statistics.message_count
         raise LogFormatError(
-            path, f"summary statistics count {counted} messages, expected {num_steps}"
+            path, f"summary statistics count {counted} messages, expected {num_states}"
         )
 
-    time_ns = np.empty(num_steps, dtype=np.int64)
-    latent_state = np.empty((num_steps, STATE_DIM))
-    observation = np.empty((num_steps, STATE_DIM))
+    time_ns = np.empty(num_states, dtype=np.int64)
+    latent_state = np.empty((num_states, STATE_DIM))
+    observation = np.empty((num_states, STATE_DIM))
     action = np.empty((num_steps, action_size))
-    cost = np.empty(num_steps)
-    belief_mean = np.empty((num_steps, STATE_DIM)) if has_belief else None
-    belief_cov = np.empty((num_steps, STATE_DIM, STATE_DIM)) if has_belief else None
+    cost = np.empty(num_states)
+    belief_mean = np.empty((num_states, STATE_DIM)) if has_belief else None
+    belief_cov = np.empty((num_states, STATE_DIM, STATE_DIM)) if has_belief else None
 
     for t, message in enumerate(records.messages):
         try:
@@ -630,7 +649,7 @@ def read_episode(path: Path | str) -> Episode:
             and message.sequence == t
             and step["episode"] == episode_index
             and step["time_ns"] == expected_time == message.log_time == message.publish_time
-            and len(step["action"]) == action_size
+            and (len(step["action"]) == action_size if t < num_steps else "action" not in step)
             and ("belief_mean" in step) == has_belief
         )
         if not consistent:
@@ -642,7 +661,8 @@ def read_episode(path: Path | str) -> Episode:
         time_ns[t] = step["time_ns"]
         latent_state[t] = step["latent_state"]
         observation[t] = step["observation"]
-        action[t] = step["action"]
+        if t < num_steps:
+            action[t] = step["action"]
         cost[t] = step["cost"]
         if belief_mean is not None and belief_cov is not None:
             belief_mean[t] = step["belief_mean"]

@@ -3,11 +3,10 @@
 Policy: at every control step a new force ``u_t ~ U[-10, 10]`` N, held for the step by the
 zero-order hold of the environment.
 
-What a log holds (see ``harness.records.logs``): for ``t = 0 .. steps-1`` the simulated time
-``round(t * 1e9 / 30)`` ns, the latent state ``x_t``, the observation ``z_t``, the force applied
-from ``t`` to ``t+1`` and the cost ``c(x_t)``. The final state ``x_steps`` reached by the last
-action is simulated but not logged: every logged state comes with the action taken from it, so
-all arrays of an ``Episode`` have the same length ``steps``.
+What a log holds (see :mod:`harness.records.logs`): for ``t = 0 .. steps`` the simulated time
+``round(t * 1e9 / 30)`` ns, the latent state ``x_t``, the observation ``z_t`` and the cost
+``c(x_t)``, and for ``t < steps`` the force applied from ``t`` to ``t+1``: whole transitions,
+the final state included.
 
 Seeding: the run seed ``s`` determines everything. Episode ``i`` uses
 ``SeedSequence(s, spawn_key=(i,))`` (the same as ``SeedSequence(s).spawn(n)[i]`` for any
@@ -31,13 +30,13 @@ import math
 import numbers
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from rich.console import Console
@@ -50,19 +49,20 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from harness.simulation.env import OBSERVATION_KEY, cartpole_cost_np, cartpole_mjcf, make_env
+from algorithms.problem import CONTROL_RATE_HZ
+from harness.simulation.env import TaskConfig, cartpole_mjcf
+from harness.simulation.episodes import Executions, UniformRandomController, run_executions
 from harness.records.logs import (
-    EpisodeLogWriter,
     LogFormatError,
     encode_metadata,
     partial_path_for,
     read_episode,
+    write_episode,
 )
 
 CONFIG_FILE_NAME = "config.json"
 CONFIG_KIND = "fpilco.simulate_random"
-CONFIG_FORMAT_VERSION = 1
-CONTROL_RATE_HZ = 30
+CONFIG_FORMAT_VERSION = 2
 ACTION_LIMIT_NEWTON = 10.0
 POLICY = "uniform_random_zero_order_hold"
 _NOT_IDENTITY_KEYS = frozenset({"created"})
@@ -71,11 +71,6 @@ _NOT_IDENTITY_KEYS = frozenset({"created"})
 def episode_file_name(episode_index: int) -> str:
     """``episode_0003.mcap`` for episode 3."""
     return f"episode_{episode_index:04d}.mcap"
-
-
-def step_time_ns(step: int) -> int:
-    """Simulated time of control step ``step`` in nanoseconds, ``round(step * 1e9 / 30)``."""
-    return round(step * 1e9 / CONTROL_RATE_HZ)
 
 
 def _package_version(name: str) -> str:
@@ -245,43 +240,16 @@ def _is_complete_episode(
     return True
 
 
-class RandomEpisode(NamedTuple):
-    """One random-policy episode of ``T`` steps, including the state reached by the last action."""
+def run_random_episodes(config: SimulationConfig, indices: Sequence[int]) -> Executions:
+    """Episodes ``indices`` of ``config`` under the random policy, stepped together (no logs).
 
-    latent_states: np.ndarray  # (T+1, 4) x_0 .. x_T
-    observations: np.ndarray  # (T+1, 4) z_0 .. z_T
-    actions: np.ndarray  # (T, 1) applied (clipped) forces u_0 .. u_{T-1}
-    pole_length: float
-    cost_width: float
-    force_limit: float
-
-
-def run_random_episode(config: SimulationConfig, index: int) -> RandomEpisode:
-    """Simulate episode ``index`` of ``config`` under the random policy (no logging)."""
-    environment_seed, action_seed = config.episode_seed(index).spawn(2)
-    action_rng = np.random.default_rng(action_seed)
-    env = make_env(noise_factor=config.noise_factor, seed=environment_seed,
-                   episode_steps=config.steps)
-    if not math.isclose(env.control_timestep(), 1.0 / CONTROL_RATE_HZ):
-        raise RuntimeError(f"the environment steps at {env.control_timestep()} s, "
-                           f"the logs assume 1/{CONTROL_RATE_HZ} s")
-    timestep = env.reset()
-    latent, observed, actions = [], [], []
-    for _ in range(config.steps):
-        latent.append(env.physics.latent_state())
-        observed.append(np.array(timestep.observation[OBSERVATION_KEY], dtype=np.float64))
-        command = action_rng.uniform(-ACTION_LIMIT_NEWTON, ACTION_LIMIT_NEWTON, size=1)
-        timestep = env.step(command)
-        actions.append(env.physics.applied_force())
-    if not timestep.last():
-        raise RuntimeError(f"the environment did not end the episode after {config.steps} steps")
-    latent.append(env.physics.latent_state())
-    observed.append(np.array(timestep.observation[OBSERVATION_KEY], dtype=np.float64))
-    task_config = env.task.config
-    return RandomEpisode(np.array(latent), np.array(observed),
-                         np.array(actions, dtype=np.float64).reshape(config.steps, -1),
-                         task_config.pole_length, task_config.cost_width,
-                         task_config.force_limit)
+    Episode ``i``'s environment and actions are seeded from ``config.episode_seed(i)`` alone.
+    """
+    environment_seeds, action_seeds = zip(*(config.episode_seed(i).spawn(2) for i in indices),
+                                          strict=True)
+    task = TaskConfig(noise_factor=config.noise_factor, episode_steps=config.steps)
+    return run_executions(UniformRandomController(ACTION_LIMIT_NEWTON, action_seeds), task,
+                          environment_seeds)
 
 
 def random_policy_trajectories(
@@ -295,27 +263,18 @@ def random_policy_trajectories(
     """
     config = SimulationConfig(episodes=episodes, noise_factor=noise_factor, seed=seed,
                               steps=steps)
-    runs = [run_random_episode(config, index) for index in range(episodes)]
-    return (np.stack([r.observations for r in runs]), np.stack([r.actions for r in runs]),
-            np.stack([r.latent_states for r in runs]))
+    runs = run_random_episodes(config, range(episodes))
+    return runs.observation, runs.action, runs.latent_state
 
 
 def simulate_episode(config: SimulationConfig, episode_config: dict[str, Any], index: int,
                      path: Path) -> Path:
     """Simulate episode ``index`` of ``config`` under the random policy and log it at ``path``."""
-    run = run_random_episode(config, index)
-    mjcf = cartpole_mjcf(run.pole_length, run.force_limit)
-    costs = cartpole_cost_np(run.latent_states, run.pole_length, run.cost_width)
-    with EpisodeLogWriter(path, episode_config, mjcf, episode_index=index) as writer:
-        for t in range(config.steps):
-            writer.log_step(
-                time_ns=step_time_ns(t),
-                latent_state=run.latent_states[t],
-                observation=run.observations[t],
-                action=run.actions[t],
-                cost=float(costs[t]),
-            )
-    return path
+    task = TaskConfig(noise_factor=config.noise_factor, episode_steps=config.steps)
+    episode = run_random_episodes(config, [index]).episode(
+        0, episode_index=index, metadata=episode_config,
+        mjcf=cartpole_mjcf(task.pole_length, task.force_limit))
+    return write_episode(path, episode)
 
 
 @contextmanager

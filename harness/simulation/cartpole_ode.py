@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-CONTROL_TIMESTEP = 1.0 / 30.0  # paper: dt = 1/30 s
+from algorithms.problem import CONTROL_TIMESTEP
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,11 @@ State order everywhere: ``x = [x_c, theta, xdot_c, thetadot]`` with ``theta = 0`
 * Observation: only ``noisy_state`` = ``x_t + eps_t``, ``eps_t ~ N(0, Sigma_eps)`` with
   ``Sigma_eps^(1/2) = k diag(0.01 m, 0.01 rad, 0.01/dt m/s, 0.01/dt rad/s)``. The noise-free
   state is for the harness and logs only: ``env.physics.latent_state()``.
-* Reward: ``1 - cost(x_t)``, cost ``1 - exp(-d^2 / (2 sigma_c^2))``, ``d`` the distance from
-  the tip to the upright goal ``(0, l)``, ``sigma_c = 0.25`` m.
+* Reward: ``1 - c(x_t)`` at the time step that reaches ``x_t`` (``t = 1 .. T``; the reset's has
+  none, as in dm_env), cost ``c = 1 - exp(-d^2 / (2 sigma_c^2))``, ``d`` the distance from the
+  tip to the upright goal ``(0, l)``, ``sigma_c = 0.25`` m. So the costs ``c(x_0) .. c(x_T)``
+  that logs, predictions and evaluations hold (see :mod:`algorithms.problem`) are
+  ``c(x_0)`` followed by ``1 - reward`` of each step.
 
 Random streams: initial states and observation noise come from separate generators spawned from
 the seed, and the noise is drawn as standard normals scaled by its standard deviation, so the
@@ -34,10 +37,19 @@ from dm_control.suite import base
 from dm_env import specs
 from fpilco_models import model_path
 
-CONTROL_TIMESTEP = 1.0 / 30.0  # paper: dt = 1/30 s
+from algorithms.problem import CONTROL_TIMESTEP as CONTROL_TIMESTEP
+from algorithms.problem import (
+    COST_WIDTH,
+    EPISODE_STEPS,
+    FORCE_LIMIT,
+    POLE_LENGTH,
+    ControlProblem,
+    saturating_cost,
+)
+from algorithms.problem import STATE_NAMES as STATE_NAMES
+
 OBSERVATION_KEY = "noisy_state"
-STATE_NAMES = ("x_c", "theta", "xdot_c", "thetadot")
-STATE_DIM = 4
+STATE_DIM = len(STATE_NAMES)
 # Camera noise of one unit of k (paper section 5): 0.01 m, 0.01 rad, and 0.01 per dt for rates.
 _NOISE_PER_UNIT_K = 0.01
 
@@ -52,18 +64,15 @@ def observation_noise_std(noise_factor: float, dt: float = CONTROL_TIMESTEP) -> 
     return k * base_std
 
 
-def cartpole_cost_np(x: np.ndarray, l: float = 0.2, sigma_c: float = 0.25) -> np.ndarray:
-    """Saturating cost ``1 - exp(-d^2 / (2 sigma_c^2))`` of states ``x`` (..., 4) -> (...).
-
-    ``d^2 = (x_c - l sin(theta))^2 + (l - l cos(theta))^2``, the squared distance from the tip to
-    the upright goal ``(0, l)``.
-    """
+def cartpole_cost_np(
+    x: np.ndarray, l: float = POLE_LENGTH, sigma_c: float = COST_WIDTH
+) -> np.ndarray:
+    """Saturating cost of states ``x (..., 4) -> (...)`` in numpy
+    (:func:`algorithms.problem.saturating_cost`, the core's formula)."""
     states = np.asarray(x, dtype=np.float64)
     if states.shape[-1:] != (STATE_DIM,):
         raise ValueError(f"states must have shape (..., 4), got {states.shape}")
-    cart_position, theta = states[..., 0], states[..., 1]
-    squared_distance = (cart_position - l * np.sin(theta)) ** 2 + (l - l * np.cos(theta)) ** 2
-    return 1.0 - np.exp(-squared_distance / (2.0 * sigma_c**2))
+    return saturating_cost(states, l, sigma_c, xp=np)
 
 
 @dataclass(frozen=True)
@@ -81,12 +90,12 @@ class TaskConfig:
     """
 
     noise_factor: float = 3.0
-    episode_steps: int = 60
+    episode_steps: int = EPISODE_STEPS
     initial_mean: tuple[float, float, float, float] = (0.0, math.pi, 0.0, 0.0)
     initial_std: float | tuple[float, float, float, float] = 0.2
-    pole_length: float = 0.2
-    cost_width: float = 0.25
-    force_limit: float = 10.0
+    pole_length: float = POLE_LENGTH
+    cost_width: float = COST_WIDTH
+    force_limit: float = FORCE_LIMIT
 
     def __post_init__(self) -> None:
         _finite_real("noise_factor", self.noise_factor, minimum=0.0)
@@ -112,6 +121,23 @@ class TaskConfig:
     def initial_std_vector(self) -> np.ndarray:
         """``(4,)`` standard deviations of ``x_0``."""
         return np.broadcast_to(np.asarray(self.initial_std, dtype=np.float64), (STATE_DIM,)).copy()
+
+    @property
+    def observation_noise_cov(self) -> np.ndarray:
+        """``(4, 4)`` true camera-noise covariance ``Sigma_eps`` (the learners do not see it)."""
+        return np.diag(observation_noise_std(self.noise_factor) ** 2)
+
+    def problem(self) -> ControlProblem:
+        """What a learner knows of this task: start distribution, horizon, action bound, cost."""
+        return ControlProblem(
+            initial_mean=self.initial_mean,
+            initial_cov=tuple(map(tuple, np.diag(self.initial_std_vector**2))),
+            horizon=self.episode_steps,
+            action_limit=(self.force_limit,),
+            pole_length=self.pole_length,
+            cost_width=self.cost_width,
+            dt=CONTROL_TIMESTEP,
+        )
 
 
 def cartpole_mjcf(pole_length: float = 0.2, force_limit: float = 10.0) -> str:
@@ -175,7 +201,7 @@ class NoisyCartpoleTask(base.Task):
         super().__init__(random=np.random.RandomState(np.random.MT19937(legacy_seed)))
         self._initial_state_rng = np.random.default_rng(initial_state_seed)
         self._noise_rng = np.random.default_rng(noise_seed)
-        self._noise_std = observation_noise_std(self._config.noise_factor, CONTROL_TIMESTEP)
+        self._noise_std = observation_noise_std(self._config.noise_factor)
         self._steps_taken = 0
 
     @property
@@ -190,7 +216,7 @@ class NoisyCartpoleTask(base.Task):
     @property
     def observation_noise_cov(self) -> np.ndarray:
         """``(4, 4)`` ``Sigma_eps``."""
-        return np.diag(self._noise_std**2)
+        return self._config.observation_noise_cov
 
     @property
     def steps_taken(self) -> int:

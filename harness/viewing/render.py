@@ -194,8 +194,8 @@ def render_steps(
 def render_episode(
     episode: Episode, width: int = 480, height: int = 360, camera: str = "fixed"
 ) -> np.ndarray:
-    """Render every step of an episode, ``(T, height, width, 3)`` uint8 RGB."""
-    return render_steps(episode, range(episode.num_steps), width, height, camera)
+    """Render every state of an episode, ``(T + 1, height, width, 3)`` uint8 RGB."""
+    return render_steps(episode, range(episode.num_states), width, height, camera)
 
 
 def render_strip(
@@ -213,8 +213,9 @@ def render_strip(
     if len(steps) == 0:
         raise ValueError("render_strip needs at least one step")
     for step in steps:
-        if not -episode.num_steps <= step < episode.num_steps:
-            raise ValueError(f"step {step} is outside the episode's {episode.num_steps} steps")
+        if not -episode.num_states <= step < episode.num_states:
+            raise ValueError(f"step {step} is outside the episode's states 0 .. "
+                             f"{episode.num_steps}")
     frames = render_steps(episode, steps, width, height, camera)
     strip = np.full((height, len(steps) * width + (len(steps) - 1) * gap, 3), 255, np.uint8)
     for index, frame in enumerate(frames):

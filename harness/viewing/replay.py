@@ -46,12 +46,11 @@ import rerun as rr
 import rerun.blueprint as rrb
 import rerun_cli as rerun_cli_package
 
+from algorithms.problem import POLE_LENGTH, STATE_NAMES
 from harness.records.episode import Episode
 from harness.records.logs import read_episodes
 
 APPLICATION_ID = "fpilco"
-PAPER_POLE_LENGTH = 0.2
-STATE_NAMES = ("x_c", "theta", "xdot_c", "thetadot")
 CART_HALF_SIZE = (0.1, 0.04, 0.04)
 
 LATENT_CART_COLOR = (51, 115, 204)
@@ -66,7 +65,7 @@ _RECORDING_NAMESPACE = uuid.UUID("6f1c2f8e-5a0e-4b8e-9d51-2b9a3c0f7e11")
 
 
 def pole_geometry(
-    state: np.ndarray, l: float = PAPER_POLE_LENGTH
+    state: np.ndarray, l: float = POLE_LENGTH
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cart pivot and pole tip in the world (x, z) plane, in the paper's convention.
 
@@ -85,7 +84,7 @@ def pole_geometry(
     return cart, tip
 
 
-def tip_jacobian(state: np.ndarray, l: float = PAPER_POLE_LENGTH) -> np.ndarray:
+def tip_jacobian(state: np.ndarray, l: float = POLE_LENGTH) -> np.ndarray:
     """Jacobian of the tip position (x, z) w.r.t. the full state, ``(..., 4)`` -> ``(..., 2, 4)``.
 
     Only ``x_c`` and ``theta`` move the tip: ``d tip / d(x_c, theta) =
@@ -101,7 +100,7 @@ def tip_jacobian(state: np.ndarray, l: float = PAPER_POLE_LENGTH) -> np.ndarray:
 
 
 def tip_covariance(
-    state_mean: np.ndarray, state_cov: np.ndarray, l: float = PAPER_POLE_LENGTH
+    state_mean: np.ndarray, state_cov: np.ndarray, l: float = POLE_LENGTH
 ) -> np.ndarray:
     """Covariance of the tip position under a Gaussian state, linearised at the mean.
 
@@ -144,11 +143,11 @@ def pole_length_of(episode: Episode) -> float:
     """Pole length of the model an episode was simulated with: the ``tip`` site's distance from
     the pole's hinge in the episode's MJCF, or the paper's 0.2 m when the log has no MJCF."""
     if not episode.mjcf:
-        return PAPER_POLE_LENGTH
+        return POLE_LENGTH
     root = ElementTree.fromstring(episode.mjcf)
     tip_site = root.find(".//site[@name='tip']")
     if tip_site is None or "pos" not in tip_site.attrib:
-        return PAPER_POLE_LENGTH
+        return POLE_LENGTH
     return float(np.linalg.norm([float(value) for value in tip_site.attrib["pos"].split()]))
 
 
@@ -239,7 +238,7 @@ def _log_scene_over_time(recording: rr.RecordingStream, episode: Episode, l: flo
     if episode.has_belief:
         belief_cart, belief_tip = pole_geometry(episode.belief_mean, l)
         belief_tip_cov = tip_covariance(episode.belief_mean, episode.belief_cov, l)
-    for step in range(episode.num_steps):
+    for step in range(episode.num_states):
         recording.set_time("sim_time", duration=np.timedelta64(int(episode.time_ns[step]), "ns"))
         recording.set_time("step", sequence=step)
         recording.log(
@@ -285,12 +284,17 @@ def _log_time_series(recording: rr.RecordingStream, episode: Episode) -> None:
     time_ns = np.asarray(episode.time_ns, dtype=np.int64)
     times = [
         rr.TimeColumn("sim_time", duration=time_ns.astype("timedelta64[ns]")),
-        rr.TimeColumn("step", sequence=np.arange(episode.num_steps)),
+        rr.TimeColumn("step", sequence=np.arange(episode.num_states)),
     ]
     _send_series(recording, "cost", times, episode.cost, COST_COLOR, "cost")
     action = np.asarray(episode.action, dtype=np.float64)
+    action_times = [  # the last state has no action
+        rr.TimeColumn("sim_time", duration=time_ns[:-1].astype("timedelta64[ns]")),
+        rr.TimeColumn("step", sequence=np.arange(episode.num_steps)),
+    ]
     for column, name in enumerate(_action_names(action.shape[1])):
-        _send_series(recording, f"action/{name}", times, action[:, column], ACTION_COLOR, name)
+        _send_series(recording, f"action/{name}", action_times, action[:, column], ACTION_COLOR,
+                     name)
     for dim, name in enumerate(STATE_NAMES):
         _send_series(recording, f"state/{name}/latent", times, episode.latent_state[:, dim],
                      LATENT_POLE_COLOR, f"{name} latent")
