@@ -17,6 +17,7 @@ from harness.simulation.env import (
     make_env,
     observation_noise_std,
 )
+from harness.simulation.episodes import make_environments, step_time_ns
 
 PAPER_NOISE_STD = np.array([0.03, 0.03, 0.9, 0.9])  # k = 3, dt = 1/30 (paper section 5)
 STANDARD_ERRORS = 5.0  # bound on estimates: 5 standard errors (two-sided p ~ 6e-7 each)
@@ -235,6 +236,43 @@ def test_reward_is_one_minus_the_cost_of_the_latent_state() -> None:
     expected = 1.0 - cartpole_cost_np(data["latent"][:, 1:])
     np.testing.assert_array_equal(data["reward"], expected)
     assert np.all((data["reward"] >= 0.0) & (data["reward"] <= 1.0))
+
+
+def test_costs_of_all_states_are_c_x0_then_one_minus_the_rewards() -> None:
+    """The project's timeline: T + 1 costs c(x_0) .. c(x_T); the reset has no reward and the
+    step reaching x_t rewards 1 - c(x_t)."""
+    data = run_episodes(make_env(seed=12, episode_steps=20), fixed_actions(steps=20))
+    costs = cartpole_cost_np(data["latent"][0])
+    assert costs.shape == (21,) and data["reward"].shape == (1, 20)
+    np.testing.assert_allclose(1.0 - data["reward"][0], costs[1:], rtol=0, atol=1e-15)
+    assert not np.allclose(1.0 - data["reward"][0], costs[:-1], rtol=0, atol=1e-6)
+
+
+def test_environments_made_together_match_make_env() -> None:
+    """make_environments shares one compiled model; each environment is still make_env's for
+    its seed, and they do not disturb each other when stepped in turn."""
+    task = TaskConfig(noise_factor=3.0, episode_steps=15)
+    seeds = [np.random.SeedSequence(21), 5]
+    environments = make_environments(task, seeds)
+    assert environments[0].physics.model.ptr is environments[1].physics.model.ptr
+    actions = fixed_actions(steps=15)
+    together = [[env.reset().observation[OBSERVATION_KEY]] for env in environments]
+    for action in actions:
+        for env, observations in zip(environments, together, strict=True):
+            observations.append(env.step(np.array([action])).observation[OBSERVATION_KEY])
+    for seed, observations in zip(seeds, together, strict=True):
+        alone = run_episodes(make_env(noise_factor=3.0, seed=seed, episode_steps=15), actions)
+        np.testing.assert_array_equal(np.array(observations), alone["observation"][0])
+
+
+def test_step_times_are_the_control_period_in_nanoseconds() -> None:
+    assert [step_time_ns(t) for t in (0, 1, 2, 3, 60)] == [
+        0, 33_333_333, 66_666_667, 100_000_000, 2_000_000_000]
+    env = make_env()
+    env.reset()
+    for t in range(1, 4):
+        env.step(0.0)
+        assert step_time_ns(t) == round(env.physics.time() * 1e9)
 
 
 def test_cost_values() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -29,30 +30,32 @@ from harness.records.logs import (
     write_episode,
 )
 
-STEPS = 60
+STEPS = 60  # control steps T: STEPS + 1 states, STEPS actions
+STATES = STEPS + 1
 MJCF_TEXT = '<mujoco model="cartpole"><worldbody/></mujoco>\n'
 CONFIG = {"seed": 7, "noise_factor": 3.0, "steps": STEPS, "policy": "uniform_random",
           "versions": {"mujoco": "4.0.1"}}
 
 
-def simulated_time_ns(steps: int) -> np.ndarray:
-    return np.array([round(t * 1e9 / 30) for t in range(steps)], dtype=np.int64)
+def simulated_time_ns(states: int) -> np.ndarray:
+    return np.array([round(t * 1e9 / 30) for t in range(states)], dtype=np.int64)
 
 
 def make_episode(with_belief: bool, seed: int = 0, episode_index: int = 3) -> Episode:
-    """A random episode whose floats use every bit (exact round trips must keep them)."""
+    """A random episode of STEPS control steps (STATES states) whose floats use every bit
+    (exact round trips must keep them)."""
     rng = np.random.default_rng(seed)
     belief_mean = belief_cov = None
     if with_belief:
-        belief_mean = rng.normal(size=(STEPS, 4))
-        factors = rng.normal(size=(STEPS, 4, 4))
+        belief_mean = rng.normal(size=(STATES, 4))
+        factors = rng.normal(size=(STATES, 4, 4))
         belief_cov = factors @ np.swapaxes(factors, 1, 2)
     return Episode(
-        time_ns=simulated_time_ns(STEPS),
-        latent_state=rng.normal(size=(STEPS, 4)),
-        observation=rng.normal(size=(STEPS, 4)) * 1e-7,
+        time_ns=simulated_time_ns(STATES),
+        latent_state=rng.normal(size=(STATES, 4)),
+        observation=rng.normal(size=(STATES, 4)) * 1e-7,
         action=rng.uniform(-10.0, 10.0, size=(STEPS, 1)),
-        cost=rng.uniform(0.0, 1.0, size=STEPS),
+        cost=rng.uniform(0.0, 1.0, size=STATES),
         belief_mean=belief_mean,
         belief_cov=belief_cov,
         episode_index=episode_index,
@@ -73,6 +76,8 @@ def test_round_trip_is_exact(tmp_path: Path, with_belief: bool) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_0003.mcap"]
 
     read = read_episode(path)
+    assert (read.num_steps, read.num_states) == (STEPS, STATES)
+    assert read.latent_state.shape == (STATES, 4) and read.action.shape == (STEPS, 1)
     for name in ("time_ns", "latent_state", "observation", "action", "cost"):
         np.testing.assert_array_equal(getattr(read, name), getattr(episode, name), err_msg=name)
         assert getattr(read, name).shape == getattr(episode, name).shape
@@ -119,10 +124,10 @@ def test_standalone_mcap_reader_sees_schema_channel_metadata_and_attachment(
         assert [(c.topic, c.message_encoding) for c in summary.channels.values()] == [
             (STEP_TOPIC, "json")
         ]
-        assert summary.statistics.message_count == STEPS
+        assert summary.statistics.message_count == STATES
 
         messages = list(reader.iter_messages(topics=[STEP_TOPIC]))
-        assert len(messages) == STEPS
+        assert len(messages) == STATES
 
         metadata = {record.name: record.metadata for record in reader.iter_metadata()}
         assert metadata[CONFIG_METADATA_NAME] == encode_metadata(CONFIG)
@@ -145,7 +150,7 @@ def test_messages_validate_and_carry_simulated_time(log_file: Path) -> None:
     validator_class.check_schema(schema)
     validator = validator_class(schema)
 
-    expected_times = simulated_time_ns(STEPS)
+    expected_times = simulated_time_ns(STATES)
     log_times = [message.log_time for _, _, message in messages]
     assert log_times == expected_times.tolist()
     assert np.all(np.diff(log_times) > 0)
@@ -157,6 +162,9 @@ def test_messages_validate_and_carry_simulated_time(log_file: Path) -> None:
         assert decoded["timestamp"]["sec"] * 10**9 + decoded["timestamp"]["nsec"] == log_times[t]
         assert decoded["step"] == t and message.sequence == t
         assert len(decoded["belief_cov"]) == 16
+        # Every state but the final one carries the action taken from it.
+        assert ("action" in decoded) == (t < STEPS), t
+    assert len(messages) == STATES
 
 
 def test_schema_rejects_a_malformed_step() -> None:
@@ -164,6 +172,9 @@ def test_schema_rejects_a_malformed_step() -> None:
     step = {"timestamp": {"sec": 0, "nsec": 0}, "time_ns": 0, "step": 0, "episode": 0,
             "latent_state": [0.0] * 4, "observation": [0.0] * 4, "action": [1.0], "cost": 0.5}
     assert validator.is_valid(step)
+    final_state = {key: value for key, value in step.items() if key != "action"}
+    assert validator.is_valid(final_state)  # the last message has no action
+    assert not validator.is_valid({**step, "action": []})
     assert not validator.is_valid({**step, "latent_state": [0.0] * 3})
     assert not validator.is_valid({**step, "belief_mean": [0.0] * 4})
     assert not validator.is_valid({key: value for key, value in step.items() if key != "cost"})
@@ -235,31 +246,104 @@ def test_mcap_with_the_profile_but_a_foreign_schema_is_rejected(tmp_path: Path) 
         read_episode(plain)
 
 
-def test_missing_messages_are_detected(tmp_path: Path) -> None:
-    """A file whose metadata promises more steps than it holds is rejected."""
+def write_handmade_log(path: Path, format_version: int, num_steps: int, messages: int,
+                       schema: dict | None = None, final_without_action: bool = True) -> None:
+    """An fpilco-looking log written with the plain mcap writer, for files our writer refuses
+    to make: ``messages`` step messages (the last without an action when
+    ``final_without_action``) under metadata that claims ``num_steps`` control steps."""
     import harness.records.logs as logs
 
-    path = tmp_path / "short.mcap"
     with open(path, "wb") as stream:
         writer = Writer(stream)
         writer.start(profile=PROFILE, library=logs.LIBRARY)
         schema_id = writer.register_schema(
-            STEP_SCHEMA_NAME, "jsonschema", json.dumps(STEP_SCHEMA).encode()
+            STEP_SCHEMA_NAME, "jsonschema",
+            json.dumps(STEP_SCHEMA if schema is None else schema).encode(),
         )
         channel_id = writer.register_channel(STEP_TOPIC, "json", schema_id)
         writer.add_metadata(CONFIG_METADATA_NAME, {})
         writer.add_metadata(EPISODE_METADATA_NAME, encode_metadata(
-            {"format_version": 1, "episode_index": 0, "num_steps": 3, "action_size": 1,
-             "has_belief": False}))
-        for t in range(2):
+            {"format_version": format_version, "episode_index": 0, "num_steps": num_steps,
+             "action_size": 1, "has_belief": False}))
+        for t in range(messages):
             step = {"timestamp": {"sec": 0, "nsec": t}, "time_ns": t, "step": t, "episode": 0,
                     "latent_state": [0.0] * 4, "observation": [0.0] * 4, "action": [0.0],
                     "cost": 1.0}
+            if final_without_action and t == messages - 1:
+                del step["action"]
             writer.add_message(channel_id, log_time=t, publish_time=t, sequence=t,
                                data=json.dumps(step).encode())
         writer.finish()
-    with pytest.raises(LogFormatError, match="2 step messages, but 3 were written"):
+
+
+def test_handmade_log_is_read(tmp_path: Path) -> None:
+    """The hand-made file of the tests below is valid when its parts agree (so the tests below
+    fail for the reason they name)."""
+    path = tmp_path / "handmade.mcap"
+    write_handmade_log(path, format_version=2, num_steps=2, messages=3)
+    episode = read_episode(path)
+    assert (episode.num_steps, episode.num_states) == (2, 3)
+    assert episode.action.shape == (2, 1)
+
+
+def test_missing_messages_are_detected(tmp_path: Path) -> None:
+    """A file whose metadata promises more states than it holds is rejected."""
+    path = tmp_path / "short.mcap"
+    write_handmade_log(path, format_version=2, num_steps=3, messages=3)
+    with pytest.raises(LogFormatError, match="3 step messages, but 4 were written"):
         read_episode(path)
+
+
+def test_a_last_message_with_an_action_is_rejected(tmp_path: Path) -> None:
+    path = tmp_path / "no_final_state.mcap"
+    write_handmade_log(path, format_version=2, num_steps=2, messages=3,
+                       final_without_action=False)
+    with pytest.raises(LogFormatError, match="step message 2 is inconsistent"):
+        read_episode(path)
+
+
+def version_1_schema() -> dict:
+    """The step schema of log format 1: one message per control step, each with an action."""
+    schema = copy.deepcopy(STEP_SCHEMA)
+    schema["description"] = ("One control step of the noisy cartpole (state order "
+                             "[x_c, theta, xdot_c, thetadot]).")
+    schema["properties"]["action"]["description"] = (
+        "Force applied from t to t+1 (N), after clipping")
+    schema["required"] = ["timestamp", "time_ns", "step", "episode", "latent_state",
+                          "observation", "action", "cost"]
+    return schema
+
+
+def test_a_version_1_log_is_refused_with_its_version(tmp_path: Path) -> None:
+    """Format 1 had T messages, all with actions, and num_steps = T: no final state."""
+    path = tmp_path / "version_1.mcap"
+    write_handmade_log(path, format_version=1, num_steps=3, messages=3,
+                       schema=version_1_schema(), final_without_action=False)
+    with pytest.raises(LogFormatError, match=r"version_1\.mcap") as error:
+        read_episode(path)
+    # Today the schema check answers first ("... differs from this fpilco's (format version
+    # 2)"), before the metadata's own version check below could name version 1.
+    assert "format version" in str(error.value)
+
+
+def test_version_1_metadata_is_refused_with_a_clear_message(tmp_path: Path) -> None:
+    """Even with today's schema, a file that says it is format 1 is refused, and the message
+    says why and what to do."""
+    path = tmp_path / "version_1.mcap"
+    write_handmade_log(path, format_version=1, num_steps=2, messages=3)
+    with pytest.raises(LogFormatError, match="log format version 1, this fpilco reads 2") as error:
+        read_episode(path)
+    assert "simulate them again" in str(error.value)
+
+
+GOOD_STEP = {
+    "time_ns": 0,
+    "latent_state": np.zeros(4),
+    "observation": np.zeros(4),
+    "action": np.array([1.0]),
+    "cost": 0.5,
+}
+FINAL_STATE = {**GOOD_STEP, "time_ns": 1, "action": None}
 
 
 def test_crash_inside_writer_leaves_no_file(tmp_path: Path) -> None:
@@ -272,28 +356,58 @@ def test_crash_inside_writer_leaves_no_file(tmp_path: Path) -> None:
         for t in range(10):
             writer.log_step(int(episode.time_ns[t]), episode.latent_state[t],
                             episode.observation[t], episode.action[t], episode.cost[t])
+        writer.log_step(int(episode.time_ns[10]), episode.latent_state[10],
+                        episode.observation[10], None, episode.cost[10])
         assert partial_path_for(path).exists() and not path.exists()
         raise RuntimeError("simulated crash")
     assert list(tmp_path.iterdir()) == []
 
 
-def test_episode_without_steps_is_refused(tmp_path: Path) -> None:
+def test_episode_without_states_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "episode_0000.mcap"
     with (
-        pytest.raises(ValueError, match="at least one step"),
+        pytest.raises(ValueError, match="ends with its final state"),
         EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0),
     ):
         pass
     assert list(tmp_path.iterdir()) == []
 
 
-GOOD_STEP = {
-    "time_ns": 0,
-    "latent_state": np.zeros(4),
-    "observation": np.zeros(4),
-    "action": np.array([1.0]),
-    "cost": 0.5,
-}
+def test_finishing_without_a_final_state_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "episode_0000.mcap"
+    with (
+        pytest.raises(ValueError, match="ends with its final state"),
+        EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer,
+    ):
+        writer.log_step(**GOOD_STEP)
+        writer.log_step(**{**GOOD_STEP, "time_ns": 1})
+        assert writer.num_steps == 2
+    assert list(tmp_path.iterdir()) == []  # neither the file nor its partial
+
+
+def test_a_step_after_the_final_state_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "episode_0000.mcap"
+    with EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer:
+        writer.log_step(**GOOD_STEP)
+        writer.log_step(**FINAL_STATE)
+        for late in ({**GOOD_STEP, "time_ns": 2}, {**FINAL_STATE, "time_ns": 2}):
+            with pytest.raises(ValueError, match="must be the last one"):
+                writer.log_step(**late)
+        assert writer.num_steps == 2
+    episode = read_episode(path)  # the refused steps left no trace
+    assert (episode.num_steps, episode.num_states) == (1, 2)
+    assert episode.time_ns.tolist() == [0, 1]
+
+
+def test_a_first_state_without_an_action_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "episode_0000.mcap"
+    with EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer:
+        with pytest.raises(ValueError, match="first state needs an action"):
+            writer.log_step(**{**GOOD_STEP, "action": None})
+        assert writer.num_steps == 0
+        writer.log_step(**GOOD_STEP)
+        writer.log_step(**FINAL_STATE)
+    assert read_episode(path).action.tolist() == [[1.0]]
 
 
 @pytest.mark.parametrize(
@@ -320,6 +434,7 @@ def test_bad_step_raises_value_error(tmp_path: Path, changes: dict) -> None:
         with pytest.raises(ValueError):
             writer.log_step(**{**GOOD_STEP, **changes})
         writer.log_step(**GOOD_STEP)
+        writer.log_step(**FINAL_STATE)
     assert read_episode(path).num_steps == 1
 
 
@@ -335,7 +450,12 @@ def test_steps_must_agree_with_earlier_steps(tmp_path: Path) -> None:
             writer.log_step(**{**GOOD_STEP, "time_ns": 1, "belief_mean": np.zeros(4),
                                "belief_cov": np.eye(4)})
         writer.log_step(**{**GOOD_STEP, "time_ns": 1})
-    assert read_episode(path).num_steps == 2
+        with pytest.raises(ValueError, match="every step or at none"):
+            writer.log_step(**{**FINAL_STATE, "time_ns": 2, "belief_mean": np.zeros(4),
+                               "belief_cov": np.eye(4)})
+        writer.log_step(**{**FINAL_STATE, "time_ns": 2})
+    episode = read_episode(path)
+    assert (episode.num_steps, episode.num_states) == (2, 3)
 
 
 def test_read_episodes_sorts_a_folder_by_episode_index(tmp_path: Path) -> None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import subprocess
+import sys
+import tempfile
 from collections import defaultdict
 from pathlib import Path
 
@@ -16,20 +18,26 @@ from fpilco_models import model_path
 from harness.records.episode import Episode
 from harness.records.logs import LogFormatError, read_episodes, write_episode
 from harness.simulation.env import cartpole_mjcf
-from harness.viewing.replay import (
+from harness.viewing.geometry import (
     covariance_ellipse,
     pole_geometry,
     pole_length_of,
-    recording_id_for,
-    replay,
-    rerun_cli,
-    start_viewer_server,
     tip_covariance,
     tip_jacobian,
-    write_episode_recording,
+)
+from harness.viewing.recording import recording_id_for, write_episode_recording
+from harness.viewing.replay import default_output, replay
+from harness.viewing.rrd import rerun_cli
+from harness.viewing.server import (
+    ViewerServer,
+    _free_loopback_ports,
+    start_viewer_server,
+    viewer_url,
+    wait_until_interrupted,
 )
 
-STEPS = 30
+STEPS = 30  # control steps T: T + 1 states, T actions
+STATES = STEPS + 1
 STEP_NS = 33_333_333
 STATE_NAMES = ("x_c", "theta", "xdot_c", "thetadot")
 SCENE_ENTITIES = {
@@ -40,21 +48,23 @@ SCENE_ENTITIES = {
     "/world/observed/tip",
 }
 BELIEF_SCENE_ENTITIES = {"/world/belief/pole", "/world/belief/tip", "/world/belief/tip_2sigma"}
-SERIES_ENTITIES = {"/cost", "/action/force"} | {
+SERIES_ENTITIES = {"/cost"} | {  # one row per state
     f"/state/{name}/{kind}" for name in STATE_NAMES for kind in ("latent", "observed")
 }
+ACTION_ENTITIES = {"/action/force"}  # one row per control step
 BELIEF_SERIES_ENTITIES = {f"/state/{name}/belief_mean" for name in STATE_NAMES} | {
     f"/belief/variance/{name}" for name in STATE_NAMES
 }
 
 
 def make_episode(episode_index: int, with_belief: bool, steps: int = STEPS) -> Episode:
-    """A swinging-up pole on a moving cart, noisy observations, optionally a filter belief."""
+    """A swinging-up pole on a moving cart over ``steps`` control steps (``steps + 1`` states),
+    noisy observations, optionally a filter belief."""
     rng = np.random.default_rng(episode_index)
-    phase = np.linspace(0.0, 1.0, steps)
+    phase = np.linspace(0.0, 1.0, steps + 1)
     latent = np.stack(
         [0.3 * np.sin(2 * np.pi * phase), np.pi * (1 - phase), 0.6 * np.pi * np.cos(phase),
-         -np.pi * np.ones(steps)],
+         -np.pi * np.ones(steps + 1)],
         axis=1,
     )
     observation = latent + 0.05 * rng.standard_normal(latent.shape)
@@ -66,7 +76,7 @@ def make_episode(episode_index: int, with_belief: bool, steps: int = STEPS) -> E
             "belief_cov": scales @ np.swapaxes(scales, 1, 2) + 1e-4 * np.eye(4),
         }
     return Episode(
-        time_ns=np.arange(1, steps + 1, dtype=np.int64) * STEP_NS,
+        time_ns=np.arange(1, steps + 2, dtype=np.int64) * STEP_NS,
         latent_state=latent,
         observation=observation,
         action=rng.uniform(-10.0, 10.0, (steps, 1)),
@@ -126,11 +136,14 @@ def test_single_log_replays_to_rrd_beside_it(tmp_path: Path) -> None:
     recordings = read_recordings(out)
     assert list(recordings) == [recording_id_for(log, 0, episode)]
     entities = recordings[recording_id_for(log, 0, episode)]
-    assert set(entities) >= SCENE_ENTITIES | SERIES_ENTITIES
+    assert set(entities) >= SCENE_ENTITIES | SERIES_ENTITIES | ACTION_ENTITIES
     assert not (BELIEF_SCENE_ENTITIES | BELIEF_SERIES_ENTITIES) & set(entities)
-    for path in SCENE_ENTITIES | SERIES_ENTITIES:
-        assert sorted(entities[path]["step"]) == list(range(STEPS)), path
+    for path in SCENE_ENTITIES | SERIES_ENTITIES:  # every state x_0 .. x_T
+        assert sorted(entities[path]["step"]) == list(range(STATES)), path
         assert sorted(entities[path]["sim_time"]) == episode.time_ns.tolist(), path
+    for path in ACTION_ENTITIES:  # u_t at the time of x_t, none at the final state
+        assert sorted(entities[path]["step"]) == list(range(STEPS)), path
+        assert sorted(entities[path]["sim_time"]) == episode.time_ns[:-1].tolist(), path
 
 
 def test_replayed_values_match_the_log(tmp_path: Path) -> None:
@@ -148,20 +161,36 @@ def test_replayed_values_match_the_log(tmp_path: Path) -> None:
 
     costs = np.array(sorted_by_step(entities["/cost"], "Scalars:scalars"))[:, 0]
     np.testing.assert_array_equal(costs, episode.cost)
+    assert len(costs) == STATES
     forces = np.array(sorted_by_step(entities["/action/force"], "Scalars:scalars"))[:, 0]
     np.testing.assert_array_equal(forces, episode.action[:, 0])
+    assert len(forces) == STEPS
     for dim, name in enumerate(STATE_NAMES):
         variances = np.array(sorted_by_step(entities[f"/belief/variance/{name}"],
                                             "Scalars:scalars"))[:, 0]
         np.testing.assert_array_equal(variances, episode.belief_cov[:, dim, dim])
+        means = np.array(sorted_by_step(entities[f"/state/{name}/belief_mean"],
+                                        "Scalars:scalars"))[:, 0]
+        np.testing.assert_array_equal(means, episode.belief_mean[:, dim])
 
     ellipses = sorted_by_step(entities["/world/belief/tip_2sigma"], "LineStrips3D:strips")
     _, belief_tip = pole_geometry(episode.belief_mean)
     covariances = tip_covariance(episode.belief_mean, episode.belief_cov)
-    for step in (0, STEPS - 1):
-        contour = np.array(ellipses[step][0])[:, [0, 2]] - belief_tip[step]
-        mahalanobis = np.einsum("ni,ij,nj->n", contour, np.linalg.inv(covariances[step]), contour)
-        np.testing.assert_allclose(mahalanobis, 4.0, rtol=1e-4)
+    assert len(ellipses) == STATES
+    # Every state's 2-sigma contour of the tip, the final one included. Rerun stores float32
+    # points, so compare positions (~1e-8 m resolution here) at every state, and Mahalanobis
+    # radii only at the horizontal pole (theta = pi / 2): hanging and upright (the first and
+    # the final state) the tip's covariance is nearly singular in z.
+    for step in range(STATES):
+        contour = np.array(ellipses[step][0])
+        np.testing.assert_array_equal(contour[:, 1], 0.0)
+        expected = covariance_ellipse(belief_tip[step], covariances[step])
+        np.testing.assert_allclose(contour[:, [0, 2]], expected, rtol=0, atol=1e-7)
+    horizontal = STEPS // 2
+    offsets = np.array(ellipses[horizontal][0])[:, [0, 2]] - belief_tip[horizontal]
+    mahalanobis = np.einsum("ni,ij,nj->n", offsets, np.linalg.inv(covariances[horizontal]),
+                            offsets)
+    np.testing.assert_allclose(mahalanobis, 4.0, rtol=1e-4)
 
 
 def test_pole_length_comes_from_the_logged_model(tmp_path: Path) -> None:
@@ -192,10 +221,12 @@ def test_run_folder_gives_one_recording_per_episode(tmp_path: Path) -> None:
     filtered_id = recording_id_for(run, 1, episodes[1])
     assert set(recordings) == {plain_id, filtered_id}
     assert not (BELIEF_SCENE_ENTITIES | BELIEF_SERIES_ENTITIES) & set(recordings[plain_id])
-    everything = SCENE_ENTITIES | SERIES_ENTITIES | BELIEF_SCENE_ENTITIES | BELIEF_SERIES_ENTITIES
+    everything = (SCENE_ENTITIES | SERIES_ENTITIES | ACTION_ENTITIES | BELIEF_SCENE_ENTITIES
+                  | BELIEF_SERIES_ENTITIES)
     assert everything <= set(recordings[filtered_id])
     for recording in recordings.values():
-        assert sorted(recording["/world/latent/pole"]["step"]) == list(range(STEPS))
+        assert sorted(recording["/world/latent/pole"]["step"]) == list(range(STATES))
+        assert sorted(recording["/action/force"]["step"]) == list(range(STEPS))
     assert len(rr.chunk.RrdReader(out).blueprints()) == 1
 
 
@@ -316,8 +347,6 @@ def test_viewer_server_listens_on_loopback_only(tmp_path: Path) -> None:
 
 
 def test_free_loopback_ports_are_distinct_and_avoid_the_taken_ones():
-    from harness.viewing.replay import _free_loopback_ports
-
     for _ in range(200):  # one port at a time, the system handed the same port out twice
         first, second = _free_loopback_ports(2)
         assert first != second
@@ -325,3 +354,27 @@ def test_free_loopback_ports_are_distinct_and_avoid_the_taken_ones():
     assert taken[0] not in _free_loopback_ports(3, taken=taken)
     with pytest.raises(ValueError, match="must differ"):
         start_viewer_server(grpc_port=taken[0], web_port=taken[0])
+
+
+def test_viewer_url_points_the_web_viewer_at_the_grpc_server() -> None:
+    assert viewer_url(9090, 9876) == (
+        "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy")
+
+
+def test_a_server_that_dies_is_reported_with_its_log() -> None:
+    """The error names the exit code and the server's own last words (its log is read before
+    ``close()`` closes it)."""
+    log = tempfile.TemporaryFile()  # noqa: SIM115 (closed by ViewerServer.close)
+    script = "import sys; sys.stderr.write('no GPU for the viewer'); sys.exit(3)"
+    process = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.DEVNULL,
+                               stdout=subprocess.DEVNULL, stderr=log)
+    server = ViewerServer(process, viewer_url(1, 2), "rerun+http://127.0.0.1:2/proxy", 2, 1, log)
+    with pytest.raises(RuntimeError, match="exited with 3: no GPU for the viewer"):
+        wait_until_interrupted(server)
+    assert log.closed
+
+
+def test_default_output_is_beside_the_first_log(tmp_path: Path) -> None:
+    log = write_log(tmp_path / "run", make_episode(0, with_belief=False))
+    assert default_output(log) == tmp_path / "run" / "episode_0000.rrd"
+    assert default_output(tmp_path / "run") == tmp_path / "run.rrd"

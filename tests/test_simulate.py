@@ -13,10 +13,15 @@ from fpilco_models import model_path
 from harness.cli import main
 from harness.records.episode import Episode
 from harness.records.logs import partial_path_for, read_episode, read_episodes
-from harness.runs.simulate import simulate_random
-from harness.simulation.env import cartpole_cost_np, observation_noise_std
+from harness.runs.simulate import SimulationConfig, simulate_random
+from harness.simulation.env import (
+    OBSERVATION_KEY,
+    cartpole_cost_np,
+    make_env,
+    observation_noise_std,
+)
 
-STEPS = 60
+STEPS = 60  # control steps T per episode: T + 1 states, T actions
 ARRAY_FIELDS = ("time_ns", "latent_state", "observation", "action", "cost")
 
 
@@ -60,8 +65,10 @@ def test_writes_one_log_per_episode_and_the_config(
     episodes = read_episodes(out_dir)
     assert [episode.episode_index for episode in episodes] == [0, 1, 2]
     for episode in episodes:
-        assert episode.num_steps == STEPS
-        assert episode.time_ns.tolist() == [round(t * 1e9 / 30) for t in range(STEPS)]
+        assert (episode.num_steps, episode.num_states) == (STEPS, STEPS + 1)
+        assert episode.time_ns.tolist() == [round(t * 1e9 / 30) for t in range(STEPS + 1)]
+        assert episode.latent_state.shape == episode.observation.shape == (STEPS + 1, 4)
+        assert episode.cost.shape == (STEPS + 1,)
         assert episode.action.shape == (STEPS, 1)
         assert episode.mjcf == model_path().read_text()
         assert json.loads(episode.metadata["seed"]) == 0
@@ -89,7 +96,7 @@ def test_initial_states_and_noise_follow_the_paper(
     assert np.all(np.abs(initial - [0.0, np.pi, 0.0, 0.0]) < 5 * 0.2)
     residuals = np.concatenate([e.observation - e.latent_state for e in episodes])
     standardized = residuals / observation_noise_std(3.0)
-    # 180 standard normal draws per component: sample sd within 5 standard errors of 1.
+    # 183 standard normal draws per component: sample sd within 5 standard errors of 1.
     standard_error = 1.0 / np.sqrt(2 * len(standardized))
     np.testing.assert_array_less(np.abs(standardized.std(axis=0) - 1.0), 5 * standard_error)
 
@@ -125,6 +132,35 @@ def test_noise_does_not_change_the_latent_trajectory(
         np.testing.assert_array_equal(noisy_episode.cost, clean_episode.cost)
         np.testing.assert_array_equal(clean_episode.observation, clean_episode.latent_state)
         assert not np.array_equal(noisy_episode.observation, noisy_episode.latent_state)
+
+
+def test_logged_costs_are_the_cost_of_x0_then_one_minus_the_env_rewards(
+    reference_run: tuple[Path, dict[str, bytes]],
+) -> None:
+    """One timeline: cost[t] = c(x_t) for t = 0 .. T; the env's reward at the step reaching x_t
+    is 1 - c(x_t). The env is rebuilt from the episode's seed and stepped with the logged
+    actions, so its states, observations and rewards are those of the run."""
+    config = SimulationConfig(episodes=3, noise_factor=3.0, seed=0, steps=STEPS)
+    for episode in read_episodes(reference_run[0]):
+        environment_seed, _ = config.episode_seed(episode.episode_index).spawn(2)
+        env = make_env(noise_factor=3.0, seed=environment_seed, episode_steps=STEPS)
+        timestep = env.reset()
+        assert timestep.reward is None  # the reset reaches x_0 without a reward
+        latent = [env.physics.latent_state()]
+        observed = [timestep.observation[OBSERVATION_KEY]]
+        rewards = []
+        for action in episode.action:
+            timestep = env.step(action)
+            latent.append(env.physics.latent_state())
+            observed.append(timestep.observation[OBSERVATION_KEY])
+            rewards.append(timestep.reward)
+        assert timestep.last() and len(rewards) == STEPS
+        np.testing.assert_array_equal(np.array(latent), episode.latent_state)
+        np.testing.assert_array_equal(np.array(observed), episode.observation)
+
+        assert episode.cost[0] == cartpole_cost_np(episode.latent_state[0])
+        np.testing.assert_allclose(episode.cost[1:], 1.0 - np.array(rewards), rtol=0, atol=1e-15)
+        assert np.ptp(episode.cost) > 1e-3  # costs vary, so a shift by one step would show
 
 
 def copy_run(reference_run: tuple[Path, dict[str, bytes]], out_dir: Path) -> None:

@@ -188,7 +188,7 @@ def test_compiled_once_per_shape_and_reproducible():
     rng = np.random.default_rng(7)
     X = rng.normal(size=(37, 3))
     Y = np.sin(X[:, :1]) + 0.1 * rng.normal(size=(37, 1))
-    compiled = train_module._VALUE_AND_GRAD[("fitc", True)]
+    compiled = train_module._VALUE_AND_GRAD
     config = GPTrainConfig(kind="fitc", num_inducing=7, restarts=3, max_iterations=30)
     before = compiled._cache_size()
     _, first = train_gp(X, Y, config, seed=11)
@@ -219,22 +219,21 @@ def _nan_on_calls(original, bad_calls):
 
 def test_failed_restart_is_skipped_and_all_failed_raises(monkeypatch):
     X, Y = draw_gp_data(seed=2, N=40)
-    key = ("exact", False)
-    original = train_module._VALUE_AND_GRAD[key]
+    original = train_module._VALUE_AND_GRAD
     config = GPTrainConfig(kind="exact", restarts=2, max_iterations=50)
 
-    monkeypatch.setitem(train_module._VALUE_AND_GRAD, key, _nan_on_calls(original, {0}))
+    monkeypatch.setattr(train_module, "_VALUE_AND_GRAD", _nan_on_calls(original, {0}))
     _, report = train_gp(X, Y, config, seed=0)
     assert report.restart_failed == (True, False)
     assert report.best_restart == 1
     assert np.isnan(report.restart_objectives[0]) and np.isfinite(report.nlml)
 
     # NaN at trial points inside a run: the line search backtracks and the restart survives.
-    monkeypatch.setitem(train_module._VALUE_AND_GRAD, key, _nan_on_calls(original, {2, 3}))
+    monkeypatch.setattr(train_module, "_VALUE_AND_GRAD", _nan_on_calls(original, {2, 3}))
     _, report = train_gp(X, Y, config, seed=0)
     assert not report.restart_failed[0] and report.nonfinite_evaluations[0] == 2
 
-    monkeypatch.setitem(train_module._VALUE_AND_GRAD, key, _nan_on_calls(original, None))
+    monkeypatch.setattr(train_module, "_VALUE_AND_GRAD", _nan_on_calls(original, None))
     with pytest.raises(RuntimeError, match="every restart"):
         train_gp(X, Y, config, seed=0)
 

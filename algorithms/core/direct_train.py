@@ -75,13 +75,12 @@ from dataclasses import dataclass, field, fields, replace
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.optimize
-from jax.flatten_util import ravel_pytree
 
 from algorithms.core.direct import direct_nll_batch
-from algorithms.core.direct_workers import DirectWorkerPool, shard_bounds
-from algorithms.core.gp import FITC_JITTER, GPModel, gp_predict, se_kernel
-from algorithms.core.linalg import cho_solve, safe_cholesky, symmetrize, tri_solve
+from algorithms.core.direct_workers import DirectWorkerPool, padded_shard, shard_bounds
+from algorithms.core.gp import GPModel, fitc_terms, gp_predict, se_kernel
+from algorithms.core.linalg import cho_solve, safe_cholesky, symmetrize
+from algorithms.core.optimize import LBFGSConfig, minimize
 from algorithms.core.train import GPTrainConfig, train_gp
 
 _LINEAR_MEAN_FIELDS = ("phi", "b")
@@ -352,14 +351,10 @@ def fitc_effective_noise_var(model: GPModel, X) -> np.ndarray:
 
 @jax.jit
 def _fitc_effective_noise_var(model: GPModel, X: jax.Array) -> jax.Array:
-    # One compiled program: op by op, its compilations took 2.6 s of a cold initialisation.
-    Xu = model.inputs
-    M = Xu.shape[0]
-
+    # One compiled program (op by op, its compilations cost seconds of a cold initialisation).
     def one_output(ell, sf2, sn2):
-        Kuu = se_kernel(Xu, Xu, ell, sf2) + FITC_JITTER * sf2 * jnp.eye(M)
-        V = tri_solve(safe_cholesky(Kuu), se_kernel(Xu, X, ell, sf2))
-        return jnp.mean(jnp.maximum(sf2 - jnp.sum(V * V, axis=0), 0.0)) + sn2
+        zero = jnp.zeros(X.shape[0])
+        return jnp.mean(fitc_terms(X, model.inputs, ell, sf2, sn2, zero).lam)
 
     return jax.vmap(one_output)(model.lengthscales, model.signal_var, model.noise_var)
 
@@ -403,15 +398,19 @@ def _validate_data(Z, U, m0, S0):
     return Z, U, m0, S0
 
 
-def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel | None):
-    """Initial parameters, pseudo-inputs and the AR GP (SPEC §8 initialisation)."""
+def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel | None,
+                    warm_start: DirectParams | None = None, capacity: int | None = None):
+    """Initial parameters, pseudo-inputs and the AR GP (the authors' initialisation), with the
+    hyperparameters and noises of ``warm_start`` when given."""
     D = Z.shape[2]
     d = D + U.shape[2]
     ar_model = None
     if init_model is None:
         X, Y = autoregressive_data(Z, U)
         phi = np.hstack([np.eye(D), np.zeros((D, d - D))])
-        ar_model, _ = train_gp(X, Y, config.ar_config, phi=phi, b=np.zeros(D), seed=seed)
+        pad_to = None if capacity is None else capacity * (Z.shape[1] - 1)
+        ar_model, _ = train_gp(X, Y, config.ar_config, phi=phi, b=np.zeros(D), seed=seed,
+                               pad_to=pad_to if config.ar_config.kind == "fitc" else None)
         model = ar_model
     else:
         model = init_model
@@ -424,9 +423,23 @@ def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel |
         noise_var = np.asarray(model.noise_var, dtype=np.float64)
     else:
         noise_var = fitc_effective_noise_var(ar_model, autoregressive_data(Z, U)[0])
-    half_noise = 0.5 * noise_var  # sigma_AR^2 / 2 each (SPEC §8 step 3)
+    half_noise = 0.5 * noise_var  # sigma_AR^2 / 2 each (the authors' initialisation)
     params = params_from_model(model, half_noise, half_noise, config.pseudo_noise_ratio)
-    return params, jnp.asarray(model.inputs), ar_model
+    inputs = jnp.asarray(model.inputs)
+    if warm_start is not None:
+        params = _warm_started(params, warm_start, inputs)
+    return params, inputs, ar_model
+
+
+def _warm_started(params: DirectParams, warm: DirectParams, inputs: jax.Array) -> DirectParams:
+    """``warm`` on the pseudo-data of ``params``: the pseudo-targets ``ybar`` of ``params`` at
+    ``inputs``, re-expressed under ``warm``'s hyperparameters and linear mean."""
+    if jax.tree_util.tree_map(jnp.shape, warm) != jax.tree_util.tree_map(jnp.shape, params):
+        raise ValueError("warm_start has other shapes than this training's parameters "
+                         "(pseudo-inputs, state or action dimensions)")
+    targets = pseudo_residuals(params, inputs).T + inputs @ params.phi.T + params.b  # (Nbar, E)
+    residuals = (targets - inputs @ jnp.asarray(warm.phi).T - jnp.asarray(warm.b)).T
+    return with_pseudo_residuals(warm, residuals, inputs)
 
 
 def _check_finite_params(name: str, params: DirectParams) -> None:
@@ -564,8 +577,10 @@ def train_direct(
     S0=None,
     seed: int = 0,
     init_model: GPModel | None = None,
+    warm_start: DirectParams | None = None,
+    pad_to: int | None = None,
 ) -> DirectResult:
-    """Learn the dynamics GP and the noise of noisy trajectories by the Direct method (SPEC §8).
+    """Learn the dynamics GP and the noise of noisy trajectories by the Direct method.
 
     Args:
         Z: ``(R, T, D)`` observations ``z_1..z_T`` of ``R`` trajectories (equal lengths).
@@ -574,26 +589,40 @@ def train_direct(
         m0, S0: ``(D,)``, ``(D, D)`` prior on ``x_1``; default :func:`default_prior`.
         seed: seed of the AR GP fit (inducing-input selection and restarts).
         init_model: a GP on ``(x_t, u_t) -> x_{t+1}`` to initialise from instead of fitting
-            the AR FITC GP: its inputs become the pseudo-inputs and its ``noise_var`` is split
-            equally between observation and process noise.
+            the AR FITC GP: its inputs become the pseudo-inputs, its predictive means there the
+            pseudo-targets, and its ``noise_var`` is split equally between observation and
+            process noise.
+        warm_start: earlier :class:`DirectParams` (e.g. the previous episode's) whose
+            length-scales, signal and pseudo-noise, linear mean and both learnt noises are
+            kept; only the pseudo-inputs and pseudo-targets come from the AR fit (or
+            ``init_model``). Pass the previous model as ``init_model`` as well to continue
+            from it unchanged.
+        pad_to: pad the data to this many trajectories (weight 0), and the AR fit's data to
+            as many transitions, so that trainings on growing data share compiled programs.
     Returns: a :class:`DirectResult`.
-    Raises: ValueError for mismatched shapes, non-finite data or a non-finite loss.
+    Raises: ValueError for mismatched shapes, non-finite data, ``pad_to < R`` or a
+        non-finite loss.
     """
     start = time.perf_counter()
     config = DirectConfig() if config is None else config
     Z, U, m0, S0 = _validate_data(Z, U, m0, S0)
+    capacity = Z.shape[0] if pad_to is None else int(pad_to)
+    if capacity < Z.shape[0]:
+        raise ValueError(f"pad_to = {pad_to} is below the {Z.shape[0]} trajectories")
     bounds = shard_bounds(Z.shape[0], config.workers)
+    shard_size = -(-capacity // len(bounds))  # every shard padded to the same size
     with contextlib.ExitStack() as stack:
         pool = template = None
         if len(bounds) > 1:  # started first: the workers compile during the initialisation
-            # This process evaluates the first (largest) shard, with the barrier.
+            # This process evaluates the first shard, with the barrier.
             template = _template_coordinates(Z, U, config, init_model)
             pool = stack.enter_context(DirectWorkerPool(
                 Z, U, m0, S0, bounds[1:], config.snr_limit, config.snr_power, *template,
-                with_barrier=False, shard_size=bounds[0][1] - bounds[0][0],
+                with_barrier=False, shard_size=shard_size,
             ))
-        return _train_direct(Z, U, m0, S0, config, seed, init_model, pool, bounds[0], template,
-                             start)
+        own_shard = padded_shard(Z, U, *bounds[0], shard_size)
+        return _train_direct(Z, U, m0, S0, config, seed, init_model, warm_start, capacity,
+                             pool, own_shard, template, start)
 
 
 def _template_coordinates(Z, U, config: DirectConfig, init_model: GPModel | None):
@@ -615,28 +644,27 @@ def _as_numpy(arrays: dict) -> dict:
 
 
 def _train_direct(
-    Z, U, m0, S0, config, seed, init_model, pool, own_shard, template, start
+    Z, U, m0, S0, config, seed, init_model, warm_start, capacity, pool, own_shard, template,
+    start
 ) -> DirectResult:
     static = {"snr_limit": config.snr_limit, "snr_power": config.snr_power}
+    own_data = _objective_data(*own_shard[:2], m0, S0, own_shard[2])
     if pool is not None:
         # This process's shard (the first, with the barrier), traced now while the workers
         # start; it is compiled (or loaded from the cache) once they have compiled theirs.
-        first, stop = own_shard  # the largest shard: no padding
-        own_data = _objective_data(Z[first:stop], U[first:stop], m0, S0)
         own_program = _loss_and_gradient.lower(*template, *own_data, 1.0, **static)
-    params0, pseudo_inputs0, ar_model = _initial_params(Z, U, config, seed, init_model)
+    params0, pseudo_inputs0, ar_model = _initial_params(
+        Z, U, config, seed, init_model, warm_start, capacity)
     _check_finite_params("initialisation", params0)
     init_time = time.perf_counter() - start
 
     scales = coordinate_scales(params0, Z, U, config)
     free0, fixed = _training_coordinates(params0, pseudo_inputs0, config, scales)
-    flat0, unravel = ravel_pytree(free0)
     first_start = time.perf_counter()  # the first evaluation includes the wait for the workers
     if pool is None:
-        data = _objective_data(Z, U, m0, S0)
 
         def evaluate(free):
-            return _loss_and_gradient(free, fixed, *data, 1.0, **static)
+            return _loss_and_gradient(free, fixed, *own_data, 1.0, **static)
     else:
         # The workers answer once they have compiled: with the persistent cache on, this
         # process then loads their program (the shards have equal shapes) instead of compiling.
@@ -650,40 +678,20 @@ def _train_direct(
             other_value, other_grad = pool.collect()
             return value + other_value, {name: g + other_grad[name] for name, g in grad.items()}
 
-    def objective(x):
-        value, grad = evaluate(unravel(jnp.asarray(x)))
-        value = float(value)
-        grad = np.asarray(ravel_pytree(grad)[0], dtype=np.float64)
-        if not (np.isfinite(value) and np.all(np.isfinite(grad))):
-            # Push the line search back from a region where the filter breaks down.
-            return 1e20, np.zeros_like(grad)
-        return value, grad
+    timing = {}
 
-    initial_value, _ = objective(np.asarray(flat0))
-    first_evaluation = time.perf_counter() - first_start
-    if initial_value >= 1e20:
-        raise ValueError("the Direct loss is not finite at the initialisation")
-    history = [initial_value]
+    def timed_evaluate(free):
+        result = evaluate(free)
+        timing.setdefault("first_evaluation_s", time.perf_counter() - first_start)
+        return result
 
-    def record(intermediate_result):
-        history.append(float(intermediate_result.fun))
-
-    result = scipy.optimize.minimize(
-        objective,
-        np.asarray(flat0, dtype=np.float64),
-        jac=True,
-        method="L-BFGS-B",
-        callback=record,
-        options={
-            "maxiter": config.max_iterations,
-            "maxcor": config.history_size,
-            "ftol": config.tolerance,
-            "gtol": 1e-9,
-        },
-    )
-    if not np.isfinite(result.fun) or result.fun >= 1e20:
-        raise ValueError(f"the Direct loss became non-finite: {result.message}")
-    params, pseudo_inputs = _split_coordinates(unravel(jnp.asarray(result.x)), fixed)
+    try:
+        result = minimize(timed_evaluate, free0, LBFGSConfig(
+            max_iterations=config.max_iterations, history_size=config.history_size,
+            tolerance=config.tolerance, gradient_tolerance=1e-9, max_evaluations=15000))
+    except ValueError as error:
+        raise ValueError("the Direct loss is not finite at the initialisation") from error
+    params, pseudo_inputs = _split_coordinates(result.params, fixed)
     _check_finite_params("train_direct", params)
     Seps, Sw = noise_covariances(params)
     return DirectResult(
@@ -698,11 +706,11 @@ def _train_direct(
         S0=S0,
         ar_model=ar_model,
         initial_params=params0,
-        loss_history=np.asarray(history),
-        iterations=int(result.nit),
-        evaluations=int(result.nfev),
-        message=str(result.message),
+        loss_history=result.history,
+        iterations=result.iterations,
+        evaluations=result.evaluations,
+        message=result.message,
         init_time_s=init_time,
-        first_evaluation_s=first_evaluation,
+        first_evaluation_s=timing["first_evaluation_s"],
         wall_time_s=time.perf_counter() - start,
     )

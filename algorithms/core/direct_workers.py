@@ -47,7 +47,7 @@ import algorithms
 from algorithms import runtime
 
 
-def _padded_shard(Z, U, start: int, stop: int, size: int):
+def padded_shard(Z, U, start: int, stop: int, size: int):
     """Trajectories ``start:stop`` of ``Z, U`` padded to ``size`` by repeating the last one,
     and their weights ``(size,)`` (1, and 0 for the padding): equal shard shapes share one
     compiled program."""
@@ -213,7 +213,7 @@ class DirectWorkerPool:
             for index, ((start, stop), cpu) in enumerate(
                 zip(bounds, _worker_cpus(len(bounds)), strict=True)
             ):
-                shard_Z, shard_U, weights = _padded_shard(Z, U, start, stop, shard_size)
+                shard_Z, shard_U, weights = padded_shard(Z, U, start, stop, shard_size)
                 process = subprocess.Popen(
                     [sys.executable, "-c", _WORKER_COMMAND],
                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=environment,

@@ -8,7 +8,9 @@ code works on this one form, so full, FITC and Direct models are interchangeable
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -141,37 +143,89 @@ def gp_exact(X, Y, lengthscales, signal_var, noise_var, phi=None, b=None) -> GPM
     return GPModel(X, beta, G, lengthscales, signal_var, noise_var, phi, b)
 
 
-def _fitc_factors(X, Xu, ell, sf2, sn2, r_a):
-    """Stable FITC quantities for one output (SPEC §2): returns beta_u, G, nlml."""
-    N, M = X.shape[0], Xu.shape[0]
+class FitcTerms(NamedTuple):
+    """The stable FITC quantities of one output (the M-form of the FITC posterior)."""
+
+    Lu: jax.Array  # (M, M) chol(K_uu + jitter)
+    V: jax.Array  # (M, N) Lu^{-1} K_uf, so diag(Q_ff) = colsum(V^2)
+    lam: jax.Array  # (N,) Lambda_F = diag(K_ff - Q_ff) + sn2
+    V_tilde: jax.Array  # (M, N) V Lambda_F^{-1/2} (zero columns for masked points)
+    LA: jax.Array  # (M, M) chol(I + V~ V~^T)
+    scaled_r: jax.Array  # (N,) Lambda_F^{-1/2} r (zero for masked points)
+    w: jax.Array  # (M,) LA^{-1} V~ Lambda_F^{-1/2} r
+
+
+def fitc_terms(X, Xu, ell, sf2, sn2, r_a, mask=None,
+               factor: Callable[[jax.Array], jax.Array] = safe_cholesky) -> FitcTerms:
+    """FITC's factors for one output: ``X (N, d)``, ``Xu (M, d)``, residual targets ``r_a (N,)``.
+
+    ``mask (N,)`` (1 for data, 0 for padding) removes points exactly: a masked point's
+    column of ``V~`` and its scaled residual are zero, so it carries no information.
+    ``factor`` is the Cholesky used (training passes a plain one, which gives NaN on failure).
+    """
+    M = Xu.shape[0]
     Kuu = se_kernel(Xu, Xu, ell, sf2) + FITC_JITTER * sf2 * jnp.eye(M)
-    Kuf = se_kernel(Xu, X, ell, sf2)
-    Lu = safe_cholesky(Kuu)
-    V = tri_solve(Lu, Kuf)  # (M, N)
-    lam = sf2 - jnp.sum(V * V, axis=0) + sn2  # diag(K_ff - Q_ff) + sn2, (N,)
-    lam = jnp.maximum(lam, sn2 + 1e-12 * sf2)
+    Lu = factor(Kuu)
+    V = tri_solve(Lu, se_kernel(Xu, X, ell, sf2))
+    lam = jnp.maximum(sf2 - jnp.sum(V * V, axis=0) + sn2, sn2 + 1e-12 * sf2)
     inv_sqrt_lam = 1.0 / jnp.sqrt(lam)
+    if mask is not None:
+        inv_sqrt_lam = inv_sqrt_lam * mask
     V_tilde = V * inv_sqrt_lam
-    A = jnp.eye(M) + V_tilde @ V_tilde.T
-    LA = safe_cholesky(A)
+    LA = factor(jnp.eye(M) + V_tilde @ V_tilde.T)
     scaled_r = r_a * inv_sqrt_lam
-    w = tri_solve(LA, V_tilde @ scaled_r)  # L_A^{-1} V~ Lambda^{-1/2} r
-    beta_u = jax.scipy.linalg.solve_triangular(Lu.T, cho_solve(LA, V_tilde @ scaled_r), lower=False)
-    Lu_inv = tri_solve(Lu, jnp.eye(M))
-    G = Lu_inv.T @ (jnp.eye(M) - cho_solve(LA, jnp.eye(M))) @ Lu_inv
-    nlml = (
-        0.5 * jnp.sum(jnp.log(lam))
-        + 0.5 * logdet_from_cholesky(LA)
-        + 0.5 * (jnp.sum(scaled_r**2) - jnp.sum(w**2))
-        + 0.5 * N * jnp.log(2.0 * jnp.pi)
+    w = tri_solve(LA, V_tilde @ scaled_r)
+    return FitcTerms(Lu, V, lam, V_tilde, LA, scaled_r, w)
+
+
+def fitc_nlml_of_terms(terms: FitcTerms, mask=None) -> jax.Array:
+    """FITC negative log marginal likelihood of one output from its :class:`FitcTerms`."""
+    log_lam = jnp.log(terms.lam)
+    count = terms.lam.shape[0]
+    if mask is not None:
+        log_lam, count = log_lam * mask, jnp.sum(mask)
+    return (
+        0.5 * jnp.sum(log_lam)
+        + 0.5 * logdet_from_cholesky(terms.LA)
+        + 0.5 * (jnp.sum(terms.scaled_r**2) - jnp.sum(terms.w**2))
+        + 0.5 * count * jnp.log(2.0 * jnp.pi)
     )
-    return beta_u, symmetrize(G), nlml
 
 
-def gp_fitc(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None) -> GPModel:
-    """FITC sparse GP posterior in the M-form of SPEC §2 (the model's inputs are ``Xu``).
+def exact_nlml_one(X, ell, sf2, sn2, r_a, mask=None,
+                   factor: Callable[[jax.Array], jax.Array] = safe_cholesky) -> jax.Array:
+    """Full-GP negative log marginal likelihood of one output (``mask`` as in
+    :func:`fitc_terms`: masked points become independent of the rest and are left out)."""
+    N = X.shape[0]
+    K = se_kernel(X, X, ell, sf2)
+    count = N
+    if mask is not None:
+        K, r_a, count = K * jnp.outer(mask, mask), r_a * mask, jnp.sum(mask)
+    L = factor(K + sn2 * jnp.eye(N))
+    alpha = tri_solve(L, r_a)
+    log_det = logdet_from_cholesky(L)
+    if mask is not None:
+        log_det = log_det - (N - count) * jnp.log(sn2)
+    return 0.5 * jnp.sum(alpha**2) + 0.5 * log_det + 0.5 * count * jnp.log(2.0 * jnp.pi)
 
-    Args: as :func:`gp_exact` plus ``Xu (M, d)`` inducing inputs; jitter ``1e-8 s^2`` on K_uu.
+
+def _fitc_factors(X, Xu, ell, sf2, sn2, r_a, mask=None):
+    """Posterior weights ``beta_u (M,)``, variance matrix ``G (M, M)`` and nlml of one output."""
+    M = Xu.shape[0]
+    terms = fitc_terms(X, Xu, ell, sf2, sn2, r_a, mask)
+    solved = cho_solve(terms.LA, terms.V_tilde @ terms.scaled_r)
+    beta_u = jax.scipy.linalg.solve_triangular(terms.Lu.T, solved, lower=False)
+    Lu_inv = tri_solve(terms.Lu, jnp.eye(M))
+    G = Lu_inv.T @ (jnp.eye(M) - cho_solve(terms.LA, jnp.eye(M))) @ Lu_inv
+    return beta_u, symmetrize(G), fitc_nlml_of_terms(terms, mask)
+
+
+def gp_fitc(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None,
+            mask=None) -> GPModel:
+    """FITC sparse GP posterior in its M-form (the model's inputs are ``Xu``).
+
+    Args: as :func:`gp_exact` plus ``Xu (M, d)`` inducing inputs; jitter ``1e-8 s^2`` on K_uu;
+    ``mask (N,)`` optional, 0 for padding points (left out exactly, see :func:`fitc_terms`).
     """
     X, Y, lengthscales, signal_var, noise_var, phi, b = _validate(
         X, Y, lengthscales, signal_var, noise_var, phi, b
@@ -180,9 +234,13 @@ def gp_fitc(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None) -> 
     if Xu.ndim != 2 or Xu.shape[1] != X.shape[1]:
         raise ValueError(f"Xu must be (M, {X.shape[1]}); got {Xu.shape}")
     r = residuals(X, Y, phi, b)
-    beta, G, _ = jax.vmap(lambda ell, sf2, sn2, r_a: _fitc_factors(X, Xu, ell, sf2, sn2, r_a))(
-        lengthscales, signal_var, noise_var, r
-    )
+    if mask is not None:
+        mask = jnp.asarray(mask, dtype=jnp.float64)
+        if mask.shape != (X.shape[0],):
+            raise ValueError(f"mask must be ({X.shape[0]},); got {mask.shape}")
+    beta, G, _ = jax.vmap(
+        lambda ell, sf2, sn2, r_a: _fitc_factors(X, Xu, ell, sf2, sn2, r_a, mask)
+    )(lengthscales, signal_var, noise_var, r)
     check_finite("gp_fitc", beta, G)
     return GPModel(Xu, beta, G, lengthscales, signal_var, noise_var, phi, b)
 
@@ -208,16 +266,9 @@ def exact_nlml(X, Y, lengthscales, signal_var, noise_var, phi=None, b=None) -> j
     """Full-GP negative log marginal likelihood per output, ``(E,)``."""
     X = jnp.asarray(X)
     r = _residuals_with_default_mean(X, Y, lengthscales, phi, b)
-    N = X.shape[0]
-
-    def one_output(ell, sf2, sn2, r_a):
-        L = safe_cholesky(se_kernel(X, X, ell, sf2) + sn2 * jnp.eye(N))
-        alpha = tri_solve(L, r_a)
-        return 0.5 * jnp.sum(alpha**2) + 0.5 * logdet_from_cholesky(L) + 0.5 * N * jnp.log(
-            2.0 * jnp.pi
-        )
-
-    return jax.vmap(one_output)(lengthscales, signal_var, noise_var, r)
+    return jax.vmap(lambda ell, sf2, sn2, r_a: exact_nlml_one(X, ell, sf2, sn2, r_a))(
+        lengthscales, signal_var, noise_var, r
+    )
 
 
 def gp_predict(model: GPModel, Xs: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -48,15 +48,23 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.optimize
 
-from algorithms.core.gp import FITC_JITTER, GPModel, gp_exact, gp_fitc, se_kernel
-from algorithms.core.linalg import logdet_from_cholesky, tri_solve
+from algorithms.core.gp import (
+    GPModel,
+    exact_nlml_one,
+    fitc_nlml_of_terms,
+    fitc_terms,
+    gp_exact,
+    gp_fitc,
+)
+from algorithms.core.optimize import LBFGSConfig, minimize
 
 # PILCO hypCurb exponent: flat inside the allowed range, a steep wall outside.
 _CURB_POWER = 30
-# Value handed to L-BFGS-B at a non-finite trial point, so that its line search backtracks.
-_BAD_VALUE = 1e300
+# scipy's L-BFGS-B defaults, kept for the GP training.
+_SCIPY_FTOL = 2.220446049250313e-09
+_SCIPY_GTOL = 1e-5
+_SCIPY_MAXFUN = 15000
 # Half-width (in log units) of the safety box around the data scales; see the module docstring.
 _LOG_BOX_WIDE = math.log(1e4)
 _LOG_BOX_SMALL_SF = math.log(1e6)
@@ -171,46 +179,22 @@ def _curb_penalty(log_ell, log_sf, log_sn, log_std_x, log_ell_ratio, log_snr_max
 
 
 def _exact_nlml_terms(log_ell, log_sf, log_sn, X, R):
-    """Full-GP nlml per output ``(E,)`` of residual targets ``R (N, E)`` (as :func:`exact_nlml`).
+    """Full-GP nlml per output ``(E,)`` of residual targets ``R (N, E)``.
 
     Plain Cholesky without a jitter ladder: ``s_n^2 I`` (noise floor, curbed SNR) keeps
     ``K + s_n^2 I`` well conditioned, and a failed factorisation gives NaN, which the optimiser
-    wrapper treats as a bad trial point.
+    rejects as a bad trial point.
     """
-    N = X.shape[0]
-
-    def one_output(log_ell_a, log_sf_a, log_sn_a, r_a):
-        K = se_kernel(X, X, jnp.exp(log_ell_a), jnp.exp(2.0 * log_sf_a))
-        L = jnp.linalg.cholesky(K + jnp.exp(2.0 * log_sn_a) * jnp.eye(N))
-        alpha = tri_solve(L, r_a)
-        return 0.5 * jnp.sum(alpha**2) + 0.5 * logdet_from_cholesky(L) + 0.5 * N * _LOG_2PI
-
-    return jax.vmap(one_output)(log_ell, log_sf, log_sn, R.T)
+    return jax.vmap(lambda e, f, n, r: exact_nlml_one(
+        X, jnp.exp(e), jnp.exp(2.0 * f), jnp.exp(2.0 * n), r, factor=jnp.linalg.cholesky
+    ))(log_ell, log_sf, log_sn, R.T)
 
 
-def _fitc_nlml_terms(log_ell, log_sf, log_sn, Xu, X, R):
-    """FITC nlml per output ``(E,)`` (SPEC §2 stable form, as :func:`fitc_nlml`)."""
-    N, M = X.shape[0], Xu.shape[0]
-
-    def one_output(log_ell_a, log_sf_a, log_sn_a, r_a):
-        ell, sf2, sn2 = jnp.exp(log_ell_a), jnp.exp(2.0 * log_sf_a), jnp.exp(2.0 * log_sn_a)
-        Kuu = se_kernel(Xu, Xu, ell, sf2) + FITC_JITTER * sf2 * jnp.eye(M)
-        Lu = jnp.linalg.cholesky(Kuu)
-        V = tri_solve(Lu, se_kernel(Xu, X, ell, sf2))  # (M, N)
-        lam = jnp.maximum(sf2 - jnp.sum(V * V, axis=0) + sn2, sn2 + 1e-12 * sf2)  # (N,)
-        inv_sqrt_lam = 1.0 / jnp.sqrt(lam)
-        V_tilde = V * inv_sqrt_lam
-        LA = jnp.linalg.cholesky(jnp.eye(M) + V_tilde @ V_tilde.T)
-        scaled_r = r_a * inv_sqrt_lam
-        w = tri_solve(LA, V_tilde @ scaled_r)
-        return (
-            0.5 * jnp.sum(jnp.log(lam))
-            + 0.5 * logdet_from_cholesky(LA)
-            + 0.5 * (jnp.sum(scaled_r**2) - jnp.sum(w**2))
-            + 0.5 * N * _LOG_2PI
-        )
-
-    return jax.vmap(one_output)(log_ell, log_sf, log_sn, R.T)
+def _fitc_nlml_terms(log_ell, log_sf, log_sn, Xu, X, R, mask):
+    """FITC nlml per output ``(E,)``; ``mask (N,)`` is 0 for padding points."""
+    return jax.vmap(lambda e, f, n, r: fitc_nlml_of_terms(fitc_terms(
+        X, Xu, jnp.exp(e), jnp.exp(2.0 * f), jnp.exp(2.0 * n), r, mask, jnp.linalg.cholesky
+    ), mask))(log_ell, log_sf, log_sn, R.T)
 
 
 def _exact_objective(log_ell, log_sf, log_sn, X, R, log_std_x, log_ell_ratio, log_snr_max):
@@ -220,25 +204,32 @@ def _exact_objective(log_ell, log_sf, log_sn, X, R, log_std_x, log_ell_ratio, lo
     return jnp.sum(nlml) + penalty, nlml
 
 
-def _fitc_objective(log_ell, log_sf, log_sn, Xu, X, R, log_std_x, log_ell_ratio, log_snr_max):
-    """Summed FITC nlml (SPEC §2) of ``R (N, E)`` with inducing ``Xu (M, d)`` plus the curb."""
-    nlml = _fitc_nlml_terms(log_ell, log_sf, log_sn, Xu, X, R)
+def _fitc_objective(log_ell, log_sf, log_sn, Xu, X, R, mask, log_std_x, log_ell_ratio,
+                    log_snr_max):
+    """Summed FITC nlml of ``R (N, E)`` (``mask (N,)``: 0 for padding) with inducing inputs
+    ``Xu (M, d)``, plus the curb."""
+    nlml = _fitc_nlml_terms(log_ell, log_sf, log_sn, Xu, X, R, mask)
     penalty = _curb_penalty(log_ell, log_sf, log_sn, log_std_x, log_ell_ratio, log_snr_max)
     return jnp.sum(nlml) + penalty, nlml
 
 
-# Compiled once per data shape (jit caches on shapes), shared by all restarts and calls.
-_VALUE_AND_GRAD = {
-    ("exact", False): jax.jit(
-        jax.value_and_grad(_exact_objective, argnums=(0, 1, 2), has_aux=True)
-    ),
-    ("fitc", True): jax.jit(
-        jax.value_and_grad(_fitc_objective, argnums=(0, 1, 2, 3), has_aux=True)
-    ),
-    ("fitc", False): jax.jit(
-        jax.value_and_grad(_fitc_objective, argnums=(0, 1, 2), has_aux=True)
-    ),
-}
+def _objective(params: tuple, data: dict):
+    """The training objective of ``params = (log_ell (E, d), log_sf (E,), log_sn (E,)[, Xu
+    (M, d)])`` (FITC's inducing inputs when learnt) on ``data``; aux: nlml per output."""
+    log_ell, log_sf, log_sn = params[:3]
+    if "mask" in data:  # FITC
+        Xu = params[3] if len(params) > 3 else data["Xu"]
+        nlml = _fitc_nlml_terms(log_ell, log_sf, log_sn, Xu, data["X"], data["R"], data["mask"])
+    else:
+        nlml = _exact_nlml_terms(log_ell, log_sf, log_sn, data["X"], data["R"])
+    penalty = _curb_penalty(log_ell, log_sf, log_sn, data["log_std_x"], data["log_ell_ratio"],
+                            data["log_snr_max"])
+    return jnp.sum(nlml) + penalty, nlml
+
+
+# Compiled once per data shape and kind (jit caches on shapes), shared by restarts and calls.
+_VALUE_AND_GRAD = jax.jit(jax.value_and_grad(_objective, has_aux=True))
+_NLML = jax.jit(lambda params, data: _objective(params, data)[1])
 
 # The posterior at the learnt values, jitted (compiling is faster than running gp_exact / gp_fitc
 # op by op once per shape); the finiteness check they make eagerly is repeated in train_gp.
@@ -307,65 +298,6 @@ def _initial_inducing(X: np.ndarray, M: int, rng: np.random.Generator) -> np.nda
     return X[np.sort(chosen)].copy()
 
 
-@dataclass(frozen=True)
-class _Layout:
-    """Packing of the parameters into one float64 vector for scipy."""
-
-    E: int
-    d: int
-    M: int  # inducing inputs in the vector (0 when they are not optimised)
-
-    @property
-    def size(self) -> int:
-        return self.E * self.d + 2 * self.E + self.M * self.d
-
-    def pack(self, log_ell, log_sf, log_sn, Xu=None) -> np.ndarray:
-        parts = [np.ravel(log_ell), log_sf, log_sn]
-        if self.M:
-            parts.append(np.ravel(Xu))
-        return np.concatenate(parts).astype(np.float64)
-
-    def unpack(self, theta: np.ndarray) -> list[np.ndarray]:
-        E, d = self.E, self.d
-        ell_end = E * d
-        parts = [
-            theta[:ell_end].reshape(E, d),
-            theta[ell_end : ell_end + E],
-            theta[ell_end + E : ell_end + 2 * E],
-        ]
-        if self.M:
-            parts.append(theta[ell_end + 2 * E :].reshape(self.M, d))
-        return parts
-
-
-class _ScipyObjective:
-    """``theta -> (value, grad)`` in float64 numpy around a compiled value-and-grad."""
-
-    def __init__(self, value_and_grad, layout: _Layout, fixed_args: tuple) -> None:
-        self._value_and_grad = value_and_grad
-        self._layout = layout
-        self._fixed_args = fixed_args
-        self.nonfinite = 0
-
-    def evaluate(self, theta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """Objective, gradient ``(size,)`` and per-output nlml ``(E,)`` at ``theta``."""
-        params = [jnp.asarray(part) for part in self._layout.unpack(theta)]
-        (value, nlml), grads = self._value_and_grad(*params, *self._fixed_args)
-        grad = np.concatenate([np.ravel(np.asarray(g)) for g in grads])
-        return float(value), grad, np.asarray(nlml, dtype=np.float64)
-
-    def __call__(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
-        value, grad, _ = self.evaluate(theta)
-        if not (math.isfinite(value) and np.all(np.isfinite(grad))):
-            self.nonfinite += 1
-            return _BAD_VALUE, np.zeros_like(theta)
-        return value, grad
-
-
-def _is_finite_point(value: float, grad: np.ndarray) -> bool:
-    return math.isfinite(value) and bool(np.all(np.isfinite(grad))) and value < _BAD_VALUE
-
-
 def train_gp(
     X,
     Y,
@@ -374,14 +306,17 @@ def train_gp(
     phi=None,
     b=None,
     seed: int = 0,
+    pad_to: int | None = None,
 ) -> tuple[GPModel, TrainReport]:
-    """Train ``E`` independent SE-ARD GPs by maximising the marginal likelihood (SPEC §1.1, §2).
+    """Train ``E`` independent SE-ARD GPs by maximising the marginal likelihood.
 
     Args:
         X: ``(N, d)`` inputs. Y: ``(N, E)`` targets. config: see :class:`GPTrainConfig`.
         phi: ``(E, d)`` fixed linear-mean slopes or None (zero); only with ``learn_mean="none"``.
         b: ``(E,)`` fixed linear-mean offsets or None (zero); only with ``learn_mean="none"``.
         seed: seeds the inducing-input subset and the restart perturbations (separate streams).
+        pad_to: FITC only: pad the data to this many points (masked out exactly), so that
+            trainings on growing data sets reuse one compiled objective per padded size.
 
     Returns:
         The model from :func:`gp_exact` / :func:`gp_fitc` at the best restart's values (its
@@ -389,71 +324,73 @@ def train_gp(
 
     Raises:
         ValueError: non-finite data, mismatched shapes, ``N < d + 1``, ``num_inducing > N``,
-            bad ``phi``/``b`` or config.
+            ``pad_to < N`` or ``pad_to`` with an exact GP, bad ``phi``/``b`` or config.
         RuntimeError: every restart failed.
     """
     start_time = time.perf_counter()
     X, Y, phi, b = _validated_inputs(X, Y, config, phi, b)
     N, d = X.shape
     E = Y.shape[1]
+    fitc = config.kind == "fitc"
+    if pad_to is not None and (not fitc or pad_to < N):
+        raise ValueError(f"pad_to = {pad_to} needs a FITC GP and at least the N = {N} points")
     if config.learn_mean == "linear":
         phi, b = _least_squares_mean(X, Y)
-    R = Y - X @ phi.T - b  # residual targets (N, E), SPEC §1.4 item 1
+    R = Y - X @ phi.T - b  # residual targets (N, E): the data less the linear prior mean
 
     inducing_seed, restart_seed = np.random.SeedSequence(seed).spawn(2)
     restart_rng = np.random.default_rng(restart_seed)
     std_x = _positive_std(X.std(axis=0))
     std_r = _positive_std(R.std(axis=0))
     floor = np.maximum(config.noise_floor_std, config.noise_floor_rel * R.std(axis=0))
-
-    fitc = config.kind == "fitc"
-    optimise_inducing = fitc and config.optimise_inducing
-    Xu0 = (
-        _initial_inducing(X, config.num_inducing, np.random.default_rng(inducing_seed))
-        if fitc
-        else None
-    )
-    layout = _Layout(E, d, config.num_inducing if optimise_inducing else 0)
     log_std_x = np.log(std_x)
-    consts = (
-        jnp.asarray(X),
-        jnp.asarray(R),
-        jnp.asarray(log_std_x),
-        jnp.asarray(math.log(config.ell_max_ratio)),
-        jnp.asarray(math.log(config.snr_max)),
-    )
-    fixed_args = consts if not fitc or optimise_inducing else (jnp.asarray(Xu0), *consts)
-    objective = _ScipyObjective(
-        _VALUE_AND_GRAD[(config.kind, optimise_inducing)], layout, fixed_args
-    )
-
-    log_ell0 = np.broadcast_to(log_std_x, (E, d))
+    data = {
+        "X": jnp.asarray(X), "R": jnp.asarray(R), "log_std_x": jnp.asarray(log_std_x),
+        "log_ell_ratio": jnp.asarray(math.log(config.ell_max_ratio)),
+        "log_snr_max": jnp.asarray(math.log(config.snr_max)),
+    }
+    log_ell0 = np.broadcast_to(log_std_x, (E, d)).copy()
     log_sf0 = np.log(std_r)
-    log_sn0 = log_sf0 - math.log(10.0)
-    theta0 = layout.pack(log_ell0, log_sf0, log_sn0, Xu0)
-    lower = layout.pack(
-        log_ell0 - _LOG_BOX_WIDE,
-        log_sf0 - _LOG_BOX_SMALL_SF,
-        np.log(floor),
-        np.full((layout.M, d), -np.inf),
-    )
-    upper = layout.pack(
-        log_ell0 + _LOG_BOX_WIDE,
-        log_sf0 + _LOG_BOX_WIDE,
-        np.maximum(log_sf0 + _LOG_BOX_WIDE, np.log(floor) + 1.0),
-        np.full((layout.M, d), np.inf),
-    )
-    hyper_size = E * d + 2 * E
-    bounds = scipy.optimize.Bounds(lower, upper)
+    params0 = {"log_ell": log_ell0, "log_sf": log_sf0, "log_sn": log_sf0 - math.log(10.0)}
+    lower = {"log_ell": log_ell0 - _LOG_BOX_WIDE, "log_sf": log_sf0 - _LOG_BOX_SMALL_SF,
+             "log_sn": np.log(floor)}
+    upper = {"log_ell": log_ell0 + _LOG_BOX_WIDE, "log_sf": log_sf0 + _LOG_BOX_WIDE,
+             "log_sn": np.maximum(log_sf0 + _LOG_BOX_WIDE, np.log(floor) + 1.0)}
+    if fitc:
+        size = N if pad_to is None else pad_to
+        data["X"] = jnp.asarray(np.concatenate([X, np.repeat(X[-1:], size - N, axis=0)]))
+        data["R"] = jnp.asarray(np.concatenate([R, np.zeros((size - N, E))]))
+        data["mask"] = jnp.asarray(np.arange(size) < N, dtype=jnp.float64)
+        Xu0 = _initial_inducing(X, config.num_inducing, np.random.default_rng(inducing_seed))
+        if config.optimise_inducing:
+            params0["Xu"] = Xu0
+            lower["Xu"] = np.full_like(Xu0, -np.inf)
+            upper["Xu"] = np.full_like(Xu0, np.inf)
+        else:
+            data["Xu"] = jnp.asarray(Xu0)
 
+    order = [name for name in ("log_ell", "log_sf", "log_sn", "Xu") if name in params0]
+
+    def as_tuple(values: dict) -> tuple:  # the optimiser's order of the parameters
+        return tuple(values[name] for name in order)
+
+    def value_and_grad(params: tuple):
+        (value, _), grad = _VALUE_AND_GRAD(params, data)
+        return value, grad
+
+    lbfgs = LBFGSConfig(max_iterations=config.max_iterations, tolerance=_SCIPY_FTOL,
+                        gradient_tolerance=_SCIPY_GTOL, max_evaluations=_SCIPY_MAXFUN)
+    hypers = ("log_ell", "log_sf", "log_sn")
     results = []
     for restart in range(config.restarts):
-        start = theta0.copy()
+        start = dict(params0)
         if restart > 0:
-            start[:hyper_size] += config.perturbation_std * restart_rng.standard_normal(hyper_size)
-        start = np.clip(start, lower, upper)
-        objective.nonfinite = 0
-        results.append(_run_restart(objective, start, bounds, config.max_iterations))
+            for name in hypers:
+                start[name] = start[name] + config.perturbation_std * restart_rng.standard_normal(
+                    np.shape(start[name]))
+        start = {name: np.clip(value, lower[name], upper[name]) for name, value in start.items()}
+        results.append(_run_restart(value_and_grad, data, as_tuple(start), lbfgs,
+                                    as_tuple(lower), as_tuple(upper)))
 
     ok = [i for i, result in enumerate(results) if not result["failed"]]
     if not ok:
@@ -462,11 +399,14 @@ def train_gp(
             f"GP training ({config.kind}, N={N}, d={d}, E={E}) failed in every restart: {reasons}"
         )
     best = min(ok, key=lambda i: results[i]["objective"])
-    params = layout.unpack(results[best]["theta"])
-    ell, sf2, sn2 = np.exp(params[0]), np.exp(2.0 * params[1]), np.exp(2.0 * params[2])
+    params = {name: np.asarray(value)
+              for name, value in zip(order, results[best]["params"], strict=True)}
+    ell, sf2, sn2 = (np.exp(params["log_ell"]), np.exp(2.0 * params["log_sf"]),
+                     np.exp(2.0 * params["log_sn"]))
     if fitc:
-        Xu = params[3] if optimise_inducing else Xu0
-        model = _BUILD_MODEL["fitc"](X, Y, Xu, ell, sf2, sn2, phi, b)
+        Xu = params["Xu"] if config.optimise_inducing else Xu0
+        model = _BUILD_MODEL["fitc"](data["X"], data["R"] + data["X"] @ phi.T + b, Xu, ell, sf2,
+                                     sn2, phi, b, data["mask"])
     else:
         model = _BUILD_MODEL["exact"](X, Y, ell, sf2, sn2, phi, b)
     if not (np.all(np.isfinite(model.beta)) and np.all(np.isfinite(model.variance_matrix))):
@@ -494,48 +434,28 @@ def train_gp(
     return model, report
 
 
-def _run_restart(
-    objective: _ScipyObjective, start: np.ndarray, bounds, max_iterations: int
-) -> dict:
+def _run_restart(value_and_grad, data: dict, start: tuple, lbfgs: LBFGSConfig, lower: tuple,
+                 upper: tuple) -> dict:
     """One L-BFGS-B run from ``start``; a dict with the end point and what happened."""
-    failed = {
-        "theta": start,
-        "objective": math.nan,
-        "nlml": None,
-        "iterations": 0,
-        "evaluations": 1,
-        "converged": False,
-        "failed": True,
-        "nonfinite": 0,
-    }
-    value, grad, _ = objective.evaluate(start)
-    if not _is_finite_point(value, grad):
-        return {**failed, "message": "non-finite objective or gradient at the start point"}
+    failed = {"params": start, "objective": math.nan, "nlml": None, "iterations": 0,
+              "evaluations": 1, "converged": False, "failed": True, "nonfinite": 0}
     try:
-        result = scipy.optimize.minimize(
-            objective,
-            start,
-            jac=True,
-            method="L-BFGS-B",
-            bounds=bounds,
-            options={"maxiter": max_iterations},
-        )
-    except (ValueError, FloatingPointError, np.linalg.LinAlgError) as error:
-        return {**failed, "nonfinite": objective.nonfinite, "message": f"optimiser error: {error}"}
-    value, grad, nlml = objective.evaluate(result.x)
-    summary = {
-        "iterations": int(result.nit),
-        "evaluations": int(result.nfev),
-        "nonfinite": objective.nonfinite,
-    }
-    if not (_is_finite_point(value, grad) and np.all(np.isfinite(nlml))):
-        return {**failed, **summary, "message": "non-finite objective at the end point"}
+        result = minimize(value_and_grad, start, lbfgs, lower=lower, upper=upper)
+    except ValueError as error:
+        return {**failed, "message": f"non-finite objective or gradient at the start: {error}"}
+    except (FloatingPointError, np.linalg.LinAlgError) as error:
+        return {**failed, "message": f"optimiser error: {error}"}
+    nlml = np.asarray(_NLML(result.params, data), dtype=np.float64)
+    summary = {"iterations": result.iterations, "evaluations": result.evaluations,
+               "nonfinite": result.rejected}
+    if not np.all(np.isfinite(nlml)):
+        return {**failed, **summary, "message": "non-finite nlml at the end point"}
     return {
         **summary,
-        "theta": np.asarray(result.x, dtype=np.float64),
-        "objective": value,
+        "params": result.params,
+        "objective": result.value,
         "nlml": nlml,
-        "converged": bool(result.success),
+        "converged": "CONVERGENCE" in result.message.upper(),
         "failed": False,
-        "message": str(result.message),
+        "message": result.message,
     }

@@ -1,9 +1,9 @@
 """``fpilco render``: logged episodes to images and videos with MuJoCo's offscreen renderer.
 
-Each step sets the latent state into the model (``qpos = [x_c, theta]``, ``qvel = [xdot_c,
-thetadot]``, the slider and hinge joints of ``models/cartpole.xml``) and renders the named camera.
+Each state ``x_0 .. x_T`` is set into the model (``qpos = [x_c, theta]``, ``qvel = [xdot_c,
+thetadot]``, the slider and hinge joints of ``models/cartpole.xml``) and shot by the named camera.
 Where the log has belief channels, a semi-transparent cyan pole at the belief mean and a flat
-ellipse at its tip (the 2-sigma contour of :func:`harness.viewing.replay.tip_covariance`) are
+ellipse at its tip (the 2-sigma contour of :func:`harness.viewing.geometry.tip_covariance`) are
 added to the scene as extra geoms after ``update_scene``. Rendering is headless: ``harness`` sets
 ``MUJOCO_GL`` (egl, else osmesa) before MuJoCo is imported.
 """
@@ -23,7 +23,7 @@ from fpilco_models import model_path
 
 from harness.records.episode import Episode
 from harness.records.logs import read_episodes
-from harness.viewing.replay import pole_geometry, pole_length_of, tip_covariance
+from harness.viewing.geometry import pole_geometry, pole_length_of, tip_covariance
 
 VIDEO_FPS = 30
 VIDEO_SUFFIXES = (".mp4", ".gif")
