@@ -1,9 +1,32 @@
-"""Deterministic identities of the belief computations (SPEC §5, §6.2, §6.4).
+"""Deterministic identities of the belief computations of filtered prediction.
 
-These are algebraic facts, so they hold to rounding error (tolerance 1e-12 relative to the size
-of the quantity). They are cheap, and each pins down a different part of the hierarchical
-formula: identity 1 of §6.4 (law of total variance) fails without the ``c_a c_b`` prefactors,
-identity 2 checks the ``V = 0`` limit, identity 3 the ``S = 0`` limit (execution formula).
+The formulas are those of McAllister & Rasmussen (2017), "Data-Efficient Reinforcement Learning
+in Continuous State-Action Gaussian-POMDPs" (Filtered PILCO): the filter update of execution
+(eqs. 2-4), the update of a distribution over beliefs (eq. 7) and the GP prediction at a
+hierarchically uncertain input ``B | M ~ N(M, V)``, ``M ~ N(mu, S)`` (eqs. 5-10). These are
+algebraic facts, so they hold to rounding error (tolerance 1e-12 relative to the size of the
+quantity).
+
+What each identity can catch in the hierarchical GP step. Its covariance of the belief mean is
+``Sigma^m = s_a^2 s_b^2 [beta_a^T Qhat^{ab} beta_b - ...]`` with ``Qhat^{ab}_ij = c_a c_b
+Q_ij(Lambda_a + V, Lambda_b + V; mu, S)`` and the prefactors ``c_a = |Lambda_a^{-1} V +
+I|^{-1/2}``; the expected belief covariance is ``Vbar = s_a^2 s_b^2 beta_a^T (Qtilde^{ab} -
+Qhat^{ab}) beta_b + ...``, ``Qtilde`` taken with the standard widths at ``S + V``.
+
+* Identity 1 (law of total variance: ``mu^m``, ``Sigma^m + Vbar`` and ``C`` equal standard
+  moment matching at ``N(mu, S + V)``) does NOT test ``Qhat``: ``Qhat`` cancels in
+  ``Sigma^m + Vbar``, so a wrong ``Qhat`` (missing prefactors, wrong widths) leaves it intact.
+  It checks the mean, ``C`` and the total only.
+* Identity 2 (``V = 0``) has ``c_a = 1`` and ``Lambda_a + V = Lambda_a``: it checks the split
+  into ``Cov[posterior mean]`` and the expected variance, not the prefactors.
+* Identity 3 (``S = 0``: ``Sigma^m = 0`` and ``Vbar`` equal to the execution formula at
+  ``N(mu, V)``) does test ``Qhat``: at ``S = 0``, ``Qhat^{ab}_ij = c_a c_b k_ai k_bj`` must
+  equal ``qhat_ai qhat_bj``, which holds only with the prefactors and the widths
+  ``Lambda + V``.
+* :func:`test_belief_mean_covariance_is_the_covariance_of_the_per_belief_mean` checks
+  ``Sigma^m`` and ``Vbar`` at a general ``S`` against an independent route (the standard moment
+  code applied to the per-belief prediction, an RBF network), which also catches a missing
+  ``c_a c_b``.
 """
 
 from __future__ import annotations
@@ -55,8 +78,11 @@ def models():
 @pytest.mark.parametrize("full_V", [False, True])
 @pytest.mark.parametrize("key", MODELS)
 def test_identity1_total_variance(models, key, full_V):
-    """§6.4 (1): ``mu^m``, ``Sigma^m + Vbar`` and ``C`` equal standard moment matching at
-    ``N(mu, S + V)``."""
+    """Identity 1 (law of total variance): ``mu^m``, ``Sigma^m + Vbar`` and ``C`` equal
+    standard moment matching at ``N(mu, S + V)``.
+
+    ``Qhat`` (and so its ``c_a c_b`` prefactors) cancels in ``Sigma^m + Vbar``: this test
+    cannot see them; identity 3 and the per-belief-mean test below can."""
     model = models[key]
     mu, S, V = hierarchical_problem(key[0], full_V)
     mu_m, Sig_m, Vbar, C = mc.gp_moments_hierarchical(model, mu, S, V)
@@ -70,7 +96,7 @@ def test_identity1_total_variance(models, key, full_V):
 
 @pytest.mark.parametrize("key", MODELS)
 def test_identity2_zero_belief_covariance(models, key):
-    """§6.4 (2): ``V = 0``: ``Vbar`` is the diagonal expected GP variance, ``Sigma^m`` the
+    """Identity 2, ``V = 0``: ``Vbar`` is the diagonal expected GP variance, ``Sigma^m`` the
     covariance of the posterior mean, and ``Sigma^m + Vbar`` the standard covariance.
 
     The reference split comes from the standard formula applied to the same model with
@@ -96,8 +122,12 @@ def test_identity2_zero_belief_covariance(models, key):
 
 @pytest.mark.parametrize("key", MODELS)
 def test_identity3_zero_mean_covariance(models, key):
-    """§6.4 (3): ``S = 0``: ``Sigma^m = 0`` and ``Vbar`` (and ``mu^m``, ``C``) equal the
-    execution formula ``gp_moments`` at ``N(mu, V)`` (§5)."""
+    """Identity 3, ``S = 0``: ``Sigma^m = 0`` and ``Vbar`` (and ``mu^m``, ``C``) equal the
+    execution formula ``gp_moments`` at ``N(mu, V)`` (the paper's eqs. 2-4 prediction).
+
+    At ``S = 0`` the belief mean is fixed, so ``Sigma^m = 0`` needs ``c_a c_b Q(Lambda_a + V,
+    Lambda_b + V; mu, 0) = qhat_a qhat_b^T``: without the prefactors ``c_a c_b`` (or with the
+    widths ``Lambda`` instead of ``Lambda + V``) this fails."""
     model = models[key]
     mu, _, V = hierarchical_problem(key[0])
     mu_m, Sig_m, Vbar, C = mc.gp_moments_hierarchical(model, mu, np.zeros((d, d)), V)
@@ -106,6 +136,63 @@ def test_identity3_zero_mean_covariance(models, key):
     assert_close(Vbar, V_exec, "Vbar")
     assert_close(mu_m, M_exec, "mu^m")
     assert_close(C, C_exec, "C")
+
+
+def diagonal_belief_covariance(seed: int) -> np.ndarray:
+    """A diagonal ``V`` with a zero action entry (a belief covariance as in the prediction)."""
+    rng = np.random.default_rng(1500 + seed)
+    return np.diag(np.concatenate([rng.uniform(0.1, 0.5, D), np.zeros(F)]))
+
+
+@pytest.mark.parametrize("key", MODELS)
+def test_belief_mean_covariance_is_the_covariance_of_the_per_belief_mean(models, key):
+    """``Sigma^m = Cov_M[h(M)]`` and ``Vbar = Cov_B[f] - Sigma^m`` at a full ``S``, computed by an
+    independent route (diagonal ``V`` with a zero action entry).
+
+    The per-belief prediction ``h(M)``, the mean that the execution formula gives at
+    ``N(M, V)``, is an RBF network: for diagonal ``V`` its widths are ``ell_a^2 + v`` and its
+    weights ``s_a^2 c_a beta_a`` with ``c_a = prod_k (ell_ak^2 / (ell_ak^2 + v_k))^{1/2}``, plus
+    the linear mean. The test first checks this network against ``gp_moments(model, M, V)`` at
+    random ``M``, then takes ``Cov_M[h]`` of the network at ``M ~ N(mu, S)`` from the standard
+    (diagonal-width) moment code, and ``Vbar`` from the law of total covariance with the
+    standard moments at ``N(mu, S + V)``. ``gp_moments_hierarchical`` computes ``Sigma^m`` with
+    full-matrix widths ``Lambda + V`` and the prefactors: a missing ``c_a c_b`` changes its
+    ``Sigma^m`` and ``Vbar`` (on these problems by 3-94 % of the largest entry of the total
+    covariance).
+    """
+    model = models[key]
+    mu, S, _ = hierarchical_problem(key[0])
+    V = diagonal_belief_covariance(key[0])
+    v = np.diag(V)
+    ell2 = np.asarray(model.lengthscales) ** 2  # (E, d)
+    sf2 = np.asarray(model.signal_var)
+    X, beta = np.asarray(model.inputs), np.asarray(model.beta)
+    phi, b = np.asarray(model.phi), np.asarray(model.b)
+    c = np.sqrt(np.prod(ell2 / (ell2 + v), axis=1))  # (E,)
+    assert np.all(c < 0.95)  # the prefactors are far from 1 (the test can see them)
+    weights = (sf2 * c)[:, None] * beta  # (E, N)
+    widths = ell2 + v  # (E, d)
+
+    def h(M):
+        sq = np.sum((X[None, :, :] - M) ** 2 / widths[:, None, :], axis=-1)  # (E, N)
+        return phi @ M + b + np.sum(weights * np.exp(-0.5 * sq), axis=1)
+
+    rng = np.random.default_rng(1600 + key[0])
+    for M in rng.multivariate_normal(mu, S, size=3):
+        assert_close(h(M), mc.gp_moments(model, M, V)[0], "h(M) = execution-formula mean")
+    mean_net, cov_net, C_net, _ = core.se_network_moments(X, weights, np.sqrt(widths), mu, S)
+    C_net, Phi = np.asarray(C_net), phi.T
+    cross = C_net.T @ S @ Phi
+    Sig_ref = np.asarray(cov_net) + cross + cross.T + Phi.T @ S @ Phi
+    _, S_total, _ = mc.gp_moments(model, mu, S + V)
+    Vbar_ref = np.asarray(S_total) - Sig_ref
+    mu_m, Sig_m, Vbar, _ = mc.gp_moments_hierarchical(model, mu, S, V)
+    scale = float(np.max(np.abs(S_total)))
+    assert_close(mu_m, phi @ mu + b + np.asarray(mean_net), "mu^m = E[h(M)]")
+    assert_close(Sig_m, Sig_ref, "Sigma^m = Cov[h(M)]", scale=scale)
+    assert_close(Vbar, Vbar_ref, "Vbar = Cov[f] - Cov[h(M)]", scale=scale)
+    assert np.trace(Sig_ref) > 0.05 * np.trace(S_total) and np.trace(Vbar_ref) > 0.05 * np.trace(
+        S_total)
 
 
 def update_problem(seed: int, zero_sigma: bool = False):
@@ -121,8 +208,9 @@ def update_problem(seed: int, zero_sigma: bool = False):
 @pytest.mark.parametrize("zero_sigma", [False, True])
 @pytest.mark.parametrize("seed", SEEDS)
 def test_belief_update_forms(seed, zero_sigma):
-    """§6.2: the 4-term ``Sigma^m_{t|t}`` equals the simplified form, ``Vbar_{t|t} = W_m Vbar``,
-    ``mu^m`` is unchanged and the latent marginal ``Sigma^m + Vbar`` is conserved."""
+    """The update of a distribution over beliefs (paper eq. 7): the 4-term ``Sigma^m_{t|t}``
+    equals the simplified form, ``Vbar_{t|t} = W_m Vbar``, ``mu^m`` is unchanged and the latent
+    marginal ``Sigma^m + Vbar`` is conserved."""
     mu_m, Sig_m, Vbar, Seps = update_problem(seed, zero_sigma)
     mu_u, Sig_u, V_u = (np.asarray(a) for a in mc.belief_update(mu_m, Sig_m, Vbar, Seps))
     inv = np.linalg.inv(Vbar + Seps)
@@ -144,8 +232,8 @@ def test_belief_update_forms(seed, zero_sigma):
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_filter_update_precision_form(seed):
-    """§5: ``V_{t|t} = (V^{-1} + Seps^{-1})^{-1}`` and ``m_{t|t} = V_{t|t}(V^{-1} m +
-    Seps^{-1} z)``."""
+    """Execution filter update (paper eqs. 2-4): ``V_{t|t} = (V^{-1} + Seps^{-1})^{-1}`` and
+    ``m_{t|t} = V_{t|t}(V^{-1} m + Seps^{-1} z)``."""
     rng = np.random.default_rng(3000 + seed)
     m, z = rng.normal(size=D), rng.normal(size=D)
     V, Seps = random_spd_correlated(rng, D, 0.2), random_spd_correlated(rng, D, 0.1)
@@ -163,10 +251,10 @@ def linear_policy(seed: int) -> core.LinearPolicy:
 
 @pytest.mark.parametrize("key", MODELS)
 def test_filtered_step_parts_consistent(models, key):
-    """§6.3/6.5 with a linear policy: the joint ``[M; U]`` is exact (``mu^u = W mu + c``,
-    ``Sigma^u = W Sigma^m W^T``, ``C^{mu} = W^T``), ``Vtilde`` has a zero action block, the GP step
-    is ``gp_moments_hierarchical`` of ``(mu~, Sigma~, Vtilde)``, ``Sw`` goes into ``Vbar`` only
-    and ``filtered_step`` returns the same."""
+    """One filtered-prediction step (update, policy, GP step) with a linear policy: the joint
+    ``[M; U]`` is exact (``mu^u = W mu + c``, ``Sigma^u = W Sigma^m W^T``, ``C^{mu} = W^T``),
+    ``Vtilde`` has a zero action block, the GP step is ``gp_moments_hierarchical`` of ``(mu~,
+    Sigma~, Vtilde)``, ``Sw`` goes into ``Vbar`` only and ``filtered_step`` returns the same."""
     model = models[key]
     mu_m, Sig_m, Vbar, Seps = update_problem(key[0])
     Sw = np.diag(np.random.default_rng(key[0]).uniform(1e-3, 1e-2, D))

@@ -169,8 +169,46 @@ def test_value_and_grad_helpers_agree_with_the_objective():
     assert all(np.all(np.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(grad_map))
 
 
+POLICY_FIELDS = ("centers", "weights", "lengthscales")  # RBFPolicy.umax is static
+
+
+def directional_fd(f, policy, direction, eps=TOL["eps"]):
+    """Central difference of ``f(policy)`` along ``direction`` (a dict of the policy's fields)."""
+
+    def moved(step):
+        return dataclasses.replace(policy, **{k: getattr(policy, k) + step * direction[k]
+                                              for k in POLICY_FIELDS})
+
+    return (float(f(moved(eps))) - float(f(moved(-eps)))) / (2 * eps)
+
+
+@pytest.mark.parametrize("seed", [6, 7])
+def test_value_and_grad_map_matches_finite_differences(seed):
+    """``value_and_grad_map`` (the MAP baseline's optimiser input): its value is
+    ``total_cost_map`` and its gradient, along a random unit direction in the policy's
+    parameter space, matches a float64 central difference of ``total_cost_map``."""
+    model, policy, mu0, V0, Seps, Sw = rollout_problem(seed)
+    horizon = 10
+    value, grad = core.value_and_grad_map(policy, model, mu0, V0, Seps, Sw, horizon=horizon)
+    objective = jax.jit(lambda p: core.total_cost_map(p, model, mu0, V0, Seps, Sw, horizon))
+    assert np.isclose(float(value), float(objective(policy)), rtol=1e-12, atol=0.0)
+    assert grad.umax == policy.umax  # static: no gradient flows into the action bound
+    rng = np.random.default_rng(100 + seed)
+    direction = {k: rng.standard_normal(np.shape(getattr(policy, k))) for k in POLICY_FIELDS}
+    norm = np.sqrt(sum(np.sum(v**2) for v in direction.values()))
+    direction = {k: v / norm for k, v in direction.items()}
+    analytic = sum(float(np.sum(np.asarray(getattr(grad, k)) * direction[k]))
+                   for k in POLICY_FIELDS)
+    numeric = directional_fd(objective, policy, direction)
+    print(f"seed {seed}: value {float(value):.6f}, directional derivative analytic "
+          f"{analytic:.10f} vs central difference {numeric:.10f}")
+    assert abs(analytic) > 1e-3  # the direction is not (nearly) orthogonal to the gradient
+    np.testing.assert_allclose(analytic, numeric, rtol=TOL["rtol"], atol=TOL["atol"])
+
+
 def test_gradients_are_finite_at_zero_belief_mean_covariance():
-    """t = 0 of the filtered rollout has Sigma^m = 0: nothing may be inverted (SPEC §6.7)."""
+    """t = 0 of the filtered rollout has Sigma^m = 0 (the belief mean starts known): nothing
+    may be inverted."""
     model, policy, mu0, V0, Seps, Sw = rollout_problem(8)
     grad = jax.jit(jax.grad(
         lambda S: jnp.sum(flat_outputs(core.filtered_step(model, policy, mu0, S, V0, Seps, Sw)))

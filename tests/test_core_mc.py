@@ -1,4 +1,7 @@
-"""Every exact single operation of the GP/policy core against Monte Carlo (SPEC §10 items 1-4, 7).
+"""Every exact single operation of the GP/policy core against Monte Carlo.
+
+GP moment matching at a Gaussian input, the policy's trig augmentation, RBF network and sine
+squashing, the saturating cartpole cost and the unfiltered (PILCO) prediction step.
 
 Fresh random problems from several seeds (D = 4, F = 1, d = 5; random SPD input covariances,
 some singular). GP moments are Rao-Blackwellised: sample the input, use the exact GP posterior
@@ -8,7 +11,6 @@ mean and variance there. Standard errors come from 20 batch means; see ``mc_stat
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -87,7 +89,7 @@ def test_gp_moments_known_action(kind):
 
 
 def test_gp_moments_sampling_f_too():
-    """Not Rao-Blackwellised: draw f(x) ~ N(mean(x), var(x)) as well (SPEC §10 row 1)."""
+    """Not Rao-Blackwellised: draw f(x) ~ N(mean(x), var(x)) as well."""
     model = random_gp(7)
     mu, S = random_input(7)
     _, Sf, _ = core.gp_moments(model, mu, S)
@@ -100,7 +102,8 @@ def test_gp_moments_sampling_f_too():
 
 
 def test_mc_check_catches_a_dropped_linear_mean_term():
-    """The criterion is sharp: dropping the phi^T S phi term of SPEC §1.4 is detected."""
+    """The criterion is sharp: dropping the linear mean's ``phi^T S phi`` covariance term is
+    detected."""
     model = random_gp(8)
     mu, S = random_input(8)
     _, Sf, _ = core.gp_moments(model, mu, S)
@@ -147,7 +150,7 @@ def test_squash_moments(seed):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_rbf_network_moments(seed):
-    """SPEC §3.1: the RBF network part of the policy (unit amplitude, no variance term)."""
+    """The RBF network part of the policy (unit amplitude, no variance term)."""
     policy = random_policy(seed)
     rng = np.random.default_rng(seed)
     mu = rng.standard_normal(5) * 0.5
@@ -178,6 +181,10 @@ def test_policy_action_matches_the_formula():
     assert np.all(np.abs(np.asarray(core.policy_action(policy, 50 * x))) <= 3.0)
 
 
+POLE, WIDTH = 0.2, 0.25  # the paper's cost: l = 0.2 m, sigma_c = 0.25 m
+COST_SAMPLES = 1_000_000  # numpy only, cheap
+
+
 def cost_state(kind: str):
     means = {"near goal": [0.05, 0.2, 0.1, -0.1], "mid swing": [0.3, 1.6, 0.5, 2.0],
              "hanging": [0.0, np.pi, 0.0, 0.0]}
@@ -185,32 +192,94 @@ def cost_state(kind: str):
     return np.array(means[kind]), random_spd(rng, D, 0.1)
 
 
+def cost_of_features(y: np.ndarray) -> np.ndarray:
+    """The cost's definition ``c = 1 - exp(-d^2 / (2 sigma_c^2))`` with ``d^2 = (x_c - l sin th)^2
+    + (l - l cos th)^2``, written on ``y = [x_c, sin th, cos th]`` (``(n, 3)``)."""
+    d2 = (y[:, 0] - POLE * y[:, 1]) ** 2 + (POLE - POLE * y[:, 2]) ** 2
+    return 1.0 - np.exp(-d2 / (2 * WIDTH**2))
+
+
+def trig_feature_moments(m: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact mean and covariance of ``y = [x_c, sin th, cos th]`` at ``x ~ N(m, S)``, from the
+    textbook Gaussian expectations ``E e^{i k th} = e^{i k m_th - k^2 v / 2}`` and Stein's lemma
+    ``Cov[x_c, g(th)] = S_{x_c th} E g'(th)``."""
+    m_th, v = m[1], S[1, 1]
+    e_sin, e_cos = np.exp(-v / 2) * np.sin(m_th), np.exp(-v / 2) * np.cos(m_th)
+    e2 = np.exp(-2 * v)
+    var_sin = 0.5 * (1 - e2 * np.cos(2 * m_th)) - e_sin**2
+    var_cos = 0.5 * (1 + e2 * np.cos(2 * m_th)) - e_cos**2
+    cov_sc = 0.5 * e2 * np.sin(2 * m_th) - e_sin * e_cos
+    c_xs, c_xc = S[0, 1] * e_cos, -S[0, 1] * e_sin
+    mean = np.array([m[0], e_sin, e_cos])
+    cov = np.array([[S[0, 0], c_xs, c_xc], [c_xs, var_sin, cov_sc], [c_xc, cov_sc, var_cos]])
+    return mean, cov
+
+
 @pytest.mark.parametrize("kind", ["near goal", "mid swing", "hanging"])
 def test_cost_moments_exact_for_gaussian_features(kind):
-    """The closed form is exact for Gaussian y = [x_c, sin th, cos th] (SPEC §4, row 4)."""
-    from algorithms.core.cost import _scaled_offset_moments
+    """The closed form is exact for a Gaussian ``y = [x_c, sin th, cos th]``.
 
+    ``y`` is drawn from the Gaussian with the exact moments of the trig features of ``x ~ N(m,
+    S)`` and the cost is evaluated from its definition (not Rao-Blackwellised; standard errors
+    from 20 batch means, ``ddof = 1`` per batch for the variance). The closed form's
+    ``Cov[x_c, sin th]`` and ``Cov[x_c, cos th]`` come from ``S_{x_c th}`` alone: the negative
+    control zeroes it (and nothing else) and must be rejected (here by 9-31 standard errors).
+    """
     m, S = cost_state(kind)
     E, Var = core.cartpole_cost_moments(m, S)
-    mean_z, cov_z = (np.asarray(a) for a in _scaled_offset_moments(jnp.asarray(m), S, 0.2, 0.25))
+    mean_y, cov_y = trig_feature_moments(m, S)
     rng = np.random.default_rng(11)
-    z = sample_gaussian(rng, mean_z, cov_z, SAMPLES)
-    c = 1 - np.exp(-0.5 * np.sum(z**2, 1))
-    samples = {"c": c}
-    assert_mc_agrees(f"cost E {kind}", E, *batch_statistics(samples, lambda s: s["c"].mean()))
-    assert_mc_agrees(f"cost Var {kind}", Var,
-                     *batch_statistics(samples, lambda s: s["c"].var(ddof=1)))
+    samples = {"c": cost_of_features(sample_gaussian(rng, mean_y, cov_y, COST_SAMPLES))}
+    est_E, se_E = batch_statistics(samples, lambda s: s["c"].mean())
+    est_V, se_V = batch_statistics(samples, lambda s: s["c"].var(ddof=1))
+    assert_mc_agrees(f"cost E {kind}", E, est_E, se_E)
+    assert_mc_agrees(f"cost Var {kind}", Var, est_V, se_V)
+    S_no_cross = S.copy()
+    S_no_cross[0, 1] = S_no_cross[1, 0] = 0.0  # S_{x_c th} enters only through Cov[x_c, trig]
+    E_wrong, Var_wrong = core.cartpole_cost_moments(m, S_no_cross)
+    with pytest.raises(AssertionError):
+        assert_mc_agrees(f"WRONG cost E {kind} (no Cov[x_c, trig])", E_wrong, est_E, se_E)
+    with pytest.raises(AssertionError):
+        assert_mc_agrees(f"WRONG cost Var {kind} (no Cov[x_c, trig])", Var_wrong, est_V, se_V)
+
+
+def true_expected_cost(m: np.ndarray, S: np.ndarray, nodes: int = 100) -> float:
+    """``E_x[c(x)]`` at ``x ~ N(m, S)`` to rounding error, from the cost's definition.
+
+    Given ``th``, ``x_c`` is Gaussian, ``N(m_c + S_ct / S_tt (th - m_t), S_cc - S_ct^2 / S_tt)``,
+    and ``E[exp(-(x_c - a)^2 / (2 sigma_c^2)) | th]`` has a closed form; the remaining
+    one-dimensional integral over ``th`` is Gauss-Hermite quadrature (smooth integrand: 100
+    nodes agree with 60 to 1e-16).
+    """
+    t, w = np.polynomial.hermite_e.hermegauss(nodes)  # weight exp(-t^2 / 2)
+    th = m[1] + np.sqrt(S[1, 1]) * t
+    cond_mean = m[0] + S[0, 1] / S[1, 1] * (th - m[1])
+    cond_var = S[0, 0] - S[0, 1] ** 2 / S[1, 1]
+    s2 = WIDTH**2 + cond_var
+    g = (np.sqrt(WIDTH**2 / s2) * np.exp(-((cond_mean - POLE * np.sin(th)) ** 2) / (2 * s2))
+         * np.exp(-((POLE - POLE * np.cos(th)) ** 2) / (2 * WIDTH**2)))
+    return float(1.0 - np.sum(w * g) / np.sqrt(2 * np.pi))
 
 
 @pytest.mark.parametrize("kind", ["near goal", "mid swing", "hanging"])
 def test_cost_moments_approximate_the_true_expected_cost(kind):
-    """Against the true E_x[c(x)] the trig moment matching errs by <= 0.3 % (SPEC §10)."""
+    """Against the true ``E_x[c(x)]`` the trig moment matching errs by <= 0.3 %.
+
+    The true value is computed to rounding error (:func:`true_expected_cost`), itself checked
+    against a plain Monte Carlo of ``core.cartpole_cost``. Measured relative errors of the
+    closed form: 9e-6 (near goal), 3.9e-4 (mid swing), 3.7e-5 (hanging).
+    """
     m, S = cost_state(kind)
     E, _ = core.cartpole_cost_moments(m, S)
-    x = sample_gaussian(np.random.default_rng(12), m, S, SAMPLES)
-    true = float(np.mean(np.asarray(core.cartpole_cost(x))))
-    print(f"cost {kind}: analytic {float(E):.5f} vs true {true:.5f}")
-    assert abs(float(E) - true) / true < 0.01
+    true = true_expected_cost(m, S)
+    assert abs(true - true_expected_cost(m, S, nodes=60)) < 1e-14
+    x = sample_gaussian(np.random.default_rng(12), m, S, COST_SAMPLES)
+    point = {"c": np.asarray(core.cartpole_cost(x))}
+    assert_mc_agrees(f"true E[c] {kind} (quadrature vs MC)", true,
+                     *batch_statistics(point, lambda s: s["c"].mean()))
+    rel = abs(float(E) - true) / true
+    print(f"cost {kind}: analytic {float(E):.6f} vs true {true:.6f}, rel err {rel:.1e}")
+    assert rel < 3e-3
 
 
 def test_point_cost_matches_the_geometry():
@@ -225,7 +294,8 @@ def test_point_cost_matches_the_geometry():
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_unfiltered_step_linear_policy(seed):
-    """SPEC §7.2 with a linear policy is exact: Z = X + eps, U = W Z + c, GP at [X; U]."""
+    """Unfiltered (PILCO) prediction with a linear policy is exact: Z = X + eps, U = W Z + c,
+    GP at [X; U]."""
     model = random_gp(seed)
     rng = np.random.default_rng(seed + 50)
     mu_x = 0.3 * rng.standard_normal(D)
