@@ -110,7 +110,8 @@ def bench_belief() -> dict[str, Any]:
         lambda: filtered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20))
     unfiltered_ms, unfiltered_quartiles = _milliseconds(_call_seconds(
         lambda: unfiltered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20))
-    map_ms = 1e3 * median_seconds(lambda: map_vg(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 50)
+    map_ms = 1e3 * median_seconds(
+        lambda: map_vg(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 50)
     filter_batch = jax.jit(jax.vmap(core.filter_step, in_axes=(None, None, 0, 0, 0, None, None)))
     batch = 100
     m_batch = np.tile(mu0, (batch, 1))

@@ -9,6 +9,9 @@ Safeguards, in one place:
 
 * a trial point whose value or gradient is not finite is **rejected**: the optimiser is told
   its value is far above the start's, with a zero gradient, so its line search backs off;
+* when the line search gives up (scipy's "ABNORMAL" termination, typically after rejected
+  steps) and iterations remain, L-BFGS starts again from the best point with a fresh memory,
+  as long as that makes progress;
 * the result is the **best finite point evaluated**, never worse than the start;
 * a non-finite start raises ``ValueError``.
 """
@@ -40,7 +43,7 @@ class LBFGSConfig:
         history_size: correction pairs kept (scipy's ``maxcor``), ``>= 1``.
         tolerance: relative change of the value that stops the optimiser (``ftol``).
         gradient_tolerance: largest gradient entry that stops it (``gtol``).
-        max_evaluations: value-and-gradient evaluations, at most (default: 2x iterations + 20).
+        max_evaluations: value-and-gradient evaluations, at most (default: 3x iterations + 20).
     """
 
     max_iterations: int = 300
@@ -117,23 +120,20 @@ def minimize(
     if not _finite(initial_value, initial_grad):
         raise ValueError(f"the objective is not finite at the start (value {initial_value})")
     rejected_value = initial_value + _REJECTED_FACTOR * (abs(initial_value) + 1.0)
-    best = {"value": initial_value, "flat": flat0.copy()}
+    best = {"value": initial_value, "flat": flat0.copy(), "grad": initial_grad}
     counts = {"evaluations": 1, "rejected": 0}
     history = [initial_value]
-    first = {"pending": True}
 
     def objective(flat: np.ndarray) -> tuple[float, np.ndarray]:
-        if first["pending"] and np.array_equal(flat, flat0):
-            first["pending"] = False  # scipy's first call is the start: reuse it
-            return initial_value, initial_grad
-        first["pending"] = False
+        if np.array_equal(flat, best["flat"]):  # scipy starts (again) from the best point
+            return best["value"], best["grad"]
         counts["evaluations"] += 1
         value, grad = evaluate(flat)
         if not _finite(value, grad):
             counts["rejected"] += 1
             return rejected_value, np.zeros_like(flat)
         if value < best["value"]:
-            best["value"], best["flat"] = value, flat.copy()
+            best.update(value=value, flat=flat.copy(), grad=grad)
         return value, grad
 
     def record(_intermediate) -> None:
@@ -144,21 +144,27 @@ def minimize(
         low = _flat_bound(lower, params0, -np.inf)
         high = _flat_bound(upper, params0, np.inf)
         bounds = scipy.optimize.Bounds(low, high)
-        flat0 = np.clip(flat0, low, high)
+        if np.any(flat0 < low) or np.any(flat0 > high):
+            raise ValueError("the start lies outside the bounds")
     message = "no iterations asked for"
     iterations = 0
-    if config.max_iterations > 0:
+    evaluation_budget = config.max_evaluations or 3 * config.max_iterations + 20
+    while iterations < config.max_iterations and counts["evaluations"] < evaluation_budget:
+        round_start = best["value"]
         result = scipy.optimize.minimize(
-            objective, flat0, jac=True, method="L-BFGS-B", bounds=bounds, callback=record,
+            objective, best["flat"].copy(), jac=True, method="L-BFGS-B", bounds=bounds,
+            callback=record,
             options={
-                "maxiter": config.max_iterations,
+                "maxiter": config.max_iterations - iterations,
                 "maxcor": config.history_size,
                 "ftol": config.tolerance,
                 "gtol": config.gradient_tolerance,
-                "maxfun": config.max_evaluations or 2 * config.max_iterations + 20,
+                "maxfun": evaluation_budget - counts["evaluations"],
             },
         )
-        message, iterations = str(result.message), int(result.nit)
+        message, iterations = str(result.message), iterations + int(result.nit)
+        if "ABNORMAL" not in message.upper() or not best["value"] < round_start:
+            break
     return OptimizeResult(
         params=unravel(jnp.asarray(best["flat"])),
         value=best["value"],

@@ -25,15 +25,12 @@ are removed. A folder holding another configuration, or a log of another run, ra
 
 from __future__ import annotations
 
-import json
 import math
 import numbers
-import os
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -50,8 +47,11 @@ from rich.progress import (
 )
 
 from algorithms.problem import CONTROL_RATE_HZ
-from harness.simulation.env import TaskConfig, cartpole_mjcf
-from harness.simulation.episodes import Executions, UniformRandomController, run_executions
+from harness.records.files import (
+    differences,
+    identity,
+    load_or_create_config,
+)
 from harness.records.logs import (
     LogFormatError,
     encode_metadata,
@@ -59,13 +59,13 @@ from harness.records.logs import (
     read_episode,
     write_episode,
 )
+from harness.simulation.env import TaskConfig, cartpole_mjcf
+from harness.simulation.episodes import Executions, UniformRandomController, run_executions
 
-CONFIG_FILE_NAME = "config.json"
 CONFIG_KIND = "fpilco.simulate_random"
 CONFIG_FORMAT_VERSION = 2
 ACTION_LIMIT_NEWTON = 10.0
 POLICY = "uniform_random_zero_order_hold"
-_NOT_IDENTITY_KEYS = frozenset({"created"})
 
 
 def episode_file_name(episode_index: int) -> str:
@@ -144,69 +144,12 @@ class SimulationConfig:
         }
 
 
-def _identity(record: dict[str, Any]) -> dict[str, Any]:
-    return {key: value for key, value in record.items() if key not in _NOT_IDENTITY_KEYS}
-
-
-def _short_repr(value: Any, limit: int = 60) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _differences(found: dict[str, Any], expected: dict[str, Any]) -> list[str]:
-    """``"key: <found> here, <expected> asked"`` for every key whose values differ."""
-    missing = "<missing>"
-    return [
-        f"{key}: {_short_repr(found.get(key, missing))} here, "
-        f"{_short_repr(expected.get(key, missing))} asked"
-        for key in sorted(set(found) | set(expected))
-        if found.get(key, missing) != expected.get(key, missing)
-    ]
-
-
-def _write_json_atomically(path: Path, content: dict[str, Any]) -> None:
-    partial = path.with_name(f".{path.name}.partial")
-    try:
-        with open(partial, "w") as handle:
-            json.dump(content, handle, indent=2, sort_keys=True)
-            handle.write("\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
-
-
 def _load_or_create_run_record(config: SimulationConfig, out_dir: Path) -> dict[str, Any]:
-    """The run's configuration record: the existing ``config.json`` if it matches, else a new one.
-
-    Raises:
-        ValueError: ``out_dir`` holds a ``config.json`` of another configuration, or one that
-            cannot be read.
-    """
-    config_path = out_dir / CONFIG_FILE_NAME
-    fresh = config.record(created=datetime.now(UTC).isoformat(timespec="seconds"))
-    # Normalise through JSON (tuples become lists) so records compare like the stored file.
-    fresh = json.loads(json.dumps(fresh))
-    if not config_path.exists():
-        out_dir.mkdir(parents=True, exist_ok=True)
-        _write_json_atomically(config_path, fresh)
-        return fresh
-    try:
-        existing = json.loads(config_path.read_text())
-    except (OSError, ValueError) as error:
-        raise ValueError(
-            f"{config_path} is not a readable fpilco run configuration: {error}"
-        ) from error
-    if not isinstance(existing, dict) or existing.get("kind") != CONFIG_KIND:
-        raise ValueError(f"{config_path} is not an fpilco {CONFIG_KIND} configuration")
-    differences = _differences(_identity(existing), _identity(fresh))
-    if differences:
-        raise ValueError(
-            f"{out_dir} already holds a run of another configuration ({config_path}); use a new "
-            "folder or the same arguments. Differences: " + "; ".join(differences)
-        )
-    return existing
+    """The run's configuration record: the existing ``config.json`` if it matches, else a new one
+    (see :func:`harness.records.files.load_or_create_config`)."""
+    record = config.record(created="")
+    del record["kind"], record["created"]
+    return load_or_create_config(out_dir, record, CONFIG_KIND)
 
 
 def _episode_config(
@@ -229,12 +172,12 @@ def _is_complete_episode(
         episode = read_episode(path)
     except LogFormatError:
         return False
-    expected = _identity(encode_metadata(episode_config))
-    differences = _differences(_identity(episode.metadata), expected)
-    if differences or episode.episode_index != index or episode.num_steps != config.steps:
+    expected = identity(encode_metadata(episode_config))
+    changed = differences(identity(episode.metadata), expected)
+    if changed or episode.episode_index != index or episode.num_steps != config.steps:
         raise ValueError(
             f"{path} is a log of another run or episode; use a new folder. Differences: "
-            + "; ".join(differences or [f"episode {episode.episode_index}, "
+            + "; ".join(changed or [f"episode {episode.episode_index}, "
                                         f"{episode.num_steps} steps"])
         )
     return True

@@ -1,0 +1,170 @@
+"""What runs during execution: a policy and the state it keeps between control steps.
+
+A :class:`ControllerKind` is a pair of pure JAX functions, ``init(params) -> state`` and
+``step(params, state, z_t) -> (state, u_t)``, so one compiled, vmapped call steps many
+executions at once. The two kinds the methods use:
+
+* :data:`OBSERVATION_FEEDBACK` (PILCO): ``u_t = pi(z_t)``, the policy on the raw observation;
+* :data:`FILTERED` (the other three): a Bayes filter with the learnt dynamics (paper eqs. 2-4),
+  timeline (B) of ``docs/timeline.md``: the prior ``N(mu_0, V_0)`` is updated with ``z_0``
+  before ``u_0``; per step update with ``z_t``, act on the posterior mean
+  ``u_t = pi(m_{t|t})``, predict ``b_{t+1|t}`` through the GP at ``N([m; u], blkdiag(V, 0))``.
+
+:class:`Controller` binds a kind to its parameters for users: ``state = c.init()``, then per
+control step ``state, u = c.step(state, z)`` with ``z`` of shape ``(D,)`` (numpy or JAX).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cache
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from algorithms.core.belief import filter_predict, filter_update
+from algorithms.core.policy import RBFPolicy, policy_action
+from algorithms.dynamics import Dynamics
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class ControllerParams:
+    """Everything a controller computes with.
+
+    Attributes:
+        policy: the :class:`~algorithms.core.RBFPolicy`.
+        dynamics: the learnt :class:`~algorithms.dynamics.Dynamics` (the filter's model).
+        prior_mean: ``(D,)`` the filter's prior ``mu_0`` at ``t|t-1 = 0|-1``.
+        prior_cov: ``(D, D)`` its covariance ``V_0``.
+    """
+
+    policy: RBFPolicy
+    dynamics: Dynamics
+    prior_mean: jax.Array
+    prior_cov: jax.Array
+
+
+class FilterState(NamedTuple):
+    """The filter's belief: the prior for the next step and the posterior of the last one."""
+
+    prior_mean: jax.Array  # m_{t+1|t} (D,)
+    prior_cov: jax.Array  # V_{t+1|t} (D, D)
+    posterior_mean: jax.Array  # m_{t|t} (D,)
+    posterior_cov: jax.Array  # V_{t|t} (D, D)
+
+
+@dataclass(frozen=True)
+class ControllerKind:
+    """A controller as pure functions (hashable: compiled functions are cached per kind).
+
+    Attributes:
+        name: ``"observation"`` or ``"filter"`` for the built-in kinds (stored in checkpoints).
+        init: ``params -> state``.
+        step: ``(params, state, z) -> (state, u)`` for one execution; ``z (D,)``, ``u (F,)``.
+        belief: ``state -> (m_{t|t}, V_{t|t})`` or None for a kind without a filter.
+    """
+
+    name: str
+    init: Callable[[ControllerParams], Any]
+    step: Callable[[ControllerParams, Any, jax.Array], tuple[Any, jax.Array]]
+    belief: Callable[[Any], tuple[jax.Array, jax.Array]] | None = None
+
+
+def _observation_init(params: ControllerParams) -> jax.Array:
+    return jnp.zeros(())  # no memory
+
+
+def _observation_step(params: ControllerParams, state, z):
+    return state, policy_action(params.policy, z)
+
+
+def _filter_init(params: ControllerParams) -> FilterState:
+    return FilterState(params.prior_mean, params.prior_cov, params.prior_mean, params.prior_cov)
+
+
+def _filter_step(params: ControllerParams, state: FilterState, z):
+    dynamics = params.dynamics
+    m, V = filter_update(state.prior_mean, state.prior_cov, z, dynamics.obs_noise_cov)
+    u = policy_action(params.policy, m)
+    m_next, V_next = filter_predict(dynamics.model, m, V, u, dynamics.process_noise_cov)
+    return FilterState(m_next, V_next, m, V), u
+
+
+def _filter_belief(state: FilterState):
+    return state.posterior_mean, state.posterior_cov
+
+
+OBSERVATION_FEEDBACK = ControllerKind("observation", _observation_init, _observation_step)
+FILTERED = ControllerKind("filter", _filter_init, _filter_step, _filter_belief)
+CONTROLLER_KINDS = {kind.name: kind for kind in (OBSERVATION_FEEDBACK, FILTERED)}
+
+
+@cache
+def _compiled(kind: ControllerKind):
+    """The kind's jitted init, step and their batched versions (params shared)."""
+    batched_step = jax.vmap(kind.step, in_axes=(None, 0, 0))
+    batched_init = jax.jit(lambda params, n: jax.vmap(lambda _: kind.init(params))(jnp.arange(n)),
+                           static_argnums=1)
+    belief = None if kind.belief is None else jax.jit(jax.vmap(kind.belief))
+    return jax.jit(kind.init), jax.jit(kind.step), batched_init, jax.jit(batched_step), belief
+
+
+class Controller:
+    """A controller ready to run on any simulator (see the module docstring).
+
+    ``init()``/``step(state, z)`` run one execution; ``init_batch(n)``/``step_batch(states,
+    Z)``/``belief_batch(states)`` run ``n`` at once (one compiled call per control step).
+    """
+
+    def __init__(self, kind: ControllerKind, params: ControllerParams) -> None:
+        self.kind = kind
+        self.params = params
+        self._state_dim = int(np.shape(params.prior_mean)[0])
+
+    def init(self) -> Any:
+        """The state before the first observation ``z_0``."""
+        return _compiled(self.kind)[0](self.params)
+
+    def step(self, state: Any, z: Any) -> tuple[Any, np.ndarray]:
+        """``state, u = step(state, z)``: ``z (D,)`` the noisy observation, ``u (F,)`` numpy."""
+        z = self._checked(z, (self._state_dim,))
+        state, u = _compiled(self.kind)[1](self.params, state, z)
+        return state, np.asarray(u)
+
+    def belief(self, state: Any) -> tuple[np.ndarray, np.ndarray] | None:
+        """The filter's ``m_{t|t}, V_{t|t}`` after the last step (None without a filter)."""
+        if self.kind.belief is None:
+            return None
+        mean, cov = self.kind.belief(state)
+        return np.asarray(mean), np.asarray(cov)
+
+    def init_batch(self, n: int) -> Any:
+        return _compiled(self.kind)[2](self.params, int(n))
+
+    def step_batch(self, states: Any, observations: Any) -> tuple[Any, np.ndarray]:
+        Z = self._checked(observations, (None, self._state_dim))
+        states, U = _compiled(self.kind)[3](self.params, states, Z)
+        return states, np.asarray(U)
+
+    def belief_batch(self, states: Any) -> tuple[np.ndarray, np.ndarray] | None:
+        belief = _compiled(self.kind)[4]
+        if belief is None:
+            return None
+        mean, cov = belief(states)
+        return np.asarray(mean), np.asarray(cov)
+
+    @staticmethod
+    def _checked(z: Any, shape: tuple[int | None, ...]) -> jax.Array:
+        array = jnp.asarray(z, dtype=jnp.float64)
+        if array.ndim != len(shape) or any(
+                want is not None and got != want for got, want in zip(array.shape, shape,
+                                                                      strict=True)):
+            raise ValueError(f"observation must have shape {shape} (None: any), got "
+                             f"{array.shape}")
+        if not bool(jnp.all(jnp.isfinite(array))):
+            raise ValueError("observation contains NaN or inf")
+        return array

@@ -1,0 +1,201 @@
+"""Learning the dynamics model of a run: the Direct method by default, plain FITC as an option.
+
+Every method of a run uses the same learnt :class:`Dynamics`: a GP on ``[x_t; u_t] ->
+x_{t+1}``, the camera noise ``Sigma_eps`` the filters assume and the process noise
+``Sigma_w`` (paper section 4; ``docs/direct-method.md``).
+
+* ``"direct"``: the Direct method learns the GP and both noises from the noisy observations.
+  The first fit starts from an autoregressive FITC GP. Later fits are warm-started: with
+  ``warm_start="refresh"`` (default) the previous fit's length-scales, signal, linear mean
+  and both noises are kept, and only the pseudo-inputs and pseudo-targets are refreshed from
+  an autoregressive FITC GP on all data (so they cover the regions the new episodes reached);
+  ``"continue"`` keeps the previous pseudo-inputs too; ``"none"`` refits from scratch.
+* ``"fitc"``: a FITC GP on the noisy observations ``(z_t, u_t) -> z_{t+1}`` (what PILCO did);
+  its effective noise is split equally into camera and process noise, as the Direct method's
+  initialisation does.
+
+Data are padded to a capacity (a multiple of ``pad_multiple`` trajectories), so a run of
+``N`` episodes compiles the objectives about ``N / pad_multiple`` times, not ``N`` times.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from algorithms.core.direct_train import (
+    DirectConfig,
+    DirectParams,
+    autoregressive_data,
+    direct_model,
+    fitc_effective_noise_var,
+    train_direct,
+)
+from algorithms.core.gp import GPModel
+from algorithms.core.train import GPTrainConfig, train_gp
+from algorithms.problem import ControlProblem
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Dynamics:
+    """A learnt dynamics model.
+
+    Attributes:
+        model: the GP on ``[x; u] -> x_next`` (``GPModel``; its inputs are the pseudo-inputs).
+        obs_noise_cov: ``(D, D)`` camera noise ``Sigma_eps`` (diagonal).
+        process_noise_cov: ``(D, D)`` process noise ``Sigma_w`` (diagonal).
+    """
+
+    model: GPModel
+    obs_noise_cov: jax.Array
+    process_noise_cov: jax.Array
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """How a run learns its dynamics.
+
+    Attributes:
+        method: ``"direct"`` or ``"fitc"`` (module docstring).
+        num_inducing: pseudo-inputs / inducing inputs ``M`` (paper: 50).
+        iterations: L-BFGS iterations of the first Direct fit.
+        warm_iterations: L-BFGS iterations of a warm-started Direct fit.
+        warm_start: ``"refresh"``, ``"continue"`` or ``"none"`` (module docstring).
+        ar_iterations: L-BFGS iterations of the autoregressive FITC GP.
+        workers: processes evaluating the Direct objective (``DirectConfig.workers``).
+        pad_multiple: data are padded to a multiple of this many trajectories.
+    """
+
+    method: Literal["direct", "fitc"] = "direct"
+    num_inducing: int = 50
+    iterations: int = 150
+    warm_iterations: int = 75
+    warm_start: Literal["refresh", "continue", "none"] = "refresh"
+    ar_iterations: int = 300
+    workers: int = 1
+    pad_multiple: int = 4
+
+    def __post_init__(self) -> None:
+        if self.method not in ("direct", "fitc"):
+            raise ValueError(f"dynamics method must be 'direct' or 'fitc', got {self.method!r}")
+        if self.warm_start not in ("refresh", "continue", "none"):
+            raise ValueError(f"warm_start must be 'refresh', 'continue' or 'none', got "
+                             f"{self.warm_start!r}")
+        for name in ("num_inducing", "iterations", "warm_iterations", "ar_iterations", "workers",
+                     "pad_multiple"):
+            value = getattr(self, name)
+            minimum = 0 if name.endswith("iterations") else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+    def ar_config(self) -> GPTrainConfig:
+        return GPTrainConfig(kind="fitc", num_inducing=self.num_inducing, restarts=1,
+                             max_iterations=max(1, self.ar_iterations))
+
+
+@dataclass(frozen=True)
+class DynamicsFit:
+    """A fit and what a warm start of the next one needs.
+
+    Attributes:
+        dynamics: the learnt :class:`Dynamics`.
+        direct_params: the Direct method's parameters (None for ``"fitc"``).
+        report: JSON-able facts of the fit (time, iterations, losses, learnt noise).
+    """
+
+    dynamics: Dynamics
+    direct_params: DirectParams | None
+    report: dict = field(default_factory=dict)
+
+
+def capacity_for(num_trajectories: int, pad_multiple: int) -> int:
+    """The padded number of trajectories: ``num_trajectories`` rounded up to ``pad_multiple``."""
+    return pad_multiple * math.ceil(num_trajectories / pad_multiple)
+
+
+def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config: DynamicsConfig,
+                   previous: DynamicsFit | None = None, seed: int = 0) -> DynamicsFit:
+    """Learn the dynamics of the trajectories ``Z (R, T+1, D)``, ``U (R, T, F)``.
+
+    Args:
+        Z, U: observations and applied actions of ``R`` episodes (all the data so far).
+        problem: the task (its initial-state distribution is the Direct method's prior on
+            ``x_0``).
+        config: :class:`DynamicsConfig`.
+        previous: the previous episode's fit, for the warm start (None: the first fit).
+        seed: seed of the autoregressive GP's inducing-input start.
+    """
+    start = time.perf_counter()
+    Z = np.asarray(Z, dtype=np.float64)
+    U = np.asarray(U, dtype=np.float64)
+    if Z.ndim != 3 or U.ndim != 3 or U.shape[:2] != (Z.shape[0], Z.shape[1] - 1):
+        raise ValueError(f"Z must be (R, T+1, D) and U (R, T, F); got {Z.shape}, {U.shape}")
+    capacity = capacity_for(Z.shape[0], config.pad_multiple)
+    if config.method == "fitc":
+        return _learn_fitc(Z, U, config, capacity, seed, start)
+    direct_config = DirectConfig(
+        max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers)
+    warm = None
+    init_model = None
+    if previous is not None and previous.direct_params is not None and config.warm_start != "none":
+        warm = previous.direct_params
+        direct_config = DirectConfig(max_iterations=config.warm_iterations,
+                                     ar_config=config.ar_config(), workers=config.workers)
+        if config.warm_start == "continue":
+            init_model = previous.dynamics.model
+    result = train_direct(Z, U, direct_config, m0=problem.mu0, S0=problem.V0, seed=seed,
+                          init_model=init_model, warm_start=warm, pad_to=capacity)
+    dynamics = Dynamics(result.model, jnp.asarray(result.Seps), jnp.asarray(result.Sw))
+    report = {
+        "method": "direct",
+        "warm_start": "none" if warm is None else config.warm_start,
+        "wall_time_s": time.perf_counter() - start,
+        "init_time_s": result.init_time_s,
+        "iterations": result.iterations,
+        "evaluations": result.evaluations,
+        "initial_loss": float(result.loss_history[0]),
+        "final_loss": result.final_loss,
+        "message": result.message,
+        "obs_noise_std": result.obs_noise_std.tolist(),
+        "process_noise_std": result.process_noise_std.tolist(),
+        "trajectories": int(Z.shape[0]),
+        "padded_trajectories": capacity,
+    }
+    return DynamicsFit(dynamics, result.params, report)
+
+
+def _learn_fitc(Z, U, config: DynamicsConfig, capacity: int, seed: int, start: float):
+    X, Y = autoregressive_data(Z, U)
+    D, d = Z.shape[2], X.shape[1]
+    phi = np.hstack([np.eye(D), np.zeros((D, d - D))])
+    model, train_report = train_gp(X, Y, config.ar_config(), phi=phi, b=np.zeros(D), seed=seed,
+                                   pad_to=capacity * (Z.shape[1] - 1))
+    half_noise = 0.5 * fitc_effective_noise_var(model, X)
+    noise = jnp.diag(jnp.asarray(half_noise))
+    report = {
+        "method": "fitc",
+        "wall_time_s": time.perf_counter() - start,
+        "iterations": int(train_report.restart_iterations[train_report.best_restart]),
+        "evaluations": int(train_report.restart_evaluations[train_report.best_restart]),
+        "final_loss": train_report.nlml,
+        "obs_noise_std": np.sqrt(half_noise).tolist(),
+        "process_noise_std": np.sqrt(half_noise).tolist(),
+        "trajectories": int(Z.shape[0]),
+        "padded_trajectories": capacity,
+    }
+    return DynamicsFit(Dynamics(model, noise, noise), None, report)
+
+
+def dynamics_from_direct(params: DirectParams, pseudo_inputs) -> Dynamics:
+    """The :class:`Dynamics` of Direct-method parameters (e.g. read from a checkpoint)."""
+    from algorithms.core.direct_train import noise_covariances
+
+    Seps, Sw = noise_covariances(params)
+    return Dynamics(direct_model(params, jnp.asarray(pseudo_inputs)), Seps, Sw)

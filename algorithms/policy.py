@@ -1,0 +1,121 @@
+"""The learnt policy: PILCO's RBF network in pseudo-input form, its parameters and its start.
+
+The policy is ``u = u_max squash(sum_p w_p exp(-|(y - c_p) / ell|^2 / 2))`` on the inputs
+``y = [x_c, xdot_c, thetadot, sin theta, cos theta]`` (``algorithms.core.RBFPolicy``). As in
+PILCO's ``congp``, the optimiser does not move the weights ``w`` but pseudo-targets ``t``: the
+weights are ``w = (K_c + 0.01^2 I)^{-1} t`` with ``K_c`` the unit-amplitude kernel between the
+centres, computed inside the objective. The trainable parameters are one pytree,
+:class:`PolicyParams` (centres, pseudo-targets, log length-scales); ``u_max`` is the plant's
+and stays fixed.
+
+The start (:func:`initial_policy_params`) follows the authors' cartpole script (PILCOcart,
+``doitSwingup.m``): centres drawn from ``N(m_in, I)`` around the policy input ``m_in`` of the
+initial state mean, pseudo-targets ``0.1 N(0, 1)``, length-scales ``[1, 1, 1, 0.7, 0.7]``.
+Centres drawn from the initial-state distribution instead (pilco-matlab) all sit where the
+pole hangs, and learning then plateaus at a partial swing-up (``docs/methods.md``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from algorithms.core.gp import se_kernel
+from algorithms.core.linalg import cho_solve, safe_cholesky
+from algorithms.core.policy import RBFPolicy, augment
+from algorithms.problem import ANGLE_INDICES, POLICY_INPUT_INDICES, ControlProblem
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """The policy's size and start.
+
+    Attributes:
+        num_basis: RBF centres ``P`` (paper: 100).
+        center_spread: std of the centres around the initial policy input (``N(m_in, s^2 I)``).
+        target_std: std of the initial pseudo-targets.
+        initial_lengthscales: per policy input ``[x_c, xdot_c, thetadot, sin, cos]``.
+        pseudo_noise_std: the pseudo-targets' noise in ``w = (K_c + s^2 I)^{-1} t`` (0.01).
+    """
+
+    num_basis: int = 100
+    center_spread: float = 1.0
+    target_std: float = 0.1
+    initial_lengthscales: tuple[float, ...] = (1.0, 1.0, 1.0, 0.7, 0.7)
+    pseudo_noise_std: float = 0.01
+
+    def __post_init__(self) -> None:
+        if isinstance(self.num_basis, bool) or not isinstance(self.num_basis, int) \
+                or self.num_basis < 1:
+            raise ValueError(f"num_basis must be an integer >= 1, got {self.num_basis!r}")
+        for name in ("center_spread", "target_std", "pseudo_noise_std"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        scales = tuple(float(v) for v in self.initial_lengthscales)
+        if len(scales) != len(POLICY_INPUT_INDICES) or not all(
+                math.isfinite(v) and v > 0 for v in scales):
+            raise ValueError(f"initial_lengthscales must be {len(POLICY_INPUT_INDICES)} positive "
+                             f"numbers, got {self.initial_lengthscales!r}")
+        object.__setattr__(self, "initial_lengthscales", scales)
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class PolicyParams:
+    """The policy's trainable parameters.
+
+    Attributes:
+        centers: ``(P, p)`` RBF centres (pseudo-inputs) in policy-input space.
+        targets: ``(F, P)`` pseudo-targets ``t``.
+        log_lengthscales: ``(F, p)`` log length-scales.
+    """
+
+    centers: jax.Array
+    targets: jax.Array
+    log_lengthscales: jax.Array
+
+
+def initial_policy_input(problem: ControlProblem) -> np.ndarray:
+    """``(p,)`` policy input ``[x_c, xdot_c, thetadot, sin theta, cos theta]`` at ``mu_0``."""
+    return np.asarray(augment(jnp.asarray(problem.mu0), ANGLE_INDICES))[list(POLICY_INPUT_INDICES)]
+
+
+def initial_policy_params(problem: ControlProblem, config: PolicyConfig,
+                          seed: int | np.random.SeedSequence) -> PolicyParams:
+    """A random start (module docstring); the same seed gives the same parameters."""
+    rng = np.random.default_rng(seed)
+    p, F = len(POLICY_INPUT_INDICES), problem.action_dim
+    centers = initial_policy_input(problem) + config.center_spread * rng.standard_normal(
+        (config.num_basis, p))
+    targets = config.target_std * rng.standard_normal((F, config.num_basis))
+    log_lengthscales = np.tile(np.log(config.initial_lengthscales), (F, 1))
+    return PolicyParams(jnp.asarray(centers), jnp.asarray(targets), jnp.asarray(log_lengthscales))
+
+
+def policy_weights(params: PolicyParams, pseudo_noise_std: float = 0.01) -> jax.Array:
+    """``(F, P)`` weights ``w_f = (K_c,f + s^2 I)^{-1} t_f`` (unit-amplitude SE kernel)."""
+    P = params.centers.shape[0]
+
+    def one_output(log_ell, target):
+        K = se_kernel(params.centers, params.centers, jnp.exp(log_ell), 1.0)
+        return cho_solve(safe_cholesky(K + pseudo_noise_std**2 * jnp.eye(P)), target)
+
+    return jax.vmap(one_output)(params.log_lengthscales, params.targets)
+
+
+def rbf_policy(params: PolicyParams, problem: ControlProblem,
+               pseudo_noise_std: float = 0.01) -> RBFPolicy:
+    """The :class:`~algorithms.core.RBFPolicy` of ``params`` (differentiable in ``params``)."""
+    return RBFPolicy(
+        centers=params.centers,
+        weights=policy_weights(params, pseudo_noise_std),
+        lengthscales=jnp.exp(params.log_lengthscales),
+        umax=problem.action_limit,
+        angle_idx=ANGLE_INDICES,
+        input_idx=POLICY_INPUT_INDICES,
+    )

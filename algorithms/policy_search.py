@@ -1,0 +1,167 @@
+"""Policy search: minimise a method's predicted total cost over the policy's parameters.
+
+One jitted value-and-gradient of ``sum_t E[c_t]`` (the method's prediction of ``T + 1`` rows)
+with respect to :class:`~algorithms.policy.PolicyParams`, driven by the shared L-BFGS
+(:mod:`algorithms.core.optimize`: non-finite steps rejected, never worse than the start).
+The compiled function is cached per (method, problem, policy noise), so a learning run
+compiles it once.
+
+Restarts (``PolicySearchConfig.restarts``) optimise further fresh random starts after the
+warm start and keep the lowest predicted cost.
+
+A safety box keeps the line search out of meaningless regions (the point prediction of
+``dallaire`` is steep enough for a first step to reach length-scales of ``e^-300``):
+length-scales within ``[1e-2, 1e3]``, pseudo-targets within ``[-10, 10]`` (the sine squashing
+already saturates at ``|r| = pi/2``), centres within ``[-100, 100]`` per input.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from algorithms.core.optimize import LBFGSConfig, minimize
+from algorithms.dynamics import Dynamics
+from algorithms.methods import Method
+from algorithms.methods.predictions import Prediction
+from algorithms.policy import PolicyConfig, PolicyParams, initial_policy_params, rbf_policy
+from algorithms.problem import ControlProblem
+
+
+@dataclass(frozen=True)
+class PolicySearchConfig:
+    """How the policy is optimised.
+
+    Attributes:
+        max_iterations: L-BFGS iterations per start (paper: 300).
+        history_size: L-BFGS memory (correction pairs).
+        restarts: extra starts from fresh random parameters after the warm start (0: none).
+    """
+
+    max_iterations: int = 300
+    history_size: int = 20
+    restarts: int = 0
+
+    def __post_init__(self) -> None:
+        for name, minimum in (("max_iterations", 0), ("history_size", 1), ("restarts", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class PolicySearchResult:
+    """What :func:`optimise_policy` did.
+
+    Attributes:
+        params: the best :class:`PolicyParams` found.
+        predicted_cost: its predicted total cost; initial_cost: the warm start's.
+        iterations, evaluations, rejected: summed over the starts.
+        start_costs: the final predicted cost of each start (the warm start first).
+        history: ``(iterations + 1,)`` the best cost per iteration of the chosen start.
+        wall_time_s: seconds, compilation included.
+    """
+
+    params: PolicyParams
+    predicted_cost: float
+    initial_cost: float
+    iterations: int
+    evaluations: int
+    rejected: int
+    start_costs: tuple[float, ...] = field(default_factory=tuple)
+    history: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    wall_time_s: float = 0.0
+
+
+def predict(method: Method, params: PolicyParams, dynamics: Dynamics, problem: ControlProblem,
+            pseudo_noise_std: float = 0.01) -> Prediction:
+    """The method's prediction for the policy ``params`` (compiled once per method)."""
+    return _prediction(method, problem, pseudo_noise_std, params, dynamics)
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2))
+def _prediction(method, problem, pseudo_noise_std, params, dynamics):
+    return method.predict(rbf_policy(params, problem, pseudo_noise_std), dynamics, problem)
+
+
+def _total_cost(method, problem, pseudo_noise_std, params, dynamics):
+    policy = rbf_policy(params, problem, pseudo_noise_std)
+    return jnp.sum(method.predict(policy, dynamics, problem).cost_mean)
+
+
+# One compilation per (method, problem, pseudo-noise) and parameter shapes.
+_value_and_grad = jax.jit(jax.value_and_grad(_total_cost, argnums=3), static_argnums=(0, 1, 2))
+
+
+def compile_count() -> int:
+    """Compiled versions of the policy objective in this process (for run reports)."""
+    return int(_value_and_grad._cache_size())
+
+
+def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
+                    problem: ControlProblem, config: PolicySearchConfig = PolicySearchConfig(),
+                    policy_config: PolicyConfig | None = None,
+                    seed: int | np.random.SeedSequence = 0) -> PolicySearchResult:
+    """Minimise ``method``'s predicted total cost from ``params0`` (and ``config.restarts``
+    fresh starts drawn from ``seed``)."""
+    start_time = time.perf_counter()
+    policy_config = PolicyConfig() if policy_config is None else policy_config
+    static = (method, problem, policy_config.pseudo_noise_std)
+
+    def value_and_grad(params):
+        return _value_and_grad(*static, params, dynamics)
+
+    lbfgs = LBFGSConfig(max_iterations=config.max_iterations, history_size=config.history_size)
+    starts = [params0]
+    if config.restarts:
+        for child in _fresh(seed).spawn(config.restarts):
+            starts.append(initial_policy_params(problem, policy_config, child))
+    lower, upper = _safety_box(params0)
+    results = [minimize(value_and_grad, _clipped(start, lower, upper), lbfgs, lower=lower,
+                        upper=upper) for start in starts]
+    best = min(range(len(results)), key=lambda i: (results[i].value, i))
+    chosen = results[best]
+    return PolicySearchResult(
+        params=jax.tree_util.tree_map(jnp.asarray, chosen.params),
+        predicted_cost=chosen.value,
+        initial_cost=results[0].initial_value,
+        iterations=sum(r.iterations for r in results),
+        evaluations=sum(r.evaluations for r in results),
+        rejected=sum(r.rejected for r in results),
+        start_costs=tuple(r.value for r in results),
+        history=chosen.history,
+        wall_time_s=time.perf_counter() - start_time,
+    )
+
+
+_LOG_LENGTHSCALE_RANGE = (np.log(1e-2), np.log(1e3))
+_TARGET_LIMIT = 10.0
+_CENTER_LIMIT = 100.0
+
+
+def _safety_box(params: PolicyParams) -> tuple[PolicyParams, PolicyParams]:
+    def full(value, like):
+        return np.full(np.shape(like), value)
+
+    lower = PolicyParams(full(-_CENTER_LIMIT, params.centers), full(-_TARGET_LIMIT, params.targets),
+                         full(_LOG_LENGTHSCALE_RANGE[0], params.log_lengthscales))
+    upper = PolicyParams(full(_CENTER_LIMIT, params.centers), full(_TARGET_LIMIT, params.targets),
+                         full(_LOG_LENGTHSCALE_RANGE[1], params.log_lengthscales))
+    return lower, upper
+
+
+def _clipped(params: PolicyParams, lower: PolicyParams, upper: PolicyParams) -> PolicyParams:
+    return jax.tree_util.tree_map(lambda p, lo, hi: jnp.clip(jnp.asarray(p), lo, hi),
+                                  params, lower, upper)
+
+
+def _fresh(seed: int | np.random.SeedSequence) -> np.random.SeedSequence:
+    """A new SeedSequence equal to ``seed`` (spawning never changes the caller's)."""
+    if isinstance(seed, np.random.SeedSequence):
+        return np.random.SeedSequence(seed.entropy, spawn_key=seed.spawn_key)
+    return np.random.SeedSequence(seed)

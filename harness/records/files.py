@@ -1,0 +1,108 @@
+"""Atomic file writes and the configuration record of a results folder.
+
+Every result file is written under a hidden temporary name in its folder, flushed, synced and
+renamed into place, so a crash or a kill never leaves a half-written file under a final name.
+A results folder starts with ``config.json``; running again into a folder holding another
+configuration is refused with the differences named.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CONFIG_FILE_NAME = "config.json"
+NOT_IDENTITY_KEYS = frozenset({"created", "versions"})
+
+
+def write_bytes_atomically(path: Path | str, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    finally:
+        Path(temporary).unlink(missing_ok=True)
+    return path
+
+
+def write_json_atomically(path: Path | str, content: Any) -> Path:
+    """Write ``content`` as indented, key-sorted JSON atomically."""
+    text = json.dumps(content, indent=2, sort_keys=True, allow_nan=False) + "\n"
+    return write_bytes_atomically(path, text.encode())
+
+
+def write_npz_atomically(path: Path | str, compressed: bool = True, **arrays: Any) -> Path:
+    """Write numpy arrays as one ``.npz`` atomically (compressed by default)."""
+    buffer = io.BytesIO()
+    (np.savez_compressed if compressed else np.savez)(buffer, **arrays)
+    return write_bytes_atomically(path, buffer.getvalue())
+
+
+def now_iso() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def identity(record: dict[str, Any]) -> dict[str, Any]:
+    """The part of a configuration record that decides whether two runs are the same."""
+    return {key: value for key, value in record.items() if key not in NOT_IDENTITY_KEYS}
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def differences(found: dict[str, Any], expected: dict[str, Any]) -> list[str]:
+    """``"key: <found> here, <expected> asked"`` for every key whose values differ."""
+    missing = "<missing>"
+    return [
+        f"{key}: {_short(found.get(key, missing))} here, {_short(expected.get(key, missing))} "
+        "asked"
+        for key in sorted(set(found) | set(expected))
+        if found.get(key, missing) != expected.get(key, missing)
+    ]
+
+
+def load_or_create_config(out_dir: Path, record: dict[str, Any], kind: str) -> dict[str, Any]:
+    """The folder's configuration record: the existing ``config.json`` if it matches ``record``
+    (``created`` and ``versions`` aside), else a new one written atomically.
+
+    Raises:
+        ValueError: ``out_dir`` is a file, or holds a ``config.json`` of another kind or
+            configuration, or one that cannot be read.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"{out_dir} exists and is not a folder")
+    path = out_dir / CONFIG_FILE_NAME
+    fresh = json.loads(json.dumps({**record, "kind": kind, "created": now_iso()}))
+    if not path.exists():
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomically(path, fresh)
+        return fresh
+    try:
+        existing = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{path} is not a readable fpilco run configuration: {error}") from error
+    if not isinstance(existing, dict) or existing.get("kind") != kind:
+        found = existing.get("kind") if isinstance(existing, dict) else None
+        raise ValueError(f"{path} is not an fpilco {kind} configuration (kind {found!r}); use "
+                         "a new folder")
+    changed = differences(identity(existing), identity(fresh))
+    if changed:
+        raise ValueError(f"{out_dir} already holds a run of another configuration; use a new "
+                         "folder or the same arguments. Differences: " + "; ".join(changed))
+    return existing
