@@ -5,11 +5,16 @@ x_{t+1}``, the camera noise ``Sigma_eps`` the filters assume and the process noi
 ``Sigma_w`` (paper section 4; ``docs/direct-method.md``).
 
 * ``"direct"``: the Direct method learns the GP and both noises from the noisy observations.
-  The first fit starts from an autoregressive FITC GP. Later fits are warm-started: with
-  ``warm_start="refresh"`` (default) the previous fit's length-scales, signal, linear mean
-  and both noises are kept, and only the pseudo-inputs and pseudo-targets are refreshed from
-  an autoregressive FITC GP on all data (so they cover the regions the new episodes reached);
-  ``"continue"`` keeps the previous pseudo-inputs too; ``"none"`` refits from scratch.
+  A fit either starts afresh from an autoregressive FITC GP (the authors' initialisation), or
+  is warm-started from the previous fit (``algorithms.core.DirectWarmStart``): its
+  length-scales, signal, linear mean and both noises are kept and the pseudo-targets are its
+  predictions, at its pseudo-inputs (``"continue"``) or at new ones, the inducing inputs of an
+  autoregressive FITC GP on all data (``"refresh"``). The default schedule follows the authors'
+  code (``trainDirect`` in PILCOcart): afresh for the first ``fresh_fits`` learning episodes,
+  then ``"continue"``. A warm start from a fit on little data inherits its mistakes: on three
+  random episodes the first fit put the cart-velocity camera noise at 0.002 (true 0.9), and a
+  warm start from it on six episodes began at a loss of +24000 and ended at -75 after 75
+  iterations, against -314 (and the noise within 12 %) from a fresh start.
 * ``"fitc"``: a FITC GP on the noisy observations ``(z_t, u_t) -> z_{t+1}`` (what PILCO did);
   its effective noise is split equally into camera and process noise, as the Direct method's
   initialisation does.
@@ -32,6 +37,7 @@ import numpy as np
 from algorithms.core.direct_train import (
     DirectConfig,
     DirectParams,
+    DirectWarmStart,
     autoregressive_data,
     direct_model,
     fitc_effective_noise_var,
@@ -67,7 +73,9 @@ class DynamicsConfig:
         num_inducing: pseudo-inputs / inducing inputs ``M`` (paper: 50).
         iterations: L-BFGS iterations of the first Direct fit.
         warm_iterations: L-BFGS iterations of a warm-started Direct fit.
-        warm_start: ``"refresh"``, ``"continue"`` or ``"none"`` (module docstring).
+        warm_start: after the fresh fits, ``"continue"``, ``"refresh"`` or ``"none"`` (always
+            afresh); see the module docstring.
+        fresh_fits: learning episodes whose fit starts afresh (the authors': 7).
         ar_iterations: L-BFGS iterations of the autoregressive FITC GP.
         workers: processes evaluating the Direct objective (``DirectConfig.workers``).
         pad_multiple: data are padded to a multiple of this many trajectories.
@@ -77,7 +85,8 @@ class DynamicsConfig:
     num_inducing: int = 50
     iterations: int = 150
     warm_iterations: int = 75
-    warm_start: Literal["refresh", "continue", "none"] = "refresh"
+    warm_start: Literal["refresh", "continue", "none"] = "continue"
+    fresh_fits: int = 7
     ar_iterations: int = 300
     workers: int = 1
     pad_multiple: int = 4
@@ -89,9 +98,9 @@ class DynamicsConfig:
             raise ValueError(f"warm_start must be 'refresh', 'continue' or 'none', got "
                              f"{self.warm_start!r}")
         for name in ("num_inducing", "iterations", "warm_iterations", "ar_iterations", "workers",
-                     "pad_multiple"):
+                     "pad_multiple", "fresh_fits"):
             value = getattr(self, name)
-            minimum = 0 if name.endswith("iterations") else 1
+            minimum = 0 if name.endswith("iterations") or name == "fresh_fits" else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
@@ -121,7 +130,8 @@ def capacity_for(num_trajectories: int, pad_multiple: int) -> int:
 
 
 def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config: DynamicsConfig,
-                   previous: DynamicsFit | None = None, seed: int = 0) -> DynamicsFit:
+                   previous: DynamicsFit | None = None, seed: int = 0,
+                   fit_index: int = 0) -> DynamicsFit:
     """Learn the dynamics of the trajectories ``Z (R, T+1, D)``, ``U (R, T, F)``.
 
     Args:
@@ -131,6 +141,7 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         config: :class:`DynamicsConfig`.
         previous: the previous episode's fit, for the warm start (None: the first fit).
         seed: seed of the autoregressive GP's inducing-input start.
+        fit_index: how many fits came before this one in the run (``fresh_fits`` schedule).
     """
     start = time.perf_counter()
     Z = np.asarray(Z, dtype=np.float64)
@@ -143,15 +154,14 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     direct_config = DirectConfig(
         max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers)
     warm = None
-    init_model = None
-    if previous is not None and previous.direct_params is not None and config.warm_start != "none":
-        warm = previous.direct_params
+    if (previous is not None and previous.direct_params is not None
+            and config.warm_start != "none" and fit_index >= config.fresh_fits):
+        warm = DirectWarmStart(previous.direct_params, previous.dynamics.model,
+                               refresh_pseudo_inputs=config.warm_start == "refresh")
         direct_config = DirectConfig(max_iterations=config.warm_iterations,
                                      ar_config=config.ar_config(), workers=config.workers)
-        if config.warm_start == "continue":
-            init_model = previous.dynamics.model
     result = train_direct(Z, U, direct_config, m0=problem.mu0, S0=problem.V0, seed=seed,
-                          init_model=init_model, warm_start=warm, pad_to=capacity)
+                          warm_start=warm, pad_to=capacity)
     dynamics = Dynamics(result.model, jnp.asarray(result.Seps), jnp.asarray(result.Sw))
     report = {
         "method": "direct",

@@ -17,6 +17,13 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -43,6 +50,42 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--steps", type=_positive_int, default=60,
                           help="control steps per episode (paper: 60)")
     simulate.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+    run = commands.add_parser(
+        "run", help="one method learning the noisy cartpole: MCAP logs, checkpoints, evaluations")
+    run.add_argument("--algorithm", required=True,
+                     help="pilco, dallaire, deisenroth-peters, filtered-pilco (or a plugin's)")
+    run.add_argument("--noise", type=_non_negative_float, default=3.0,
+                     help="camera noise factor k (paper: 3)")
+    run.add_argument("--episodes", type=_positive_int, default=10,
+                     help="learning episodes after the random one")
+    run.add_argument("--seed", type=_non_negative_int, default=0)
+    run.add_argument("--out", type=Path, required=True, help="the run folder")
+    run.add_argument("--resume", action="store_true",
+                     help="continue the run in --out after its last finished episode")
+    run.add_argument("--rbf", type=_positive_int, default=100, help="policy RBF centres (100)")
+    run.add_argument("--inducing", type=_positive_int, default=50,
+                     help="pseudo-inputs of the dynamics GP (50)")
+    run.add_argument("--policy-iterations", type=_non_negative_int, default=300,
+                     help="L-BFGS iterations of each policy optimisation (300)")
+    run.add_argument("--dynamics-iterations", type=_non_negative_int, default=150,
+                     help="L-BFGS iterations of the first Direct fit (150)")
+    run.add_argument("--warm-dynamics-iterations", type=_non_negative_int, default=75,
+                     help="L-BFGS iterations of the later, warm-started Direct fits (75)")
+    run.add_argument("--dynamics", choices=("direct", "fitc"), default="direct",
+                     help="learn the dynamics by the Direct method (default) or FITC on z")
+    run.add_argument("--evaluations", type=_non_negative_int, default=100,
+                     help="executions evaluating each episode's controller (100)")
+    run.add_argument("--restarts", type=_non_negative_int, default=0,
+                     help="extra random starts of each policy optimisation (0)")
+    run.add_argument("--steps", type=_positive_int, default=60,
+                     help="control steps per episode (paper: 60)")
+    run.add_argument("--workers", type=_positive_int, default=1,
+                     help="processes for the Direct fit, one core each (1)")
+    run.add_argument("--plugin", action="append", default=[], metavar="MODULE_OR_FILE",
+                     help="import a module or .py file that registers methods (repeatable)")
+    run.add_argument("--no-figures", action="store_true", help="skip the per-episode figure")
+    run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     bench = commands.add_parser("bench", help="performance figures as JSON")
     bench.add_argument("targets", nargs="*", metavar="TARGET",
@@ -79,6 +122,28 @@ def _run_simulate(args: argparse.Namespace) -> None:
     print(f"wrote {len(paths)} episode log(s) to {args.out}")
 
 
+def _run_run(args: argparse.Namespace) -> None:
+    from algorithms.dynamics import DynamicsConfig
+    from algorithms.policy import PolicyConfig
+    from algorithms.policy_search import PolicySearchConfig
+    from harness.runs.learn import RunConfig, run_learning
+
+    config = RunConfig(
+        algorithm=args.algorithm, noise_factor=args.noise, episodes=args.episodes,
+        seed=args.seed, evaluation_executions=args.evaluations, episode_steps=args.steps,
+        policy=PolicyConfig(num_basis=args.rbf),
+        search=PolicySearchConfig(max_iterations=args.policy_iterations, restarts=args.restarts),
+        dynamics=DynamicsConfig(method=args.dynamics, num_inducing=args.inducing,
+                                iterations=args.dynamics_iterations,
+                                warm_iterations=args.warm_dynamics_iterations,
+                                workers=args.workers),
+        plugins=tuple(args.plugin), figures=not args.no_figures,
+    )
+    summaries = run_learning(config, args.out, resume=args.resume,
+                             progress=not args.no_progress)
+    print(f"wrote {len(summaries)} episode(s) to {args.out}")
+
+
 def _run_bench(args: argparse.Namespace) -> None:
     from harness.bench.run import run_benchmarks
 
@@ -108,6 +173,7 @@ def _run_render(args: argparse.Namespace) -> None:
 
 _COMMANDS = {
     "simulate": _run_simulate,
+    "run": _run_run,
     "bench": _run_bench,
     "replay": _run_replay,
     "render": _run_render,

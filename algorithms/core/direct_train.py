@@ -399,21 +399,25 @@ def _validate_data(Z, U, m0, S0):
 
 
 def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel | None,
-                    warm_start: DirectParams | None = None, capacity: int | None = None):
-    """Initial parameters, pseudo-inputs and the AR GP (the authors' initialisation), with the
-    hyperparameters and noises of ``warm_start`` when given."""
+                    warm_start: DirectWarmStart | None = None, capacity: int | None = None):
+    """Initial parameters, pseudo-inputs and the AR GP: the authors' initialisation, or a warm
+    start (see :class:`DirectWarmStart`)."""
     D = Z.shape[2]
     d = D + U.shape[2]
     ar_model = None
-    if init_model is None:
+    need_ar = init_model is None and (warm_start is None or warm_start.refresh_pseudo_inputs)
+    if need_ar:
         X, Y = autoregressive_data(Z, U)
         phi = np.hstack([np.eye(D), np.zeros((D, d - D))])
         pad_to = None if capacity is None else capacity * (Z.shape[1] - 1)
         ar_model, _ = train_gp(X, Y, config.ar_config, phi=phi, b=np.zeros(D), seed=seed,
                                pad_to=pad_to if config.ar_config.kind == "fitc" else None)
-        model = ar_model
-    else:
-        model = init_model
+    if warm_start is not None:
+        inputs = jnp.asarray(ar_model.inputs if ar_model is not None
+                             else warm_start.model.inputs)
+        params = _warm_started(warm_start, inputs, config)
+        return params, inputs, ar_model
+    model = ar_model if init_model is None else init_model
     if model.inputs.shape[1] != d or model.beta.shape[0] != D:
         raise ValueError(
             f"the initial model must map d = {d} inputs to E = D = {D} outputs; got inputs "
@@ -425,21 +429,37 @@ def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel |
         noise_var = fitc_effective_noise_var(ar_model, autoregressive_data(Z, U)[0])
     half_noise = 0.5 * noise_var  # sigma_AR^2 / 2 each (the authors' initialisation)
     params = params_from_model(model, half_noise, half_noise, config.pseudo_noise_ratio)
-    inputs = jnp.asarray(model.inputs)
-    if warm_start is not None:
-        params = _warm_started(params, warm_start, inputs)
-    return params, inputs, ar_model
+    return params, jnp.asarray(model.inputs), ar_model
 
 
-def _warm_started(params: DirectParams, warm: DirectParams, inputs: jax.Array) -> DirectParams:
-    """``warm`` on the pseudo-data of ``params``: the pseudo-targets ``ybar`` of ``params`` at
-    ``inputs``, re-expressed under ``warm``'s hyperparameters and linear mean."""
-    if jax.tree_util.tree_map(jnp.shape, warm) != jax.tree_util.tree_map(jnp.shape, params):
-        raise ValueError("warm_start has other shapes than this training's parameters "
-                         "(pseudo-inputs, state or action dimensions)")
-    targets = pseudo_residuals(params, inputs).T + inputs @ params.phi.T + params.b  # (Nbar, E)
-    residuals = (targets - inputs @ jnp.asarray(warm.phi).T - jnp.asarray(warm.b)).T
-    return with_pseudo_residuals(warm, residuals, inputs)
+@dataclass(frozen=True)
+class DirectWarmStart:
+    """A warm start of :func:`train_direct` from an earlier fit (e.g. the previous episode's).
+
+    The earlier length-scales, signal, pseudo-noise, linear mean and both learnt noises are
+    kept. The pseudo-targets are the earlier model's predictive means at the pseudo-inputs,
+    which are the earlier ones, or with ``refresh_pseudo_inputs`` the inducing inputs of an
+    autoregressive FITC GP on all the data (so that they cover the regions new data reached).
+
+    Attributes: params (:class:`DirectParams`), model (its :class:`GPModel`),
+        refresh_pseudo_inputs (bool, static).
+    """
+
+    params: DirectParams
+    model: GPModel
+    refresh_pseudo_inputs: bool = True
+
+
+def _warm_started(warm: DirectWarmStart, inputs: jax.Array, config: DirectConfig
+                  ) -> DirectParams:
+    """``warm.params`` with the pseudo-targets ``warm.model``'s means at ``inputs``."""
+    params = warm.params
+    if inputs.shape != jnp.shape(warm.model.inputs) or inputs.shape[0] != params.beta.shape[1]:
+        raise ValueError("the warm start has another number of pseudo-inputs than this "
+                         f"training ({inputs.shape} against {jnp.shape(warm.model.inputs)})")
+    targets, _ = gp_predict(warm.model, inputs)  # (Nbar, E)
+    residuals = (targets - inputs @ jnp.asarray(params.phi).T - jnp.asarray(params.b)).T
+    return with_pseudo_residuals(params, residuals, inputs)
 
 
 def _check_finite_params(name: str, params: DirectParams) -> None:
@@ -577,7 +597,7 @@ def train_direct(
     S0=None,
     seed: int = 0,
     init_model: GPModel | None = None,
-    warm_start: DirectParams | None = None,
+    warm_start: DirectWarmStart | None = None,
     pad_to: int | None = None,
 ) -> DirectResult:
     """Learn the dynamics GP and the noise of noisy trajectories by the Direct method.
@@ -592,11 +612,8 @@ def train_direct(
             the AR FITC GP: its inputs become the pseudo-inputs, its predictive means there the
             pseudo-targets, and its ``noise_var`` is split equally between observation and
             process noise.
-        warm_start: earlier :class:`DirectParams` (e.g. the previous episode's) whose
-            length-scales, signal and pseudo-noise, linear mean and both learnt noises are
-            kept; only the pseudo-inputs and pseudo-targets come from the AR fit (or
-            ``init_model``). Pass the previous model as ``init_model`` as well to continue
-            from it unchanged.
+        warm_start: a :class:`DirectWarmStart` from an earlier fit (instead of the AR
+            initialisation; ``init_model`` is then ignored).
         pad_to: pad the data to this many trajectories (weight 0), and the AR fit's data to
             as many transitions, so that trainings on growing data share compiled programs.
     Returns: a :class:`DirectResult`.
@@ -615,7 +632,8 @@ def train_direct(
         pool = template = None
         if len(bounds) > 1:  # started first: the workers compile during the initialisation
             # This process evaluates the first shard, with the barrier.
-            template = _template_coordinates(Z, U, config, init_model)
+            template = _template_coordinates(
+                Z, U, config, init_model if warm_start is None else warm_start.model)
             pool = stack.enter_context(DirectWorkerPool(
                 Z, U, m0, S0, bounds[1:], config.snr_limit, config.snr_power, *template,
                 with_barrier=False, shard_size=shard_size,

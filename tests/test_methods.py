@@ -1,0 +1,111 @@
+"""The methods as plugins: the registry, and what the four methods' predictions must satisfy."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import algorithms
+import algorithms.core as core
+from algorithms.controllers import FILTERED
+from algorithms.dynamics import Dynamics
+from algorithms.methods import Method, get_method, method_names, register_method
+from algorithms.methods.predictions import unfiltered
+from algorithms.policy import PolicyConfig, initial_policy_params, policy_weights, rbf_policy
+from algorithms.policy_search import PolicySearchConfig, optimise_policy, predict
+from algorithms.problem import ControlProblem
+from tests.problems import random_fitc
+
+PROBLEM = ControlProblem(horizon=15)
+PAPER_METHODS = ("dallaire", "deisenroth-peters", "filtered-pilco", "pilco")
+
+
+def _dynamics() -> Dynamics:
+    model = random_fitc(seed=4, M=12)
+    Seps = jnp.diag((3 * jnp.array([0.01, 0.01, 0.3, 0.3])) ** 2)
+    return Dynamics(model, Seps, 1e-4 * jnp.eye(4))
+
+
+def test_the_four_methods_are_registered_and_unknown_names_list_them():
+    assert set(PAPER_METHODS) <= set(method_names())
+    assert set(PAPER_METHODS) <= set(algorithms.method_names())
+    with pytest.raises(ValueError) as error:
+        get_method("pilko")
+    for name in PAPER_METHODS:
+        assert name in str(error.value)
+
+
+def test_a_method_registered_from_outside_is_found_and_names_cannot_clash():
+    method = Method("test-latent-pilco", predict=unfiltered, controller=FILTERED,
+                    summary="a test method")
+    register_method(method, replace=True)
+    assert get_method("test-latent-pilco") is method
+    with pytest.raises(ValueError, match="already registered"):
+        register_method(Method("test-latent-pilco", predict=unfiltered, controller=FILTERED))
+    with pytest.raises(ValueError, match="ControllerKind"):
+        Method("broken", predict=unfiltered, controller="filter")
+
+
+def test_pilco_and_deisenroth_peters_predict_and_optimise_identically():
+    dynamics = _dynamics()
+    start = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12), 3)
+    pilco, peters = get_method("pilco"), get_method("deisenroth-peters")
+    for a, b in zip(predict(pilco, start, dynamics, PROBLEM),
+                    predict(peters, start, dynamics, PROBLEM), strict=True):
+        np.testing.assert_array_equal(a, b)
+    config = PolicySearchConfig(max_iterations=15)
+    first = optimise_policy(pilco, start, dynamics, PROBLEM, config)
+    second = optimise_policy(peters, start, dynamics, PROBLEM, config)
+    assert first.predicted_cost == second.predicted_cost < first.initial_cost
+    for a, b in zip(jax.tree_util.tree_leaves(first.params),
+                    jax.tree_util.tree_leaves(second.params), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert pilco.controller is not peters.controller  # they differ in execution only
+
+
+def test_dallaire_predicts_a_deterministic_cost_and_the_others_do_not():
+    dynamics = _dynamics()
+    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12, target_std=1.0), 5)
+    map_prediction = predict(get_method("dallaire"), params, dynamics, PROBLEM)
+    assert np.all(np.asarray(map_prediction.cost_var) == 0.0)
+    assert np.all(np.asarray(map_prediction.state_cov) == 0.0)
+    for name in ("pilco", "filtered-pilco"):
+        prediction = predict(get_method(name), params, dynamics, PROBLEM)
+        assert np.all(np.asarray(prediction.cost_var)[1:] > 0)
+        assert prediction.cost_mean.shape == (PROBLEM.horizon + 1,)
+    # the MAP trajectory is the GP mean's point recursion from mu_0
+    policy = rbf_policy(params, PROBLEM)
+    m = PROBLEM.mu0
+    for t in range(4):
+        np.testing.assert_allclose(map_prediction.state_mean[t], m, rtol=1e-10, atol=1e-12)
+        m = np.asarray(core.map_step(dynamics.model, policy, m)[0])
+
+
+def test_filtered_pilcos_prediction_is_the_core_rollout_on_the_latent_marginal():
+    dynamics = _dynamics()
+    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12), 6)
+    prediction = predict(get_method("filtered-pilco"), params, dynamics, PROBLEM)
+    rollout = core.rollout_filtered(rbf_policy(params, PROBLEM), dynamics.model, PROBLEM.mu0,
+                                    PROBLEM.V0, dynamics.obs_noise_cov,
+                                    dynamics.process_noise_cov, PROBLEM.horizon)
+    np.testing.assert_allclose(prediction.state_cov, rollout.Sig_m + rollout.Vbar, rtol=1e-10,
+                               atol=1e-14)
+    np.testing.assert_allclose(prediction.cost_mean, rollout.cost_mean, rtol=1e-10)
+
+
+def test_policy_weights_solve_the_pseudo_target_system():
+    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=9), 1)
+    weights = np.asarray(policy_weights(params, 0.01))
+    centers = np.asarray(params.centers)
+    ell = np.exp(np.asarray(params.log_lengthscales))[0]
+    K = np.exp(-0.5 * np.sum(((centers[:, None] - centers[None]) / ell) ** 2, axis=-1))
+    np.testing.assert_allclose((K + 1e-4 * np.eye(9)) @ weights[0], params.targets[0],
+                               rtol=1e-8, atol=1e-10)
+    policy = rbf_policy(params, PROBLEM)
+    assert policy.umax == (10.0,)
+    # umax is the plant's: the gradient of an objective reaches only the trainable parameters
+    grad = jax.grad(lambda p: jnp.sum(core.policy_action(rbf_policy(p, PROBLEM),
+                                                         jnp.asarray(PROBLEM.mu0))))(params)
+    assert set(vars(grad)) == {"centers", "targets", "log_lengthscales"}
