@@ -98,6 +98,12 @@ def _total_cost(method, problem, pseudo_noise_std, params, dynamics):
 _value_and_grad = jax.jit(jax.value_and_grad(_total_cost, argnums=3), static_argnums=(0, 1, 2))
 
 
+def value_and_gradient(method: Method, params: PolicyParams, dynamics: Dynamics,
+                       problem: ControlProblem, pseudo_noise_std: float = 0.01):
+    """The predicted total cost of ``params`` and its gradient (the optimiser's objective)."""
+    return _value_and_grad(method, problem, pseudo_noise_std, params, dynamics)
+
+
 def compile_count() -> int:
     """Compiled versions of the policy objective in this process (for run reports)."""
     return int(_value_and_grad._cache_size())

@@ -17,6 +17,19 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
+def _seed_list(text: str) -> tuple[int, ...]:
+    seeds: list[int] = []
+    for part in text.split(","):
+        first, _, last = part.strip().partition("-")
+        try:
+            seeds.extend(range(int(first), int(last or first) + 1))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"seeds look like 0-9 or 0,3,5; got {text}") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"seeds must be integers >= 0, got {text}")
+    return tuple(seeds)
+
+
 def _non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
@@ -87,6 +100,31 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-figures", action="store_true", help="skip the per-episode figure")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
+    experiment = commands.add_parser(
+        "experiment", help="one of the paper's experiments, its jobs in parallel (resumable)")
+    experiment.add_argument("name", choices=("common-dataset", "full-rl", "noise-sweep",
+                                             "timing"))
+    experiment.add_argument("--out", type=Path, required=True, help="the experiment folder")
+    experiment.add_argument("--preset", choices=("paper", "smoke"), default="paper",
+                            help="paper scale (default) or a smoke test of about a minute")
+    experiment.add_argument("--seeds", type=_seed_list, default=None,
+                            help="seeds, e.g. 0-9 or 0,3,5 (default: full-rl 0-9, others 0)")
+    experiment.add_argument("--workers", type=_positive_int, default=None,
+                            help="parallel jobs, one core each (default: the usable cores)")
+    experiment.add_argument("--executor", choices=("local", "ray"), default="local")
+    experiment.add_argument("--address", default=None,
+                            help="with --executor ray: the cluster to join (default: a new "
+                                 "local instance)")
+    experiment.add_argument("--plugin", action="append", default=[], metavar="MODULE_OR_FILE",
+                            help="import a module or .py file that registers methods")
+    experiment.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+    report = commands.add_parser("report", help="Markdown and HTML report of experiment folders")
+    report.add_argument("folders", type=Path, nargs="+",
+                        help="experiment folders (fpilco experiment --out ...)")
+    report.add_argument("--out", type=Path, default=None,
+                        help="the report folder (default: <first folder>/report)")
+
     bench = commands.add_parser("bench", help="performance figures as JSON")
     bench.add_argument("targets", nargs="*", metavar="TARGET",
                        help="env, core and/or belief (default: everything)")
@@ -144,6 +182,23 @@ def _run_run(args: argparse.Namespace) -> None:
     print(f"wrote {len(summaries)} episode(s) to {args.out}")
 
 
+def _run_experiment(args: argparse.Namespace) -> None:
+    from harness.runs.runner import run_experiment
+
+    records = run_experiment(args.name, args.out, preset=args.preset, seeds=args.seeds,
+                             workers=args.workers, executor=args.executor, address=args.address,
+                             plugins=tuple(args.plugin), progress=not args.no_progress)
+    print(f"{args.name}: {len(records)} job(s) done in {args.out}; report: "
+          f"fpilco report {args.out}")
+
+
+def _run_report(args: argparse.Namespace) -> None:
+    from harness.report.build import build_report
+
+    out = build_report(args.folders, args.out)
+    print(f"wrote {out / 'report.md'} and {out / 'report.html'}")
+
+
 def _run_bench(args: argparse.Namespace) -> None:
     from harness.bench.run import run_benchmarks
 
@@ -174,6 +229,8 @@ def _run_render(args: argparse.Namespace) -> None:
 _COMMANDS = {
     "simulate": _run_simulate,
     "run": _run_run,
+    "experiment": _run_experiment,
+    "report": _run_report,
     "bench": _run_bench,
     "replay": _run_replay,
     "render": _run_render,

@@ -76,8 +76,10 @@ def differences(found: dict[str, Any], expected: dict[str, Any]) -> list[str]:
     ]
 
 
-def load_or_create_config(out_dir: Path, record: dict[str, Any], kind: str) -> dict[str, Any]:
-    """The folder's configuration record: the existing ``config.json`` if it matches ``record``
+def load_or_create_config(out_dir: Path, record: dict[str, Any], kind: str,
+                          file_name: str = CONFIG_FILE_NAME) -> dict[str, Any]:
+    """The folder's configuration record: the existing ``config.json`` (or ``file_name``) if it
+    matches ``record``
     (``created`` and ``versions`` aside), else a new one written atomically.
 
     Raises:
@@ -87,7 +89,7 @@ def load_or_create_config(out_dir: Path, record: dict[str, Any], kind: str) -> d
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir} exists and is not a folder")
-    path = out_dir / CONFIG_FILE_NAME
+    path = out_dir / file_name
     fresh = json.loads(json.dumps({**record, "kind": kind, "created": now_iso()}))
     if not path.exists():
         out_dir.mkdir(parents=True, exist_ok=True)

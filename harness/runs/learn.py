@@ -70,7 +70,6 @@ EVALUATION_FOLDER = "evaluations"
 FIGURE_FOLDER = "figures"
 STREAMS = {"episode": 0, "random_actions": 1, "evaluation": 2, "policy_start": 3,
            "policy_restarts": 4, "dynamics": 5}
-EVALUATION_WINDOW = (30, 60)  # rows t = 30 .. 60 of the "mean empirical cost" (paper 6.1)
 
 
 @dataclass(frozen=True)
@@ -138,8 +137,8 @@ class RunConfig:
     @classmethod
     def from_record(cls, record: dict[str, Any], episodes: int, figures: bool = True) -> RunConfig:
         """Inverse of :meth:`to_record`."""
-        values = {f.name: record[f.name] for f in fields(cls)
-                  if f.name in record and f.name not in ("policy", "search", "dynamics")}
+        values = {f.name: record[f.name] for f in fields(cls) if f.name in record
+                  and f.name not in ("policy", "search", "dynamics", "plugins")}
         return cls(**values, episodes=episodes, figures=figures,
                    policy=PolicyConfig(**record["policy"]),
                    search=PolicySearchConfig(**record["search"]),
@@ -352,7 +351,7 @@ class LearningRun:
             },
             "predicted_cost": _cost_summary(np.asarray(prediction.cost_mean)),
             "episode_cost": _cost_summary(runs.cost[0]),
-            "evaluation": None if evaluation is None else _evaluation_summary(evaluation.cost),
+            "evaluation": None if evaluation is None else evaluation_summary(evaluation.cost),
             "timing": {
                 "dynamics_s": fit.report.get("wall_time_s"),
                 "policy_s": search.wall_time_s,
@@ -396,20 +395,29 @@ def _subset(runs: Executions, rows: slice) -> Executions:
                    belief_mean=pick(runs.belief_mean), belief_cov=pick(runs.belief_cov))
 
 
+def second_half(costs: np.ndarray) -> np.ndarray:
+    """The rows ``t = T/2 .. T`` of ``costs (..., T+1)`` (``t = 30 .. 60`` for ``T = 60``, the
+    window of the paper's statistics), as the last axis."""
+    steps = costs.shape[-1] - 1
+    return costs[..., steps // 2:]
+
+
 def _cost_summary(costs: np.ndarray) -> dict[str, float]:
-    first, last = EVALUATION_WINDOW
-    return {"total": float(np.sum(costs)), "mean_t30_60": float(np.mean(costs[first:last + 1]))}
+    return {"total": float(np.sum(costs)), "mean_second_half": float(np.mean(second_half(costs)))}
 
 
-def _evaluation_summary(costs: np.ndarray) -> dict[str, Any]:
-    """Summary of ``costs (n, T+1)``: the mean cost over t = 30..60 and the totals."""
-    first, last = EVALUATION_WINDOW
-    window = costs[:, first:last + 1].mean(axis=1)
+def evaluation_summary(costs: np.ndarray) -> dict[str, Any]:
+    """Summary of ``costs (n, T+1)``: the mean cost over ``t = T/2 .. T`` and the totals.
+
+    ``balanced_fraction``: the executions whose mean cost over that window is below 0.2 (the
+    hanging pole costs 0.72, a pole swinging through the top about 0.5).
+    """
+    window = second_half(costs).mean(axis=1)
     totals = costs.sum(axis=1)
     return {
         "executions": int(costs.shape[0]),
-        "mean_t30_60": float(window.mean()),
-        "median_t30_60": float(np.median(window)),
+        "mean_second_half": float(window.mean()),
+        "median_second_half": float(np.median(window)),
         "total_mean": float(totals.mean()),
         "total_sd": float(totals.std(ddof=1)) if costs.shape[0] > 1 else 0.0,
         "balanced_fraction": float(np.mean(window < 0.2)),
@@ -427,8 +435,9 @@ def _progress_line(summary: dict[str, Any], total: int) -> str:
             f"({policy['iterations']} it, predicted {policy['predicted_total_cost']:.1f}) | "
             f"observed {summary['episode_cost']['total']:.1f}")
     if evaluation is not None:
-        line += (f" | evaluation ({evaluation['executions']}) mean cost t=30..60 "
-                 f"{evaluation['mean_t30_60']:.3f}, balanced {evaluation['balanced_fraction']:.0%}")
+        line += (f" | evaluation ({evaluation['executions']}) mean cost t>=T/2 "
+                 f"{evaluation['mean_second_half']:.3f}, balanced "
+                 f"{evaluation['balanced_fraction']:.0%}")
     return line
 
 

@@ -1,0 +1,219 @@
+"""Running an experiment's jobs in parallel: local worker processes or a Ray cluster.
+
+Each job runs in its own process on one core (``algorithms.runtime.configure``); a job starts
+once the jobs it depends on are done. A finished job is stored atomically (its ``job.json``
+last), so an interrupted experiment resumes where it stopped, inside a learning run at its
+last finished episode, and a second invocation with the same arguments recomputes nothing.
+Results do not depend on the executor or the number of workers: each job is a pure function
+of its parameters.
+
+* ``executor="local"``: ``workers`` processes of this machine (spawned, each pinned to its
+  own core for its lifetime, so compiled programs are reused from job to job).
+* ``executor="ray"``: Ray tasks of one CPU each, on a new local Ray instance or on the
+  cluster at ``address`` (``pip install 'fpilco[ray]'``). The experiment folder must be
+  visible to every node (a shared file system).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import multiprocessing
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
+from pathlib import Path
+from typing import Any
+
+from harness.records.files import load_or_create_config
+from harness.runs.experiments import (
+    EXPERIMENT_KIND,
+    Job,
+    experiment_spec,
+    is_done,
+    job_dir,
+    jobs_of,
+    run_job,
+)
+
+EXECUTORS = ("local", "ray")
+
+
+def run_experiment(name: str, out_dir: Path | str, *, preset: str = "paper",
+                   seeds: tuple[int, ...] | None = None, workers: int | None = None,
+                   executor: str = "local", address: str | None = None,
+                   plugins: tuple[str, ...] = (), progress: bool = True,
+                   log: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Run experiment ``name`` into ``out_dir``; returns the records of all its jobs.
+
+    Raises:
+        ValueError: unknown experiment, preset or executor; ``out_dir`` holding another
+            experiment or a corrupt job; a job that failed (after the others finished).
+    """
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; executors: {', '.join(EXECUTORS)}")
+    spec = experiment_spec(name, preset, seeds)
+    out_dir = Path(out_dir)
+    record = {**spec.to_record(), "plugins": list(plugins)}
+    load_or_create_config(out_dir, record, EXPERIMENT_KIND, file_name="experiment.json")
+    jobs = jobs_of(spec)
+    workers = max(1, workers or len(_allowed_cpus()) or 1)
+    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    pending = [job for job in jobs if not is_done(out_dir, job)]
+    done = {job.job_id for job in jobs} - {job.job_id for job in pending}
+    if not pending:
+        log(f"{name}: all {len(jobs)} jobs already done in {out_dir}")
+        return _records(out_dir, jobs)
+    submit, close = (_local_pool(workers) if executor == "local"
+                     else _ray_pool(workers, address))
+    failures: list[str] = []
+    try:
+        with _progress(progress, jobs, done, out_dir) as (advance, show):
+            running: dict[Any, Job] = {}
+            while pending or running:
+                ready = [job for job in pending if set(job.depends_on) <= done]
+                for job in ready:
+                    pending.remove(job)
+                    running[submit(job, str(out_dir), tuple(plugins))] = job
+                if not running:  # the remaining jobs depend on failed ones
+                    failures.extend(f"{job.job_id}: not run (a job it needs failed)"
+                                    for job in pending)
+                    break
+                finished, _ = concurrent.futures.wait(
+                    list(running), timeout=2.0, return_when=concurrent.futures.FIRST_COMPLETED)
+                advance(None)
+                for future in finished:
+                    job = running.pop(future)
+                    try:
+                        future.result()
+                    except Exception as error:  # reported after the others finish
+                        failures.append(f"{job.job_id}: {type(error).__name__}: {error}")
+                        (show if progress else log)(f"job {job.job_id} failed: {error}")
+                        continue
+                    done.add(job.job_id)
+                    advance(job)
+                    (show if progress else log)(f"job {job.job_id} done")
+    finally:
+        close()
+    if failures:
+        raise ValueError(f"{len(failures)} job(s) of {name} failed (finished jobs are kept; "
+                         "run again to retry): " + "; ".join(failures))
+    return _records(out_dir, jobs)
+
+
+def _records(out_dir: Path, jobs: list[Job]) -> list[dict[str, Any]]:
+    return [json.loads((job_dir(out_dir, job.job_id) / "job.json").read_text()) for job in jobs]
+
+
+def _allowed_cpus() -> tuple[int, ...]:
+    from algorithms import runtime
+
+    return runtime.allowed_cpus()
+
+
+# -- local processes ------------------------------------------------------------------------
+
+def _init_local_worker(counter, cpus: tuple[int, ...]) -> None:
+    with counter.get_lock():
+        index = counter.value
+        counter.value += 1
+    from algorithms import runtime
+
+    if cpus and os.environ.get("FPILCO_CPU_AFFINITY", "").lower() != "all":
+        os.sched_setaffinity(0, {cpus[index % len(cpus)]})
+    runtime.configure(cpu="auto" if cpus else None)
+
+
+def _local_pool(workers: int):
+    context = multiprocessing.get_context("spawn")
+    counter = context.Value("i", 0)
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=_init_local_worker,
+        initargs=(counter, _allowed_cpus()))
+
+    def submit(job: Job, out: str, plugins: tuple[str, ...]):
+        return pool.submit(run_job, job, out, plugins)
+
+    def close() -> None:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+    return submit, close
+
+
+# -- Ray ------------------------------------------------------------------------------------
+
+def _ray_job(job: Job, out: str, plugins: tuple[str, ...]) -> dict[str, Any]:
+    from algorithms import runtime
+
+    runtime.configure()
+    return run_job(job, out, plugins)
+
+
+def _ray_pool(workers: int, address: str | None):
+    try:
+        import ray
+    except ImportError as error:
+        raise ValueError("the Ray executor needs Ray: pip install 'fpilco[ray]'") from error
+    started_here = not ray.is_initialized()
+    if started_here:
+        source = str(Path(__file__).resolve().parents[2])
+        options: dict[str, Any] = {"runtime_env": {"env_vars": {
+            "PYTHONPATH": os.pathsep.join(filter(None, [source, os.environ.get("PYTHONPATH")])),
+            "OPENBLAS_NUM_THREADS": "1"}}, "include_dashboard": False,
+            "logging_level": "error", "log_to_driver": False}
+        if address:
+            ray.init(address=address, **options)
+        else:
+            ray.init(num_cpus=workers, **options)
+    remote = ray.remote(num_cpus=1, max_calls=1)(_ray_job)
+
+    def submit(job: Job, out: str, plugins: tuple[str, ...]):
+        return remote.remote(job, out, plugins).future()
+
+    def close() -> None:
+        if started_here:
+            ray.shutdown()
+
+    return submit, close
+
+
+# -- progress -------------------------------------------------------------------------------
+
+@contextmanager
+def _progress(enabled: bool, jobs: list[Job], done: set[str], out_dir: Path
+              ) -> Iterator[tuple[Callable[[Job | None], None], Callable[[str], None]]]:
+    """``(advance, show)``: ``advance(job)`` after a job finished (None: refresh the episode
+    count from the job folders), ``show(line)`` prints above the bars."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TimeElapsedColumn(), console=Console(file=sys.stderr),
+                        disable=not enabled)
+    total_episodes = sum(job.episodes for job in jobs)
+    with progress:
+        job_bar = progress.add_task("jobs", total=len(jobs), completed=len(done))
+        episode_bar = progress.add_task("episodes", total=max(total_episodes, 1),
+                                        completed=_episodes_done(jobs, out_dir))
+        last = {"time": 0.0}
+
+        def advance(job: Job | None) -> None:
+            if job is not None:
+                progress.advance(job_bar)
+            if job is not None or time.monotonic() - last["time"] > 5.0:
+                last["time"] = time.monotonic()
+                progress.update(episode_bar, completed=_episodes_done(jobs, out_dir))
+
+        yield advance, progress.console.print
+
+
+def _episodes_done(jobs: list[Job], out_dir: Path) -> int:
+    count = 0
+    for job in jobs:
+        summary = job_dir(out_dir, job.job_id) / "summary.jsonl"
+        if job.episodes and summary.exists():
+            with suppress(OSError):
+                count += len(summary.read_text().splitlines())
+    return count

@@ -1,0 +1,225 @@
+"""``fpilco run`` end to end at reduced sizes: every method learns for two episodes and writes
+valid records; a run killed mid-episode and resumed equals an uninterrupted one; bad input is
+refused and changes nothing; a method registered from outside the package runs."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import algorithms
+from algorithms.checkpoint import load_checkpoint
+from algorithms.dynamics import DynamicsConfig
+from algorithms.policy import PolicyConfig
+from algorithms.policy_search import PolicySearchConfig
+from harness.cli import main
+from harness.records.logs import read_episode
+from harness.runs.learn import RunConfig, run_learning
+
+ROOT = Path(__file__).resolve().parents[1]
+STEPS = 15
+SMALL = RunConfig(
+    algorithm="filtered-pilco", noise_factor=3.0, episodes=2, seed=3,
+    evaluation_executions=4, episode_steps=STEPS,
+    policy=PolicyConfig(num_basis=8),
+    search=PolicySearchConfig(max_iterations=4),
+    dynamics=DynamicsConfig(num_inducing=10, iterations=4, warm_iterations=3, ar_iterations=10,
+                            fresh_fits=1),
+)
+SMALL_FLAGS = ["--noise", "3", "--episodes", "2", "--seed", "3", "--evaluations", "4",
+               "--steps", str(STEPS), "--rbf", "8", "--inducing", "10",
+               "--policy-iterations", "4", "--dynamics-iterations", "4",
+               "--warm-dynamics-iterations", "3", "--no-progress", "--no-figures"]
+
+
+def _quiet_run(config: RunConfig, out: Path, resume: bool = False):
+    return run_learning(config, out, resume=resume, progress=False, log=lambda line: None)
+
+
+@pytest.fixture(scope="module")
+def filtered_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "filtered"
+    _quiet_run(SMALL, out)
+    return out
+
+
+@pytest.mark.parametrize("algorithm", ["pilco", "dallaire", "deisenroth-peters"])
+def test_each_method_finishes_a_small_learning_run(tmp_path, algorithm):
+    summaries = _quiet_run(replace(SMALL, algorithm=algorithm, figures=False), tmp_path / "run")
+    assert [s["kind"] for s in summaries] == ["random", "learning", "learning"]
+    _check_records(tmp_path / "run", algorithm, summaries)
+
+
+def test_the_filtered_run_writes_valid_records(filtered_run):
+    summaries = [json.loads(line) for line in (filtered_run / "summary.jsonl").read_text()
+                 .splitlines()]
+    _check_records(filtered_run, "filtered-pilco", summaries)
+    assert (filtered_run / "figures" / "episode_0002.png").read_bytes()[:4] == b"\x89PNG"
+    config = json.loads((filtered_run / "config.json").read_text())
+    assert config["kind"] == "fpilco.run" and config["algorithm"] == "filtered-pilco"
+    assert config["problem"]["horizon"] == STEPS
+
+
+def _check_records(run: Path, algorithm: str, summaries: list[dict]) -> None:
+    filtered = algorithm != "pilco"
+    for summary in summaries:
+        index = summary["episode"]
+        episode = read_episode(run / "episodes" / f"episode_{index:04d}.mcap")
+        assert episode.num_steps == STEPS and episode.num_states == STEPS + 1
+        np.testing.assert_allclose(summary["episode_cost"]["total"], episode.cost.sum())
+        if summary["kind"] == "random":
+            assert not episode.has_belief
+            continue
+        assert episode.has_belief == filtered
+        assert summary["policy"]["predicted_total_cost"] <= summary["policy"][
+            "initial_total_cost"]
+        evaluation = np.load(run / "evaluations" / f"episode_{index:04d}.npz")
+        assert evaluation["latent_cost"].shape == (4, STEPS + 1)
+        assert evaluation["predicted_cost_mean"].shape == (STEPS + 1,)
+        assert evaluation["predicted_state_cov"].shape == (STEPS + 1, 4, 4)
+        assert np.all((evaluation["latent_cost"] >= 0) & (evaluation["latent_cost"] <= 1))
+        assert summary["evaluation"]["executions"] == 4
+        # the checkpoint's controller, run on the logged observations, gives the logged actions
+        checkpoint = load_checkpoint(run / "checkpoints" / f"episode_{index:04d}.npz")
+        assert checkpoint.method == algorithm
+        controller = algorithms.load_controller(run, index)
+        state = controller.init()
+        for t in range(STEPS):
+            state, u = controller.step(state, episode.observation[t])
+            assert u.shape == (1,) and abs(u[0]) <= 10.0
+            np.testing.assert_allclose(u, episode.action[t], rtol=1e-9, atol=1e-9)
+            if filtered:
+                np.testing.assert_allclose(controller.belief(state)[0], episode.belief_mean[t],
+                                           rtol=1e-9, atol=1e-9)
+
+
+def test_the_policy_objective_is_compiled_once_per_run(filtered_run):
+    lines = [json.loads(line) for line in (filtered_run / "summary.jsonl").read_text()
+             .splitlines()]
+    counts = [s["timing"]["policy_objective_compilations"] for s in lines[1:]]
+    assert counts[0] == counts[-1] >= 1  # nothing new compiled after the first episode
+    assert {s["dynamics"]["padded_trajectories"] for s in lines[1:]} == {4}
+
+
+# A process running SMALL into argv[1] (resuming with a second argument), as `fpilco run` does.
+RUN_SMALL = """
+import sys
+from algorithms import runtime
+runtime.configure()
+from harness.runs.learn import run_learning
+from tests.test_learn import SMALL
+run_learning(SMALL, sys.argv[1], resume=len(sys.argv) > 2, progress=False)
+"""
+
+
+def _comparable(run: Path) -> dict:
+    """Everything a run wrote, but timings and creation dates."""
+    summaries = [json.loads(line) for line in (run / "summary.jsonl").read_text().splitlines()]
+    for summary in summaries:
+        summary.pop("timing")
+    arrays = {}
+    for path in sorted((run / "checkpoints").glob("*.npz")) + sorted(
+            (run / "evaluations").glob("*.npz")):
+        with np.load(path) as data:
+            arrays.update({f"{path.parent.name}/{path.name}/{k}": data[k] for k in data.files})
+    for path in sorted((run / "episodes").glob("*.mcap")):
+        episode = read_episode(path)
+        for name in ("latent_state", "observation", "action", "cost", "belief_mean"):
+            arrays[f"{path.name}/{name}"] = getattr(episode, name)
+    return {"summaries": summaries, "arrays": arrays}
+
+
+def test_a_run_killed_mid_episode_and_resumed_equals_an_uninterrupted_one(tmp_path, filtered_run):
+    out = tmp_path / "killed"
+    command = [sys.executable, "-c", RUN_SMALL, str(out)]
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE)
+    summary = out / "summary.jsonl"
+    deadline = time.monotonic() + 400
+    while time.monotonic() < deadline and process.poll() is None:
+        if summary.exists() and len(summary.read_text().splitlines()) >= 2:
+            break  # episodes 0 and 1 are finished: episode 2 is being computed
+        time.sleep(0.05)
+    assert process.poll() is None, process.stderr.read().decode()[-2000:]
+    time.sleep(1.0)
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=60)
+    assert len(summary.read_text().splitlines()) == 2
+    resumed = subprocess.run([*command, "resume"], cwd=ROOT, capture_output=True, text=True,
+                             timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".*.partial"))
+    killed, reference = _comparable(out), _comparable(filtered_run)
+    assert killed["summaries"] == reference["summaries"]
+    assert killed["arrays"].keys() == reference["arrays"].keys()
+    for name, value in reference["arrays"].items():
+        np.testing.assert_array_equal(killed["arrays"][name], value, err_msg=name)
+
+
+def test_bad_input_is_refused_clearly_and_changes_nothing(tmp_path, filtered_run, capsys):
+    with pytest.raises(ValueError, match=r"known algorithms: .*filtered-pilco.*pilco"):
+        _quiet_run(replace(SMALL, algorithm="pilko"), tmp_path / "a")
+    assert not (tmp_path / "a").exists()
+    with pytest.raises(SystemExit):
+        main(["run", "--algorithm", "pilco", "--out", str(tmp_path / "b"), "--episodes", "0"])
+    with pytest.raises(SystemExit):
+        main(["run", "--algorithm", "pilco", "--out", str(tmp_path / "b"), "--noise", "-1"])
+    with pytest.raises(ValueError, match="noise_factor"):
+        RunConfig(algorithm="pilco", noise_factor=-1.0)
+    with pytest.raises(ValueError, match="episodes"):
+        RunConfig(algorithm="pilco", episodes=0)
+    assert not (tmp_path / "b").exists()
+    before = {p: p.read_bytes() for p in filtered_run.rglob("*") if p.is_file()}
+    with pytest.raises(ValueError, match=r"another configuration.*noise_factor"):
+        _quiet_run(replace(SMALL, noise_factor=1.0), filtered_run, resume=True)
+    with pytest.raises(ValueError, match=r"already holds a run.*resume"):
+        _quiet_run(SMALL, filtered_run)
+    assert main(["run", "--algorithm", "filtered-pilco", "--out", str(filtered_run),
+                 *SMALL_FLAGS]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in filtered_run.rglob("*") if p.is_file()} == before
+
+
+def test_a_corrupt_run_folder_is_refused(tmp_path, filtered_run):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(filtered_run, copy)
+    (copy / "checkpoints" / "episode_0001.npz").unlink()
+    with pytest.raises(ValueError, match=r"episode 1 is marked finished.*missing"):
+        _quiet_run(SMALL, copy, resume=True)
+    (copy / "summary.jsonl").write_text('{"episode": 0}\n{not json\n')
+    with pytest.raises(ValueError, match="line 2 is not JSON"):
+        _quiet_run(SMALL, copy, resume=True)
+
+
+PLUGIN = '''
+"""A fifth method: Filtered PILCO's prediction, executed on the raw observation."""
+from algorithms.controllers import OBSERVATION_FEEDBACK
+from algorithms.methods import Method, register_method
+from algorithms.methods.predictions import filtered
+
+register_method(Method("test-plugin-method", predict=filtered, controller=OBSERVATION_FEEDBACK,
+                       summary="filtered prediction, unfiltered execution"), replace=True)
+'''
+
+
+def test_a_method_registered_from_outside_the_package_runs_a_learning_run(tmp_path):
+    plugin = tmp_path / "my_method.py"
+    plugin.write_text(PLUGIN)
+    out = tmp_path / "plugin_run"
+    code = main(["run", "--plugin", str(plugin), "--algorithm", "test-plugin-method",
+                 "--out", str(out), *SMALL_FLAGS[:2], "--episodes", "1", *SMALL_FLAGS[4:]])
+    assert code == 0
+    summaries = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()]
+    assert [s["algorithm"] for s in summaries] == ["test-plugin-method"] * 2
+    assert not read_episode(out / "episodes" / "episode_0001.mcap").has_belief
+    assert json.loads((out / "config.json").read_text())["plugins"] == [str(plugin)]
