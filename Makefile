@@ -1,4 +1,5 @@
-# Two entry points (see README): `make demo` runs the main job, `make test` the whole suite.
+# Two entry points (see README): `make demo` runs the four-method comparison and writes its
+# report, `make test` runs the whole suite.
 # Each creates .venv itself from pyproject.toml on a machine with only Python 3.11.
 PYTHON ?= python3.11
 VENV := .venv
@@ -19,9 +20,9 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/fpilco simulate --episodes 10 --noise 3 --seed 0 --out runs/demo
-	$(BIN)/fpilco replay runs/demo --out runs/demo.rrd
-	$(BIN)/fpilco render runs/demo/episode_0000.mcap --out runs/demo/episode_0000.gif
+	$(BIN)/fpilco experiment common-dataset --out runs/common-dataset
+	$(BIN)/fpilco report runs/common-dataset --out runs/common-dataset/report
+	@echo "report: runs/common-dataset/report/report.md (and report.html)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist worksteal -q tests

@@ -112,7 +112,9 @@ def bench_belief() -> dict[str, Any]:
         lambda: unfiltered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20))
     map_ms = 1e3 * median_seconds(
         lambda: map_vg(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 50)
-    filter_batch = jax.jit(jax.vmap(core.filter_step, in_axes=(None, None, 0, 0, 0, None, None)))
+    filter_batch = jax.jit(
+        jax.vmap(core.execution_filter_step, in_axes=(None, None, 0, 0, 0, None, None))
+    )
     batch = 100
     m_batch = np.tile(mu0, (batch, 1))
     V_batch = np.tile(V0, (batch, 1, 1))

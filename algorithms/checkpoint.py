@@ -20,9 +20,8 @@ written atomically. Arrays, all float64, named by ``/``-paths:
 
 from __future__ import annotations
 
+import io
 import json
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -31,12 +30,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from algorithms.controllers import CONTROLLER_KINDS, Controller, ControllerParams
-from algorithms.core.direct_train import DirectParams
+from algorithms.core.direct_params import DirectParams
 from algorithms.core.gp import GPModel
 from algorithms.core.policy import RBFPolicy
 from algorithms.dynamics import Dynamics
 from algorithms.policy import PolicyParams, rbf_policy
 from algorithms.problem import ControlProblem
+from algorithms.storage import write_bytes_atomically
 
 FORMAT = "fpilco.checkpoint"
 VERSION = 1
@@ -103,17 +103,9 @@ def save_checkpoint(path: Path | str, *, episode: int, method: str, controller: 
     }
     arrays = {name: np.asarray(value, dtype=np.float64) for name, value in arrays.items()}
     arrays["meta"] = np.asarray(json.dumps(meta, sort_keys=True))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            np.savez(stream, **arrays)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    finally:
-        Path(temporary).unlink(missing_ok=True)
-    return path
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return write_bytes_atomically(path, buffer.getvalue())
 
 
 def load_checkpoint(path: Path | str) -> Checkpoint:

@@ -34,15 +34,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from algorithms.core.direct_train import (
-    DirectConfig,
-    DirectParams,
+from algorithms.core.direct_config import DirectConfig
+from algorithms.core.direct_init import (
     DirectWarmStart,
     autoregressive_data,
-    direct_model,
     fitc_effective_noise_var,
-    train_direct,
+    identity_mean,
 )
+from algorithms.core.direct_params import DirectParams, direct_model
+from algorithms.core.direct_train import train_direct
 from algorithms.core.gp import GPModel
 from algorithms.core.train import GPTrainConfig, train_gp
 from algorithms.problem import ControlProblem
@@ -79,6 +79,9 @@ class DynamicsConfig:
         ar_iterations: L-BFGS iterations of the autoregressive FITC GP.
         workers: processes evaluating the Direct objective (``DirectConfig.workers``).
         pad_multiple: data are padded to a multiple of this many trajectories.
+        prior_mean: the GP's starting linear mean: ``"euler"`` (positions advanced by
+            ``dt`` times their velocities, as the authors' cartpole GP) or ``"identity"``
+            (``x_{t+1} = x_t``, PILCO's difference targets).
     """
 
     method: Literal["direct", "fitc"] = "direct"
@@ -90,10 +93,13 @@ class DynamicsConfig:
     ar_iterations: int = 300
     workers: int = 1
     pad_multiple: int = 4
+    prior_mean: Literal["euler", "identity"] = "euler"
 
     def __post_init__(self) -> None:
         if self.method not in ("direct", "fitc"):
             raise ValueError(f"dynamics method must be 'direct' or 'fitc', got {self.method!r}")
+        if self.prior_mean not in ("euler", "identity"):
+            raise ValueError(f"prior_mean must be 'euler' or 'identity', got {self.prior_mean!r}")
         if self.warm_start not in ("refresh", "continue", "none"):
             raise ValueError(f"warm_start must be 'refresh', 'continue' or 'none', got "
                              f"{self.warm_start!r}")
@@ -150,7 +156,7 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         raise ValueError(f"Z must be (R, T+1, D) and U (R, T, F); got {Z.shape}, {U.shape}")
     capacity = capacity_for(Z.shape[0], config.pad_multiple)
     if config.method == "fitc":
-        return _learn_fitc(Z, U, config, capacity, seed, start)
+        return _learn_fitc(Z, U, _prior_mean(problem, config), config, capacity, seed, start)
     direct_config = DirectConfig(
         max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers)
     warm = None
@@ -161,7 +167,8 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         direct_config = DirectConfig(max_iterations=config.warm_iterations,
                                      ar_config=config.ar_config(), workers=config.workers)
     result = train_direct(Z, U, direct_config, m0=problem.mu0, S0=problem.V0, seed=seed,
-                          warm_start=warm, pad_to=capacity)
+                          warm_start=warm, pad_to=capacity,
+                          prior_mean=_prior_mean(problem, config))
     dynamics = Dynamics(result.model, jnp.asarray(result.Seps), jnp.asarray(result.Sw))
     report = {
         "method": "direct",
@@ -181,10 +188,15 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     return DynamicsFit(dynamics, result.params, report)
 
 
-def _learn_fitc(Z, U, config: DynamicsConfig, capacity: int, seed: int, start: float):
+def _prior_mean(problem: ControlProblem, config: DynamicsConfig) -> np.ndarray:
+    if config.prior_mean == "euler":
+        return problem.euler_mean()
+    return identity_mean(problem.state_dim, problem.state_dim + problem.action_dim)
+
+
+def _learn_fitc(Z, U, phi, config: DynamicsConfig, capacity: int, seed: int, start: float):
     X, Y = autoregressive_data(Z, U)
-    D, d = Z.shape[2], X.shape[1]
-    phi = np.hstack([np.eye(D), np.zeros((D, d - D))])
+    D = Z.shape[2]
     model, train_report = train_gp(X, Y, config.ar_config(), phi=phi, b=np.zeros(D), seed=seed,
                                    pad_to=capacity * (Z.shape[1] - 1))
     half_noise = 0.5 * fitc_effective_noise_var(model, X)
@@ -205,7 +217,7 @@ def _learn_fitc(Z, U, config: DynamicsConfig, capacity: int, seed: int, start: f
 
 def dynamics_from_direct(params: DirectParams, pseudo_inputs) -> Dynamics:
     """The :class:`Dynamics` of Direct-method parameters (e.g. read from a checkpoint)."""
-    from algorithms.core.direct_train import noise_covariances
+    from algorithms.core.direct_params import noise_covariances
 
     Seps, Sw = noise_covariances(params)
     return Dynamics(direct_model(params, jnp.asarray(pseudo_inputs)), Seps, Sw)

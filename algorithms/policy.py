@@ -36,14 +36,15 @@ class PolicyConfig:
 
     Attributes:
         num_basis: RBF centres ``P`` (paper: 100).
-        center_spread: std of the centres around the initial policy input (``N(m_in, s^2 I)``).
+        center_spread: std of the centres around the initial policy input, a number or one
+            per input (``N(m_in, diag(s^2))``).
         target_std: std of the initial pseudo-targets.
         initial_lengthscales: per policy input ``[x_c, xdot_c, thetadot, sin, cos]``.
         pseudo_noise_std: the pseudo-targets' noise in ``w = (K_c + s^2 I)^{-1} t`` (0.01).
     """
 
     num_basis: int = 100
-    center_spread: float = 1.0
+    center_spread: float | tuple[float, ...] = 1.0
     target_std: float = 0.1
     initial_lengthscales: tuple[float, ...] = (1.0, 1.0, 1.0, 0.7, 0.7)
     pseudo_noise_std: float = 0.01
@@ -52,10 +53,18 @@ class PolicyConfig:
         if isinstance(self.num_basis, bool) or not isinstance(self.num_basis, int) \
                 or self.num_basis < 1:
             raise ValueError(f"num_basis must be an integer >= 1, got {self.num_basis!r}")
-        for name in ("center_spread", "target_std", "pseudo_noise_std"):
+        for name in ("target_std", "pseudo_noise_std"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        spread = self.center_spread
+        spread = (float(spread),) * len(POLICY_INPUT_INDICES) if isinstance(spread, int | float) \
+            else tuple(float(v) for v in spread)
+        if len(spread) != len(POLICY_INPUT_INDICES) or not all(
+                math.isfinite(v) and v > 0 for v in spread):
+            raise ValueError(f"center_spread must be a positive number or "
+                             f"{len(POLICY_INPUT_INDICES)} of them, got {self.center_spread!r}")
+        object.__setattr__(self, "center_spread", spread)
         scales = tuple(float(v) for v in self.initial_lengthscales)
         if len(scales) != len(POLICY_INPUT_INDICES) or not all(
                 math.isfinite(v) and v > 0 for v in scales):
@@ -90,8 +99,8 @@ def initial_policy_params(problem: ControlProblem, config: PolicyConfig,
     """A random start (module docstring); the same seed gives the same parameters."""
     rng = np.random.default_rng(seed)
     p, F = len(POLICY_INPUT_INDICES), problem.action_dim
-    centers = initial_policy_input(problem) + config.center_spread * rng.standard_normal(
-        (config.num_basis, p))
+    centers = initial_policy_input(problem) + np.asarray(config.center_spread) * \
+        rng.standard_normal((config.num_basis, p))
     targets = config.target_std * rng.standard_normal((F, config.num_basis))
     log_lengthscales = np.tile(np.log(config.initial_lengthscales), (F, 1))
     return PolicyParams(jnp.asarray(centers), jnp.asarray(targets), jnp.asarray(log_lengthscales))

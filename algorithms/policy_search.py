@@ -41,17 +41,24 @@ class PolicySearchConfig:
         max_iterations: L-BFGS iterations per start (paper: 300).
         history_size: L-BFGS memory (correction pairs).
         restarts: extra starts from fresh random parameters after the warm start (0: none).
+        start_from: where a learning run's next search starts: ``"best-previous"`` (the
+            earlier policy predicted best under the new model, as the authors' code) or
+            ``"previous"`` (the last one).
     """
 
     max_iterations: int = 300
     history_size: int = 20
     restarts: int = 0
+    start_from: str = "best-previous"
 
     def __post_init__(self) -> None:
         for name, minimum in (("max_iterations", 0), ("history_size", 1), ("restarts", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        if self.start_from not in ("best-previous", "previous"):
+            raise ValueError(f"start_from must be 'best-previous' or 'previous', got "
+                             f"{self.start_from!r}")
 
 
 @dataclass(frozen=True)
@@ -128,18 +135,26 @@ def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
         for child in _fresh(seed).spawn(config.restarts):
             starts.append(initial_policy_params(problem, policy_config, child))
     lower, upper = _safety_box(params0)
-    results = [minimize(value_and_grad, _clipped(start, lower, upper), lbfgs, lower=lower,
-                        upper=upper) for start in starts]
-    best = min(range(len(results)), key=lambda i: (results[i].value, i))
+    results = []
+    for start in starts:
+        try:
+            results.append(minimize(value_and_grad, _clipped(start, lower, upper), lbfgs,
+                                    lower=lower, upper=upper))
+        except ValueError:  # a start whose predicted cost is not finite: skipped
+            results.append(None)
+    if all(result is None for result in results):
+        raise ValueError(f"{method.name}: the predicted cost is not finite at any start")
+    finite = [i for i, result in enumerate(results) if result is not None]
+    best = min(finite, key=lambda i: (results[i].value, i))
     chosen = results[best]
     return PolicySearchResult(
         params=jax.tree_util.tree_map(jnp.asarray, chosen.params),
         predicted_cost=chosen.value,
-        initial_cost=results[0].initial_value,
-        iterations=sum(r.iterations for r in results),
-        evaluations=sum(r.evaluations for r in results),
-        rejected=sum(r.rejected for r in results),
-        start_costs=tuple(r.value for r in results),
+        initial_cost=chosen.initial_value if results[0] is None else results[0].initial_value,
+        iterations=sum(r.iterations for r in results if r is not None),
+        evaluations=sum(r.evaluations for r in results if r is not None),
+        rejected=sum(r.rejected for r in results if r is not None),
+        start_costs=tuple(float("nan") if r is None else r.value for r in results),
         history=chosen.history,
         wall_time_s=time.perf_counter() - start_time,
     )

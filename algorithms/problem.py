@@ -26,6 +26,8 @@ ANGLE_INDICES = (1,)
 # The RBF policy's inputs, indices into aug(x) = [x_c, theta, xdot_c, thetadot, sin, cos].
 POLICY_INPUT_INDICES = (0, 2, 3, 4, 5)
 POLICY_INPUT_NAMES = ("x_c", "xdot_c", "thetadot", "sin theta", "cos theta")
+# (position, velocity) index pairs of the state: position_{t+1} ~ position_t + dt velocity_t.
+POSITION_VELOCITY_PAIRS = ((0, 2), (1, 3))
 CONTROL_RATE_HZ = 30
 CONTROL_TIMESTEP = 1.0 / CONTROL_RATE_HZ  # paper: dt = 1/30 s
 POLE_LENGTH = 0.2  # m (paper section 5)
@@ -117,6 +119,15 @@ class ControlProblem:
     def umax(self) -> np.ndarray:
         """``(F,)`` float64 ``u_max``."""
         return np.array(self.action_limit, dtype=np.float64)
+
+    def euler_mean(self) -> np.ndarray:
+        """``(D, D + F)`` linear map ``x_{t+1} = x_t + dt [velocities]`` (positions advanced
+        by their velocities; no action term): the prior mean of the authors' cartpole GP."""
+        D, F = self.state_dim, self.action_dim
+        phi = np.hstack([np.eye(D), np.zeros((D, F))])
+        for position, velocity in POSITION_VELOCITY_PAIRS:
+            phi[position, velocity] = self.dt
+        return phi
 
     def to_record(self) -> dict:
         """A JSON-able description (for configs and checkpoints)."""

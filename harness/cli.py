@@ -264,10 +264,8 @@ def console_main() -> None:
     After Ctrl-C the command ends without the interpreter's teardown (``os._exit``), once the
     streams are flushed: finished work is already written by then (results are written
     atomically and the interrupted step's context managers have run). With jax 0.10.2 an
-    interrupt during an XLA compilation otherwise crashed the teardown (SIGSEGV, exit code
-    -11) after the message: 5 of 5 runs of ``fpilco bench belief`` interrupted 18-25 s in (its
-    first compilation, of the filtered rollout's gradient, takes 27-38 s cold there); runs
-    interrupted at 5, 10 and 40 s ended normally.
+    interrupt during an XLA compilation otherwise crashed the teardown (SIGSEGV) after the
+    message.
     """
     code = main()
     if code == INTERRUPTED:

@@ -18,3 +18,34 @@ def pytest_configure(config) -> None:
     index = worker["workerid"].removeprefix("gw") if worker else "0"
     os.environ.setdefault("FPILCO_CPU", index or "0")
     runtime.configure()
+
+
+import fcntl  # noqa: E402
+import shutil  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def smoke_experiment(tmp_path_factory):
+    """``smoke_experiment(name) -> Path``: the folder of ``fpilco experiment NAME --preset
+    smoke``, computed once per test session and shared by the xdist workers (a lock in their
+    common temporary folder). Tests must not modify it: copy it first."""
+    shared = tmp_path_factory.getbasetemp().parent / "smoke-experiments"
+    shared.mkdir(exist_ok=True)
+
+    def get(name: str) -> Path:
+        from harness.runs.runner import run_experiment
+
+        folder = shared / name
+        with open(shared / f"{name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not (folder / ".complete").exists():
+                shutil.rmtree(folder, ignore_errors=True)
+                run_experiment(name, folder, preset="smoke", workers=1, progress=False,
+                               log=lambda _: None)
+                (folder / ".complete").touch()
+        return folder
+
+    return get

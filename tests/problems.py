@@ -1,4 +1,5 @@
-"""Random test problems for the core (SPEC §10's test problem), drawn afresh from a seed."""
+"""Random test problems for the core (``docs/verification.md``, "Random problems"), drawn afresh
+from a seed."""
 
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
 """The belief computations of filtered prediction against the project's own nested Monte Carlo.
 
-SPEC §6 (rows 6a-6e of §10). The simulation is written here in numpy, vectorised and seeded;
+Paper eqs. 5-10 and appendix E (``docs/belief-prediction.md``; the belief rows of
+``docs/verification.md``). The simulation is written here in numpy, vectorised and seeded;
 the only core routines it uses are the *standard* GP moments ``core.gp_moments`` at a
 deterministic-mean Gaussian input (Rao-Blackwellisation, exact per particle) and the point
 prediction ``core.gp_predict`` (fully sampled variants). Filter weights, ``Vbar_{t|t}`` and
@@ -50,13 +51,14 @@ def update_problem(seed: int, zero_sigma: bool):
 
 def filter_weights(Vbar: np.ndarray, Seps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Non-random filter weights ``W_m = Seps (Vbar + Seps)^{-1}``, ``W_z = Vbar (Vbar +
-    Seps)^{-1}`` (SPEC §6.2)."""
+    Seps)^{-1}``, the same for every particle (paper eq. 7)."""
     inv = np.linalg.inv(Vbar + Seps)
     return Seps @ inv, Vbar @ inv
 
 
 def simulate_update(rng, mu_m, Sig_m, Vbar, Seps, n: int):
-    """Nested simulation of one update (SPEC §6.1-6.2, §11.12).
+    """Nested simulation of one update (paper eq. 7; ``docs/verification.md``, "Nested
+    simulation").
 
     ``M ~ N(mu_m, Sig_m)`` is the belief mean of a particle, the latent state is drawn from that
     particle's belief ``X | M ~ N(M, Vbar)``, the observation is ``Z = X + eps`` with
@@ -78,7 +80,7 @@ def test_belief_update_nested_mc(seed: int, zero_sigma: bool):
     ``Sigma^m_{t|t} = Cov[M_{t|t}]``, ``Vbar_{t|t} = E Cov[X | M_{t|t}] = Cov[X - M_{t|t}]`` and
     ``Cov[X - M_{t|t}, M_{t|t}] = 0`` (``X | M_{t|t} ~ N(M_{t|t}, Vbar_{t|t})`` exactly).
     Negative control: the 2016 draft's block-diagonal update ``W_m Sig W_m^T + W_z Sigma^z
-    W_z^T`` (SPEC §6.2 erratum) must be rejected.
+    W_z^T``, which drops the cross terms (``docs/belief-prediction.md`` §2), must be rejected.
     """
     mu_m, Sig_m, Vbar, Seps = update_problem(seed, zero_sigma)
     rng = np.random.default_rng(100 + seed)
@@ -128,7 +130,8 @@ def test_hierarchical_rao_blackwellised(seed: int, fitc: bool, n: int):
     Belief means ``M~ ~ N(mu~, Sigma~)`` are sampled; for each, the per-belief prediction at the
     belief ``N(M~, Vtilde)`` is computed exactly with the standard ``core.gp_moments``: mean
     ``h(M~)``, covariance ``V(M~)`` and ``C(M~)``. Then ``mu^m = E h``, ``Sigma^m = Cov h``,
-    ``Vbar = E V(M~)``, ``Cov[M~, h] = Sigma~ C`` and ``E[Vtilde C(M~)] = Vtilde C`` (SPEC §6.4).
+    ``Vbar = E V(M~)``, ``Cov[M~, h] = Sigma~ C`` and ``E[Vtilde C(M~)] = Vtilde C`` (appendix E;
+    ``docs/belief-prediction.md`` §4).
     Negative controls: ignoring the belief covariance in ``Sigma^m`` (``gp_moments`` at
     ``N(mu~, Sigma~)``) and the execution formula at the mean for ``Vbar``
     (``gp_moments`` at ``N(mu~, Vtilde)``) must be rejected.
@@ -229,9 +232,10 @@ def test_filtered_step_nested_linear_policy(seed: int, fitc: bool, zero_sigma: b
     from the per-particle predictive ``N(h, V + Sw)``, and fully simulated from the same ``X``
     that generated ``Z`` (``X | M_{t|t} ~ N(M_{t|t}, Vbar_{t|t})``):
     ``X' = m([X; U]) + sqrt(v([X; U])) xi + w``. Both must have mean ``mu^m_{t+1|t}`` and
-    covariance ``Sigma^m_{t+1|t} + Vbar_{t+1|t}`` (SPEC §6.6).
+    covariance ``Sigma^m_{t+1|t} + Vbar_{t+1|t}`` (``docs/belief-prediction.md`` §5).
     Negative controls: the 2016-draft update and a policy that sees ``Sigma^m + Vbar``
-    (SPEC §11.4) must be rejected.
+    (it would model a policy acting on the latent state, ``docs/belief-prediction.md`` §3)
+    must be rejected.
     """
     model = random_prior_gp(seed, fitc=fitc)
     mu_m, Sig_m, Vbar, Seps, Sw, policy = step_problem(seed, zero_sigma)

@@ -61,7 +61,8 @@ def test_mm_std():
 
 
 def test_mm_diff_through_the_linear_mean_equivalence():
-    """SPEC §1.5: a zero-mean GP on differences == a GP on absolute targets with phi = [I, 0]."""
+    """A zero-mean GP on differences == a GP on absolute targets with phi = [I, 0] (PILCO's
+    difference targets as a linear mean)."""
     X = g("gp_full/in/X")
     deltas = g("mm_diff/in/targets")
     ell, sf2, sn2 = g("gp_full/in/ell"), g("gp_full/in/sf2"), g("gp_full/in/sn2")

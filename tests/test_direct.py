@@ -1,5 +1,6 @@
-"""The Direct method's training (SPEC §8): exactness in the linear-Gaussian limit, gradients,
-input validation, and learning the camera noise and the dynamics of the noisy cartpole."""
+"""The Direct method's training (docs/direct-method.md): exactness in the linear-Gaussian limit,
+gradients, input validation, and learning the camera noise and the dynamics of the noisy
+cartpole."""
 
 from __future__ import annotations
 
@@ -15,19 +16,23 @@ from jax.flatten_util import ravel_pytree
 
 import algorithms.core  # noqa: F401  (float64)
 from algorithms.core.belief import filter_predict, filter_update
-from algorithms.core.direct_train import (
-    DirectConfig,
-    DirectParams,
+from algorithms.core.direct_config import DirectConfig
+from algorithms.core.direct_coordinates import (
     _loss_and_gradient,
     _split_coordinates,
     _training_coordinates,
     coordinate_scales,
-    default_prior,
-    direct_loss,
     direct_loss_and_gradient,
-    snr_barrier,
-    train_direct,
 )
+from algorithms.core.direct_init import default_prior
+from algorithms.core.direct_params import (
+    DirectParams,
+    direct_loss,
+    direct_model,
+    noise_covariances,
+    snr_barrier,
+)
+from algorithms.core.direct_train import train_direct
 from algorithms.core.gp import gp_predict
 from algorithms.core.train import GPTrainConfig
 
@@ -80,7 +85,8 @@ def _random_model_params(rng, D, F, N):
 
 def test_linear_limit_equals_exact_kalman_likelihood():
     """beta = 0, s -> 1e-8: f(x, u) = A x + B u + c exactly and the moment-matched filter is an
-    exact Kalman filter, so the loss equals the dense Gaussian likelihood (SPEC §8 "Verified")."""
+    exact Kalman filter, so the loss equals the dense Gaussian likelihood of the linear-Gaussian
+    state-space model."""
     rng = np.random.default_rng(3)
     D, F, N, T, R = 3, 1, 6, 9, 2
     A = 0.9 * np.linalg.qr(rng.standard_normal((D, D)))[0]
@@ -133,8 +139,8 @@ def test_direct_loss_gradient_matches_finite_differences():
 
 
 def test_coordinate_units_change_the_coordinates_not_the_objective():
-    """The optimiser's coordinates in units of ``coordinate_scales`` (SPEC §8 objective
-    unchanged): same loss, gradient times the units, parameters recovered exactly."""
+    """The optimiser's coordinates in units of ``coordinate_scales`` (the objective unchanged):
+    same loss, gradient times the units, parameters recovered exactly."""
     rng = np.random.default_rng(8)
     D, F, N, T, R = 2, 1, 6, 7, 2
     params, pseudo_inputs = _random_model_params(rng, D, F, N)
@@ -166,6 +172,21 @@ def test_coordinate_units_change_the_coordinates_not_the_objective():
         _training_coordinates(params, pseudo_inputs, config, {"phi": scales["phi"]})
 
 
+def test_direct_model_noise_var_is_the_pseudo_noise():
+    """``noise_var`` of a Direct model is the GP's own noise on its pseudo-targets,
+    ``sigma_bar^2``; the process and observation noise are ``noise_covariances``."""
+    rng = np.random.default_rng(9)
+    params, pseudo_inputs = _random_model_params(rng, 2, 1, 5)
+    model = direct_model(params, pseudo_inputs)
+    np.testing.assert_allclose(model.noise_var, np.exp(2 * np.asarray(params.log_pseudo_noise_std)),
+                               rtol=1e-14)
+    Seps, Sw = noise_covariances(params)
+    np.testing.assert_allclose(np.diag(Sw), np.exp(2 * np.asarray(params.log_process_noise_std)),
+                               rtol=1e-14)
+    np.testing.assert_allclose(np.diag(Seps), np.exp(2 * np.asarray(params.log_obs_noise_std)),
+                               rtol=1e-14)
+
+
 def test_train_direct_rejects_bad_inputs():
     rng = np.random.default_rng(5)
     Z = rng.standard_normal((2, 10, 4))
@@ -187,7 +208,7 @@ def test_train_direct_rejects_bad_inputs():
 
 
 def test_train_direct_is_deterministic_and_reuses_its_compilation():
-    """One seed determines a training (SPEC §8 initialisation included); a second training on
+    """One seed determines a training (the AR GP initialisation included); a second training on
     data of the same shapes reuses the compiled objective."""
     from harness.runs.simulate import random_policy_trajectories
 
@@ -223,7 +244,7 @@ def test_train_direct_is_deterministic_and_reuses_its_compilation():
 # Noisy cartpole (paper §5): k = 3, Sigma_eps^(1/2) = k diag(0.01, 0.01, 0.3, 0.3).
 NOISE_FACTOR = 3.0
 TRUE_OBS_STD = NOISE_FACTOR * np.array([0.01, 0.01, 0.3, 0.3])
-# The known initial-state distribution of the task, the prior on x_1 (SPEC §8).
+# The known initial-state distribution of the task, the prior on x_1 (docs/direct-method.md).
 PRIOR_MEAN = np.array([0.0, np.pi, 0.0, 0.0])
 PRIOR_COV = 0.2**2 * np.eye(4)
 
@@ -238,7 +259,8 @@ def _random_action_episodes(episodes: int, seed: int):
 
 
 def _filtered_one_step_predictions(model, Seps, Sw, Z, U):
-    """``m_{t+1|t}`` ``(R, T-1, D)`` of the execution filter (SPEC §5) over observed episodes."""
+    """``m_{t+1|t}`` ``(R, T-1, D)`` of the execution filter (paper eqs. 2-4) over observed
+    episodes."""
 
     def one_episode(z, u):
         def step(carry, inputs):

@@ -12,15 +12,15 @@ import pytest
 import algorithms.core  # noqa: F401  (float64)
 from algorithms import runtime
 from algorithms.core import direct_train
-from algorithms.core.direct_train import (
-    DirectConfig,
-    DirectParams,
+from algorithms.core.direct_config import DirectConfig
+from algorithms.core.direct_coordinates import (
     _as_numpy,
     _loss_and_gradient,
     _template_coordinates,
     _training_coordinates,
-    train_direct,
 )
+from algorithms.core.direct_params import DirectParams
+from algorithms.core.direct_train import train_direct
 from algorithms.core.direct_workers import DirectWorkerPool, _worker_cpus, shard_bounds
 from algorithms.core.train import GPTrainConfig
 

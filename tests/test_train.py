@@ -1,4 +1,5 @@
-"""Tests of GP hyperparameter training (algorithms.core.train; SPEC §1.1, §1.5, §2)."""
+"""Tests of GP hyperparameter training (algorithms.core.train): full GP, FITC and PILCO's
+difference targets as a linear mean."""
 
 from __future__ import annotations
 
@@ -86,7 +87,7 @@ def test_exact_training_recovers_known_hyperparameters(seed):
 
 
 def test_fitc_training_is_close_to_exact():
-    # FITC with M = 50 learnt inducing inputs on 300 points in 2-d (SPEC §2). FITC can reach a
+    # FITC with M = 50 learnt inducing inputs on 300 points in 2-d. FITC can reach a
     # lower nlml than the full GP (its input-dependent noise diag(K - Q) absorbs part of the
     # noise: seeds 0..2 gave 16-35 nats lower), so "close" is asserted as not more than 1 nat per
     # 100 points worse, and predictive means within 15 % of the exact mean's spread (seeds 0..2:
@@ -152,7 +153,8 @@ def test_noise_free_targets_are_held_by_the_floor_or_the_curb(noise_floor_rel):
 
 
 def test_difference_targets_equal_linear_mean_on_absolute_targets():
-    # SPEC §1.5: a zero-mean GP on x_{t+1} - x_t is the GP on x_{t+1} with phi = [I, 0], b = 0.
+    # A zero-mean GP on x_{t+1} - x_t is the GP on x_{t+1} with phi = [I, 0], b = 0: the same
+    # residuals, so the same beta and predictions.
     rng = np.random.default_rng(5)
     X = rng.normal(size=(60, 3))  # [x (2), u (1)]
     delta = np.column_stack([np.sin(X[:, 0]) + 0.3 * X[:, 2], np.cos(X[:, 1])])

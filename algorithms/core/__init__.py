@@ -1,4 +1,4 @@
-"""The JAX GP / belief core of fpilco (names per CONTRACT.md), re-exported flat.
+"""The JAX GP / belief core of fpilco, re-exported flat under its public, stable names.
 
 All functions are pure, jit-able and differentiable in their float arguments; arrays are
 float64 (``import algorithms`` enables x64). State order ``[x_c, theta, xdot_c, thetadot]``,
@@ -14,22 +14,17 @@ jax.config.update("jax_enable_x64", True)  # before any array is made: the formu
 from algorithms.core.belief import (
     belief_observation_joint,
     belief_update,
+    execution_filter_step,
     filter_predict,
-    filter_step,
     filter_update,
 )
 from algorithms.core.cost import cartpole_cost, cartpole_cost_moments
 from algorithms.core.direct import direct_nll, direct_nll_batch
-from algorithms.core.direct_train import (
-    DirectConfig,
-    DirectParams,
-    DirectResult,
-    DirectWarmStart,
-    direct_loss,
-    direct_loss_and_gradient,
-    direct_model,
-    train_direct,
-)
+from algorithms.core.direct_config import DirectConfig
+from algorithms.core.direct_coordinates import direct_loss_and_gradient
+from algorithms.core.direct_init import DirectWarmStart
+from algorithms.core.direct_params import DirectParams, direct_loss, direct_model
+from algorithms.core.direct_train import DirectResult, train_direct
 from algorithms.core.gp import (
     GPModel,
     exact_nlml,
@@ -103,10 +98,10 @@ __all__ = [
     "direct_nll",
     "direct_nll_batch",
     "exact_nlml",
+    "execution_filter_step",
     "expected_cost_filtered",
     "expected_cost_unfiltered",
     "filter_predict",
-    "filter_step",
     "filter_update",
     "filtered_step",
     "filtered_step_parts",

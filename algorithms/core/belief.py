@@ -1,5 +1,6 @@
-"""Bayes filtering of beliefs: the execution filter (SPEC §5) and the prediction-phase update
-of a distribution over beliefs (SPEC §6.2)."""
+"""Bayes filtering of beliefs: the execution filter (paper eqs. 2-4, the dynamics step of
+appendix D) and the prediction-phase update of a distribution over beliefs (paper eq. 7;
+``docs/belief-prediction.md`` §2)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from algorithms.core.policy import RBFPolicy, policy_action
 def filter_update(m: jax.Array, V: jax.Array, z: jax.Array, Seps: jax.Array):
     """Bayes update of ``N(m, V)`` with the observation ``z = x + eps``, ``eps ~ N(0, Seps)``.
 
-    ``m_post = W_m m + W_z z``, ``V_post = W_m V`` (SPEC §5), computed as
+    ``m_post = W_m m + W_z z``, ``V_post = W_m V`` (paper eqs. 2-4), computed as
     ``m + V (V + Seps)^{-1} (z - m)`` and ``V - V (V + Seps)^{-1} V`` with one SPD solve.
 
     Args: m ``(D,)``, V ``(D, D)``, z ``(D,)``, Seps ``(D, D)``.
@@ -28,7 +29,8 @@ def filter_update(m: jax.Array, V: jax.Array, z: jax.Array, Seps: jax.Array):
 
 
 def filter_predict(model: GPModel, m: jax.Array, V: jax.Array, u: jax.Array, Sw: jax.Array):
-    """Execution-filter prediction through the GP at ``N([m; u], blkdiag(V, 0))`` (SPEC §5).
+    """Execution-filter prediction through the GP at ``N([m; u], blkdiag(V, 0))`` (the action
+    is known: appendix D).
 
     Returns: ``m_next (D,)``, ``V_next (D, D)`` including the process noise ``Sw``.
     """
@@ -36,7 +38,7 @@ def filter_predict(model: GPModel, m: jax.Array, V: jax.Array, u: jax.Array, Sw:
     return m_next, symmetrize(V_next + Sw)
 
 
-def filter_step(
+def execution_filter_step(
     model: GPModel,
     policy: RBFPolicy,
     m_prior: jax.Array,
@@ -47,6 +49,8 @@ def filter_step(
 ):
     """One step of filtered execution: update with ``z_t``, act on ``m_{t|t}``, predict.
 
+    (Execution, with a real observation; the prediction-phase step over a distribution of
+    beliefs is :func:`algorithms.core.prediction.filtered_step`.)
     Returns: ``u_t (F,)``, ``m_{t|t}``, ``V_{t|t}``, ``m_{t+1|t}``, ``V_{t+1|t}``. Vmap it over
     executions (beliefs and observations batched, model and policy shared).
     """
@@ -57,16 +61,18 @@ def filter_step(
 
 
 def belief_observation_joint(Sig_m: jax.Array, Vbar: jax.Array, Seps: jax.Array) -> jax.Array:
-    """Covariance ``(2D, 2D)`` of ``[M_{t|t-1}; Z_t]`` (SPEC §6.2; means are both ``mu^m``)."""
+    """Covariance ``(2D, 2D)`` of ``[M_{t|t-1}; Z_t]`` (paper eq. 6; means are both ``mu^m``)."""
     Sigma_z = Sig_m + Vbar + Seps
     return jnp.block([[Sig_m, Sig_m], [Sig_m, Sigma_z]])
 
 
 def belief_update(mu_m: jax.Array, Sig_m: jax.Array, Vbar: jax.Array, Seps: jax.Array):
-    """Update of a distribution over beliefs with a random future observation (SPEC §6.2).
+    """Update of a distribution over beliefs with a random future observation (paper eq. 7).
 
     ``mu^m`` is unchanged, ``Sigma^m += Vbar (Vbar + Seps)^{-1} Vbar``, ``Vbar -= the same``:
-    the latent marginal ``Sigma^m + Vbar`` is conserved (the erratum's four-term form).
+    the latent marginal ``Sigma^m + Vbar`` is conserved. This is the four-term form with the
+    cross-covariance of ``[M; Z]``; the 2016 draft's block-diagonal form is wrong
+    (``docs/belief-prediction.md`` §2).
 
     Args: mu_m ``(D,)``, Sig_m ``(D, D)``, Vbar ``(D, D)``, Seps ``(D, D)`` (all at ``t|t-1``).
     Returns: ``mu_m``, ``Sig_m``, ``Vbar`` at ``t|t``.

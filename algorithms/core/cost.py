@@ -1,4 +1,4 @@
-"""The cartpole saturating cost in the paper's convention (SPEC §4).
+"""The cartpole saturating cost in the paper's convention (paper section 5).
 
 ``theta = 0`` upright, tip at ``(x_c - l sin theta, l cos theta)``, goal ``(0, l)``,
 ``c = 1 - exp(-d^2 / (2 sigma_c^2))``.
@@ -22,8 +22,9 @@ def cartpole_cost(x: jax.Array, l: float = POLE_LENGTH, sigma_c: float = COST_WI
 def _scaled_offset_moments(m, S, l, sigma_c):
     """Moments of ``z = [x_c - l sin th, l (cos th - 1)] / sigma_c``, ``|z|^2 = d^2 / sigma_c^2``.
 
-    This is SPEC §4's ``y = [x_c, sin th, cos th]`` with ``W = B B^T`` factored (``W`` has rank 2),
-    which keeps every matrix symmetric positive definite.
+    This is the quadratic form ``d^2 = (y - y*)^T W (y - y*)`` in ``y = [x_c, sin th, cos th]``,
+    ``y* = [0, 0, 1]``, with ``W = B B^T`` factored (``W`` has rank 2), which keeps every matrix
+    symmetric positive definite.
     """
     M_t, V_t, _ = trig_moments(m, S, (1,))
     e_sin, e_cos = M_t[0], M_t[1]
@@ -44,7 +45,9 @@ def _gaussian_exp_moment(mean: jax.Array, cov: jax.Array, scale: float) -> jax.A
 def cartpole_cost_moments(
     m: jax.Array, S: jax.Array, l: float = POLE_LENGTH, sigma_c: float = COST_WIDTH
 ):
-    """Mean and variance of the cost at ``x ~ N(m, S)`` via trig moment matching (SPEC §4).
+    """Mean and variance of the cost at ``x ~ N(m, S)`` via trig moment matching: PILCO's closed
+    form, exact for a Gaussian ``[x_c, sin th, cos th]`` and so approximate for a Gaussian ``x``
+    (``docs/verification.md``).
 
     Returns: ``E`` and ``Var`` (scalars).
     """

@@ -1,4 +1,4 @@
-"""The Direct method's objective (McHutchon 2014 §3.5; SPEC §8).
+"""The Direct method's objective (McHutchon 2014 §3.5; ``docs/direct-method.md``).
 
 The dynamics GP is parametric (conditioned on pseudo-data, a :class:`GPModel` whose inputs are
 the pseudo-inputs) and the approximate ``-log p(z_{1:T} | u)`` comes from one moment-matched
@@ -19,7 +19,8 @@ from algorithms.core.linalg import cho_solve, logdet_from_cholesky, safe_cholesk
 
 
 def direct_nll(model: GPModel, Z, U, m0, S0, Sw, Seps):
-    """Forward-filter negative log likelihood of one noisy trajectory (SPEC §8).
+    """Forward-filter negative log likelihood of one noisy trajectory: one moment-matched
+    prediction and one Kalman update per observation.
 
     Args:
         model: the (pseudo-data) dynamics GP on ``d = D + F`` inputs, ``E = D`` outputs.

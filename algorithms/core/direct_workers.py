@@ -1,28 +1,24 @@
 """Worker processes that evaluate the Direct objective on shards of the trajectories.
 
-The Direct objective (SPEC §8) is a sum over trajectories, so ``W`` processes, each pinned to
-its own core and holding a contiguous shard of the trajectories, evaluate it ``W`` times
-faster per L-BFGS-B iteration than one process (``DirectConfig.workers``). The training's own
-process evaluates the first shard and ``W - 1`` worker processes the others (it would
-otherwise sit idle while they compute, and one process fewer starts on the shared cores).
-Processes, not threads: one thread per XLA runtime is both the fastest setting and the one
-that does not deadlock in LAPACK (see :mod:`algorithms`). The first shard also carries the SNR
-barrier, so the shards' values and gradients add up to the whole objective; they are summed in
-shard order, so a training is reproducible for a given number of workers (not bit-identical
-across different numbers: the sum is associated differently).
+The Direct objective (``docs/direct-method.md``) is a sum over trajectories, so ``W`` processes,
+each pinned to its own core and holding a contiguous shard of the trajectories, evaluate it
+about ``W`` times faster per L-BFGS-B iteration than one process (``DirectConfig.workers``).
+The training's own process evaluates the first shard and ``W - 1`` worker processes the others:
+it would otherwise sit idle while they compute, and one process fewer starts on the shared
+cores. Processes, not threads: one thread per XLA runtime is both the fastest setting and the
+one that does not deadlock in LAPACK (see :mod:`algorithms.runtime`). The first shard also
+carries the SNR barrier, so the shards' values and gradients add up to the whole objective;
+they are summed in shard order, so a training is reproducible for a given number of workers
+(not bit-identical across different numbers: the sum is associated differently).
 
 Each worker compiles its shard's objective as soon as it starts, on placeholder parameters of
 the final shapes, so the compilation overlaps the parent's initialisation (the AR GP fit). The
 shards have equal shapes (a short shard repeats its last trajectory with weight 0, which costs
 nothing: the longest shard sets the pace), so with the persistent compilation cache on (see
-:mod:`algorithms`) the workers compile one at a time and all but the first load the first one's
-program from the cache, and so does the training's own process once the workers have answered:
-one compilation instead of ``W`` competing for the cores.
-
-Measured on the Intel Xeon 2-core guest (same data and seed, runs alternated, the host slow at
-the time): with the parent evaluating the first shard instead of a second worker, a warm
-2-way training's initialisation plus first evaluation took 6.6-7.1 s against 12.2-13.2 s; cold
-(fresh cache) 31.5-33.9 s against 29.0-34.3 s, bound by the one worker's compilation.
+:mod:`algorithms.runtime`) the workers compile one at a time and all but the first load the
+first one's program from the cache, and so does the training's own process once the workers
+have answered: one compilation instead of ``W`` competing for the cores. Timings:
+``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -45,6 +41,7 @@ import numpy as np
 
 import algorithms
 from algorithms import runtime
+from algorithms.core.direct_coordinates import _loss_and_gradient, _objective_data
 
 
 def padded_shard(Z, U, start: int, stop: int, size: int):
@@ -79,8 +76,8 @@ def _worker_cpus(count: int) -> list[int | None]:
 
 def _set_affinity(pid: int, cpu: int | None) -> None:
     """Move a just-started worker to its core at once: a child inherits the parent's single
-    pinned core, and the workers' interpreter start-up and imports (about 2 s of CPU each)
-    used to share it with the parent's initialisation until each worker pinned itself."""
+    pinned core, and the workers' interpreter start-up and imports would otherwise share it
+    with the parent's initialisation until each worker pinned itself."""
     if cpu is not None:
         with contextlib.suppress(OSError):  # the worker re-pins itself when it reads its shard
             os.sched_setaffinity(pid, {cpu})
@@ -113,8 +110,6 @@ def _serve(requests, replies) -> None:
         os.sched_setaffinity(0, {shard["cpu"]})
     runtime.configure(cpu=None if shard["cpu"] is None else "auto",
                       compilation_cache=shard["cache_dir"])
-    from algorithms.core.direct_train import _loss_and_gradient, _objective_data
-
     data = _objective_data(*(shard[name] for name in ("Z", "U", "m0", "S0", "weights")))
     static = {"snr_limit": shard["snr_limit"], "snr_power": shard["snr_power"]}
 
@@ -189,7 +184,7 @@ class DirectWorkerPool:
     on errors and interrupts.
 
     Args:
-        Z, U, m0, S0: the data and prior of :func:`algorithms.core.direct_train.direct_loss`.
+        Z, U, m0, S0: the data and prior of :func:`algorithms.core.direct_params.direct_loss`.
         bounds: ``[start, stop)`` trajectory ranges, one per worker (:func:`shard_bounds`).
         snr_limit, snr_power: the barrier's constants.
         template_free, template_fixed: placeholder coordinates (numpy dicts) of the final

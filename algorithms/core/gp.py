@@ -1,4 +1,4 @@
-"""SE-ARD Gaussian-process dynamics models with a linear prior mean (SPEC §1.1, §2).
+"""SE-ARD Gaussian-process dynamics models with a linear prior mean: full GP and FITC.
 
 A model is a :class:`GPModel` pytree holding everything the moment-matching formulas need:
 the "training" inputs (data for the full GP, inducing inputs for FITC, pseudo-inputs for the
@@ -25,7 +25,8 @@ from algorithms.core.linalg import (
     tri_solve,
 )
 
-# Relative jitter on K_uu of a FITC model (CONTRACT: 1e-8 * signal_var).
+# Relative jitter on K_uu of a FITC model, 1e-8 * signal_var: part of gp_fitc's public
+# definition (the reference test vectors were made with it).
 FITC_JITTER = 1e-8
 
 
@@ -38,11 +39,13 @@ class GPModel:
         inputs: ``(N, d)`` training / inducing / pseudo inputs.
         beta: ``(E, N)`` posterior-mean weights.
         variance_matrix: ``(E, N, N)`` ``G_a``: ``(K+s_n^2 I)^{-1}`` (full),
-            ``K_uu^{-1} - Sigma_F`` (FITC), zero for a deterministic RBF network.
+            ``K_uu^{-1} - Sigma_F`` (FITC), ``(Kbar + sigma_bar^2 I)^{-1}`` (Direct), zero for a
+            deterministic RBF network.
         lengthscales: ``(E, d)`` ARD length-scales (not squared).
         signal_var: ``(E,)`` signal variances ``s_a^2``.
-        noise_var: ``(E,)`` GP noise variances ``sigma_a^2`` (kept for reference; the moment
-            formulas are latent).
+        noise_var: ``(E,)`` the GP's own noise variances ``sigma_a^2`` on its targets (for a
+            Direct model the pseudo-noise ``sigma_bar_a^2`` of its pseudo-targets). Kept for
+            reference: the moment formulas are latent, and process noise is passed separately.
         phi: ``(E, d)`` linear-mean slopes.
         b: ``(E,)`` linear-mean offsets.
     """
@@ -116,12 +119,13 @@ def _validate(X, Y, lengthscales, signal_var, noise_var, phi, b):
 
 
 def residuals(X: jax.Array, Y: jax.Array, phi: jax.Array, b: jax.Array) -> jax.Array:
-    """Targets minus the linear prior mean, ``(E, N)`` (SPEC §1.4 item 1)."""
+    """Targets minus the linear prior mean, ``(E, N)``: what ``beta`` is solved for."""
     return (Y - X @ phi.T - b).T
 
 
 def gp_exact(X, Y, lengthscales, signal_var, noise_var, phi=None, b=None) -> GPModel:
-    """Full GP posterior (SPEC §1.1).
+    """Full GP posterior: ``beta_a = (K_a + sigma_a^2 I)^{-1} r_a``, ``G_a = (K_a + sigma_a^2
+    I)^{-1}``.
 
     Args:
         X: ``(N, d)`` inputs. Y: ``(N, E)`` targets. lengthscales: ``(E, d)``.
@@ -254,7 +258,7 @@ def _residuals_with_default_mean(X, Y, lengthscales, phi, b) -> jax.Array:
 
 
 def fitc_nlml(X, Y, Xu, lengthscales, signal_var, noise_var, phi=None, b=None) -> jax.Array:
-    """FITC negative log marginal likelihood per output, ``(E,)`` (SPEC §2)."""
+    """FITC negative log marginal likelihood per output, ``(E,)`` (Snelson & Ghahramani 2006)."""
     X = jnp.asarray(X)
     r = _residuals_with_default_mean(X, Y, lengthscales, phi, b)
     return jax.vmap(lambda ell, sf2, sn2, r_a: _fitc_factors(X, Xu, ell, sf2, sn2, r_a)[2])(

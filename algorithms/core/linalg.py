@@ -1,4 +1,5 @@
-"""Small numerically careful linear-algebra helpers shared by the core (SPEC §9)."""
+"""Small numerically careful linear-algebra helpers shared by the core: Cholesky factors with
+jitter escalation, unrolled small solves, fused small products; never explicit inverses."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-# Relative jitters tried, in order, when a Cholesky factorisation fails (SPEC §9.2: escalate x10).
+# Relative jitters tried, in order, when a Cholesky factorisation fails (escalating by 100x).
 _JITTER_LADDER = (1e-10, 1e-8, 1e-6, 1e-4)
 
 # Triangular systems up to this size are solved by unrolled substitution (see tri_solve).
@@ -26,13 +27,11 @@ def small_matmul(a: jax.Array, b: jax.Array) -> jax.Array:
     Args: a ``(..., n, k)`` or ``(k,)``, b ``(..., k, m)`` or ``(k,)``; leading axes broadcast.
     Returns: as ``jnp.matmul(a, b)``.
 
-    XLA's CPU backend runs each ``dot`` as a separate library call, a fixed cost of a few
-    microseconds however small the matrices, and the gradient adds two more. The product-and-sum
-    form fuses with the elementwise work around it. Measured on the Intel Xeon 2-core guest, one
-    core: a 60-step scan of six ``(10, 5, 5)`` products with its gradient took 127 us per step
-    with ``dot`` and 22 us with this form. Use it where every dimension is a state, action or
-    policy-input size; products over the ``N`` inputs of a GP or the centres of a policy stay
-    ``dot``s.
+    XLA's CPU backend runs each ``dot`` as a separate library call, a fixed cost however small
+    the matrices, and the gradient adds two more; the product-and-sum form fuses with the
+    elementwise work around it (several times faster, ``docs/performance.md``). Use it where
+    every dimension is a state, action or policy-input size; products over the ``N`` inputs of
+    a GP or the centres of a policy stay ``dot``s.
     """
     if b.ndim == 1:
         return jnp.sum(a * b, axis=-1)
@@ -42,7 +41,8 @@ def small_matmul(a: jax.Array, b: jax.Array) -> jax.Array:
 
 
 def zero_action_block(V: jax.Array, num_actions: int) -> jax.Array:
-    """``blkdiag(V, 0_F)``: a state covariance ``(D, D)`` joined with a known action (SPEC §5)."""
+    """``blkdiag(V, 0_F)``: a state covariance ``(D, D)`` joined with a known action (the
+    execution filter's GP input, appendix D; the belief covariance in prediction)."""
     D = V.shape[0]
     return jnp.zeros((D + num_actions, D + num_actions)).at[:D, :D].set(V)
 

@@ -1,4 +1,6 @@
-"""Exact moment matching of SE-kernel models at Gaussian inputs (SPEC §1.2–1.4, §6.4, §9).
+"""Exact moment matching of SE-kernel models at Gaussian inputs: PILCO's formulas with a linear
+prior mean, the known-action case of the execution filter (appendix D) and the hierarchical
+input of filtered prediction (appendix E; ``docs/belief-prediction.md`` §4).
 
 Every function returns PILCO's ``(mean, cov, C)`` triple (plus ``Vbar`` for the hierarchical
 case) with ``C = Sigma_in^{-1} Cov[in, out]`` obtained in closed form, never by inverting the
@@ -39,10 +41,12 @@ def _pair_indices(num_outputs: int) -> tuple[np.ndarray, np.ndarray]:
 def _log_q_diagonal(
     nu: jax.Array, lengthscales: jax.Array, S: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """``log q_i(A; mu, S)`` of SPEC §1.2 for ``A = diag(ell^2)``, and ``(A + S)^{-1} nu_i``.
+    """``log q_i(A; mu, S) = log E_x exp(-1/2 (x_i - x)^T A^{-1} (x_i - x))`` for
+    ``A = diag(ell^2)``, ``x ~ N(mu, S)``, and ``(A + S)^{-1} nu_i``.
 
     Args: nu ``(N, d)`` centred inputs, lengthscales ``(d,)``, S ``(d, d)`` PSD.
-    Returns: ``log q (N,)`` and ``(A+S)^{-1} nu^T`` as ``(d, N)`` (SPEC §9.3).
+    Returns: ``log q (N,)`` and ``(A+S)^{-1} nu^T`` as ``(d, N)``, both from one Cholesky of
+    ``A + S`` (``log q`` in log space).
 
     ``A + S`` is SPD whenever ``S`` is PSD, so a plain Cholesky suffices in the moment code (the
     jitter ladder of ``safe_cholesky`` would cost five factorisations under ``vmap``).
@@ -65,7 +69,7 @@ class LogQTerms(NamedTuple):
 
 
 def _log_Q_terms(nu, nu_a, nu_b, T, log_det_H):
-    """The factors of ``log Q`` (SPEC §9.4-9.5) from ``nu_a = P_a nu``, ``nu_b = P_b nu``.
+    """The factors of ``log Q`` from ``nu_a = P_a nu``, ``nu_b = P_b nu``.
 
     exponent_ij = -1/2 nu_i^T (P_a - P_a T P_a) nu_i - 1/2 (same for b, j) + (P_a nu_i)^T T P_b nu_j
     with ``T = R^{-1} S``, i.e. ``log Q = row_i + col_j + (left right^T)_ij + const``: one batched
@@ -83,7 +87,9 @@ def _log_Q_terms(nu, nu_a, nu_b, T, log_det_H):
 def _log_Q_pairs(
     nu: jax.Array, precision_a: jax.Array, precision_b: jax.Array, S: jax.Array
 ) -> LogQTerms:
-    """``log Q_ij(A_a, A_b; mu, S)`` for a batch of output pairs, symmetric form of SPEC §9.4.
+    """``log Q_ij(A_a, A_b; mu, S)`` for a batch of output pairs, in the symmetric, inverse-free
+    form: ``Psi = A_a^{-1} + A_b^{-1} = L L^T``, ``H = I + L^T S L``, ``T = R^{-1} S =
+    L^{-T} (I - H^{-1}) L^{-1}`` and ``|R| = |H|`` (``docs/belief-prediction.md`` §4).
 
     Args:
         nu: ``(N, d)`` centred inputs.
@@ -123,7 +129,7 @@ def _log_Q_pairs_diagonal(
 
 
 def _exp_log_Q(terms: LogQTerms) -> jax.Array:
-    """``Q = exp(log Q)`` ``(K, N, N)``, the prefactors added before ``exp`` (SPEC §9.4)."""
+    """``Q = exp(log Q)`` ``(K, N, N)``, the log prefactors added before ``exp``."""
     cross = jnp.einsum("knd,kmd->knm", terms.left, terms.right)
     return jnp.exp(terms.row[:, :, None] + terms.col[:, None, :] + cross
                    + terms.const[:, None, None])
@@ -135,8 +141,7 @@ def _q_reductions(num_traces, terms, weights_a, weights_b, variance_matrix):
 
     The backward pass recomputes ``Q`` from its factors (``O(K N d)`` numbers) instead of keeping
     ``K N^2`` of them per rollout step, so a scan's gradient fills and copies no large residual
-    buffers. Measured on the Intel Xeon 2-core guest, one core: Direct objective (11 x 60 steps)
-    value+grad 813 -> 632 ms, 60-step filtered rollout value+grad 142 -> 115 ms (same runs).
+    buffers: faster for both the rollouts and the Direct objective (``docs/performance.md``).
     The first (static) ``num_traces`` of the ``K`` pairs are the diagonal ones ``(a, a)`` whose
     traces are wanted (:func:`_pair_indices`); 0, with a ``(0, N, N)`` variance matrix, when no
     traces are wanted. Reverse mode only.
@@ -207,8 +212,9 @@ def _pair_quadratics(
 
     ``precisions`` are ``(E, d, d)`` inverse widths, or ``(E, d)`` diagonals of diagonal ones.
     ``log_prefactor (E,)`` multiplies ``Q^{ab}`` by ``exp(log_prefactor_a + log_prefactor_b)``
-    (the ``c_a c_b`` of SPEC §6.4; zeros in the standard case). ``log_factors (E, N)``, if
-    given, multiply ``Q^{ab}_ij`` by ``exp(log_factors_ai + log_factors_bj)``.
+    (the ``c_a c_b`` of the hierarchical case; zeros in the standard case).
+    ``log_factors (E, N)``, if given, multiply ``Q^{ab}_ij`` by
+    ``exp(log_factors_ai + log_factors_bj)``.
     """
     E = weights.shape[0]
     ia, ib = _pair_indices(E)
@@ -248,8 +254,8 @@ def se_network_moments(
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array | None]:
     """Moments of ``g_a(x) = sum_i w_ai exp(-0.5 |(x_i - x)/ell_a|^2)`` at ``x ~ N(mu, S)``.
 
-    This is the GP part of SPEC §1.3 with unit amplitude (callers scale ``w`` by ``s_a^2``) and
-    the RBF network of §3.1.
+    This is the GP part of PILCO's moment matching with unit amplitude (callers scale ``w`` by
+    ``s_a^2``) and the policy's RBF network.
 
     Args: inputs ``(N, d)``, weights ``(E, N)``, lengthscales ``(E, d)``, mu ``(d,)``,
         S ``(d, d)``; variance_matrix ``(E, N, N)`` (already scaled by ``s_a^4``) or None;
@@ -275,14 +281,16 @@ def se_network_moments(
 
 
 def _linear_mean_terms(C_hat: jax.Array, Phi: jax.Array, S: jax.Array) -> jax.Array:
-    """``C_hat^T S Phi + Phi^T S C_hat + Phi^T S Phi`` (SPEC §1.4 item 4), ``(E, E)``."""
+    """``C_hat^T S Phi + Phi^T S C_hat + Phi^T S Phi`` ``(E, E)``: what the linear mean adds to
+    the output covariance, the bilinear expansion of ``Cov[g_a + phi_a^T x, g_b + phi_b^T x]``."""
     S_Phi = small_matmul(S, Phi)
     cross = small_matmul(C_hat.T, S_Phi)
     return cross + cross.T + small_matmul(Phi.T, S_Phi)
 
 
 def gp_moments(model: GPModel, mu: jax.Array, S: jax.Array):
-    """Exact moments of the latent GP output at ``x ~ N(mu, S)`` (SPEC §1.3–1.4).
+    """Exact moments of the latent GP output at ``x ~ N(mu, S)`` (PILCO's moment matching with
+    a linear prior mean).
 
     Args: model (``E`` outputs on ``d`` inputs), mu ``(d,)``, S ``(d, d)`` PSD (may be singular).
     Returns: ``M (E,)``, ``S (E, E)`` (latent, no GP noise), ``C (d, E)``.
@@ -303,17 +311,13 @@ def gp_moments(model: GPModel, mu: jax.Array, S: jax.Array):
 
 
 def gp_moments_known_action(model: GPModel, m: jax.Array, V: jax.Array, u: jax.Array):
-    """Moments of the latent GP output at ``N([m; u], blkdiag(V, 0))`` (SPEC §5, §1.3–1.4).
+    """Moments of the latent GP output at ``N([m; u], blkdiag(V, 0))`` (appendix D).
 
     The same ``M`` and ``S`` as ``gp_moments(model, [m; u], blkdiag(V, 0))`` with the width
     algebra in the ``D`` state dimensions only (the action folded into factors of q and Q): the
-    execution filter's and the Direct method's prediction, where the action is known. Measured
-    on the Intel Xeon 2-core guest, one core, against the ``D + F`` form (same process, runs
-    alternated): the Direct objective's value+grad on 6 trajectories x 60 steps (one worker's
-    shard) 0.867x and 0.885x the time in two sessions of 15 rounds, one execution-filter step
-    of 100 vmapped controllers 0.949x. The results agree to rounding: 1e-13 relative in one
-    prediction; the Direct loss at the initial parameters to 1e-8 relative, as its filter
-    amplifies rounding through ``G = (Kbar + sigma_bar^2 I)^{-1}`` with ``sigma_bar = s / 300``.
+    execution filter's and the Direct method's prediction, where the action is known. Cheaper
+    than the ``D + F`` form (``docs/performance.md``) and equal to it up to rounding, which the
+    Direct filter amplifies through ``G = (Kbar + sigma_bar^2 I)^{-1}``.
 
     Args: model (``E`` outputs on ``D + F`` inputs), m ``(D,)``, V ``(D, D)`` PSD, u ``(F,)``.
     Returns: ``M (E,)``, ``S (E, E)`` (latent, no GP noise), ``C (D, E)`` (the state rows of
@@ -322,7 +326,7 @@ def gp_moments_known_action(model: GPModel, m: jax.Array, V: jax.Array, u: jax.A
     sf2 = model.signal_var
     D = m.shape[0]
     Phi = model.phi.T
-    # With no variance in the action dimensions the Gaussian integrals of SPEC §1.2 factorise:
+    # With no variance in the action dimensions the Gaussian integrals q and Q factorise:
     # q_ai = g_ai q_ai(D) and Q^ab_ij = g_ai g_bj Q^ab_ij(D), log g_ai = -1/2 |(x_i,u - u) /
     # ell_a,u|^2, where (D) marks the integrals over the state dimensions alone (for diagonal
     # widths R = blkdiag(R_D, I) and T = R^{-1} S is zero outside its D x D block).
@@ -344,7 +348,8 @@ def gp_moments_known_action(model: GPModel, m: jax.Array, V: jax.Array, u: jax.A
 
 
 def gp_moments_hierarchical(model: GPModel, mu: jax.Array, S: jax.Array, V: jax.Array):
-    """GP prediction at a hierarchically uncertain input (SPEC §6.4).
+    """GP prediction at a hierarchically uncertain input (appendix E;
+    ``docs/belief-prediction.md`` §4).
 
     The input is ``B | M ~ N(M, V)`` with ``M ~ N(mu, S)``; ``V`` may have a zero action block.
 
@@ -356,7 +361,8 @@ def gp_moments_hierarchical(model: GPModel, mu: jax.Array, S: jax.Array, V: jax.
     sf2 = model.signal_var
     Phi = model.phi.T
     weights = sf2[:, None] * model.beta
-    # Standard widths at the total covariance S + V: mean, C and Q~ (identity 1 of §6.4).
+    # Standard widths at the total covariance S + V: mean, C and Q~ (identity 1 of
+    # docs/belief-prediction.md §7).
     mean_gp, cov_total_gp, C_hat, traces = se_network_moments(
         model.inputs,
         weights,

@@ -1,4 +1,4 @@
-"""RBF policies with trigonometric input augmentation and sine squashing (SPEC §3)."""
+"""RBF policies with trigonometric input augmentation and sine squashing (PILCO's policy)."""
 
 from __future__ import annotations
 
@@ -17,8 +17,26 @@ def static_indices(idx) -> tuple[int, ...]:
     return tuple(int(i) for i in np.atleast_1d(np.asarray(idx)))
 
 
+_EXPM1_SWITCH = 30.0
+
+
+def damped_expm1(c: jax.Array, h: jax.Array) -> jax.Array:
+    """``0.5 exp(-h) (exp(c) - 1)``, finite for any ``c`` and ``h >= |c|``.
+
+    The covariances of sines and cosines of Gaussians take this form; computed as written, a
+    variance above about 700 gives ``0 * inf = NaN`` (predictions that spread over many turns
+    of the pole reach it). Beyond ``|c| = 30`` it is evaluated as ``0.5 (exp(c - h) - exp(-h))``.
+    """
+    small = jnp.abs(c) <= _EXPM1_SWITCH
+    c_small = jnp.clip(c, -_EXPM1_SWITCH, _EXPM1_SWITCH)
+    c_large = jnp.where(small, _EXPM1_SWITCH, c)
+    return jnp.where(small, 0.5 * jnp.exp(-h) * jnp.expm1(c_small),
+                     0.5 * (jnp.exp(c_large - h) - jnp.exp(-h)))
+
+
 def trig_moments(m: jax.Array, v: jax.Array, idx):
-    """Moments of ``[sin x_i, cos x_i]`` for the angle indices ``idx`` (SPEC §3.2).
+    """Moments of ``[sin x_i, cos x_i]`` for the angle indices ``idx`` (exact for Gaussian ``x``;
+    PILCO's ``gTrig``).
 
     Args: m ``(D,)``, v ``(D, D)``, idx ``(k,)`` static angle indices.
     Returns: ``M (2k,)``, ``V (2k, 2k)``, ``C (D, 2k)`` with ``Cov[x, trig] = v C``; order
@@ -34,14 +52,14 @@ def trig_moments(m: jax.Array, v: jax.Array, idx):
     damp = jnp.exp(-0.5 * var)
     e_sin = damp * jnp.sin(mu)
     e_cos = damp * jnp.cos(mu)
-    alpha = 0.5 * jnp.exp(-0.5 * (var[:, None] + var[None, :]))
-    p = jnp.expm1(cov)
-    n = jnp.expm1(-cov)
+    half_sum = 0.5 * (var[:, None] + var[None, :])
+    p = damped_expm1(cov, half_sum)  # 0.5 e^{-(v_i + v_j)/2} (e^{cov} - 1)
+    n = damped_expm1(-cov, half_sum)
     diff = mu[:, None] - mu[None, :]
     total = mu[:, None] + mu[None, :]
-    ss = alpha * (p * jnp.cos(diff) - n * jnp.cos(total))
-    cc = alpha * (p * jnp.cos(diff) + n * jnp.cos(total))
-    sc = alpha * (p * jnp.sin(diff) + n * jnp.sin(total))  # Cov[sin_i, cos_j]
+    ss = p * jnp.cos(diff) - n * jnp.cos(total)
+    cc = p * jnp.cos(diff) + n * jnp.cos(total)
+    sc = p * jnp.sin(diff) + n * jnp.sin(total)  # Cov[sin_i, cos_j]
     M = jnp.stack([e_sin, e_cos], axis=1).reshape(2 * k)
     V = jnp.stack(
         [jnp.stack([ss, sc], axis=-1), jnp.stack([sc.T, cc], axis=-1)], axis=1
@@ -52,7 +70,8 @@ def trig_moments(m: jax.Array, v: jax.Array, idx):
 
 
 def squash_moments(m: jax.Array, S: jax.Array, umax: jax.Array):
-    """Moments of ``u = umax (9 sin r + sin 3r) / 8`` for ``r ~ N(m, S)`` (SPEC §3.3).
+    """Moments of ``u = umax (9 sin r + sin 3r) / 8`` for ``r ~ N(m, S)`` (exact for Gaussian
+    ``r``).
 
     Args: m ``(F,)``, S ``(F, F)``, umax ``(F,)``.
     Returns: ``M (F,)``, ``S (F, F)``, ``C (F, F)`` (diagonal) with ``Cov[r, u] = S C``.
@@ -63,14 +82,10 @@ def squash_moments(m: jax.Array, S: jax.Array, umax: jax.Array):
     e = jnp.concatenate([9.0 / 8.0 * umax, 1.0 / 8.0 * umax])
     var2 = jnp.diagonal(S2)
     mean_parts = e * jnp.exp(-0.5 * var2) * jnp.sin(m2)
-    cov_parts = (
-        0.5
-        * jnp.outer(e, e)
-        * jnp.exp(-0.5 * (var2[:, None] + var2[None, :]))
-        * (
-            jnp.expm1(S2) * jnp.cos(m2[:, None] - m2[None, :])
-            - jnp.expm1(-S2) * jnp.cos(m2[:, None] + m2[None, :])
-        )
+    half_sum = 0.5 * (var2[:, None] + var2[None, :])
+    cov_parts = jnp.outer(e, e) * (
+        damped_expm1(S2, half_sum) * jnp.cos(m2[:, None] - m2[None, :])
+        - damped_expm1(-S2, half_sum) * jnp.cos(m2[:, None] + m2[None, :])
     )
     M = mean_parts[:F] + mean_parts[F:]
     cov = cov_parts[:F, :F] + cov_parts[:F, F:] + cov_parts[F:, :F] + cov_parts[F:, F:]
@@ -171,7 +186,8 @@ def augmented_moments(m: jax.Array, S: jax.Array, angle_idx, input_idx):
 
 
 def policy_moments(policy: RBFPolicy | LinearPolicy, m: jax.Array, S: jax.Array):
-    """Chained moments of the action at ``x ~ N(m, S)`` (SPEC §3.4).
+    """Chained moments of the action at ``x ~ N(m, S)``: trig augmentation, RBF network, sine
+    squash, each stage moment matched (exact for a Gaussian input, the chain approximate).
 
     Returns: ``M (F,)``, ``S (F, F)``, ``C (D, F)`` with ``Cov[x, u] = S C``.
     """

@@ -1,4 +1,5 @@
-"""One-step predictions of the three prediction modes (SPEC §6.5, §7.1, §7.2)."""
+"""One-step predictions of the three prediction modes: filtered (paper eqs. 5-10, appendix E;
+``docs/belief-prediction.md``), Dallaire's MAP and PILCO's unfiltered one."""
 
 from __future__ import annotations
 
@@ -28,9 +29,10 @@ def joint_with_action(mu: jax.Array, Sigma: jax.Array, policy_input_cov: jax.Arr
 
 
 def unfiltered_step(model: GPModel, policy: RBFPolicy, mu_x, Sig_x, Seps, Sw):
-    """PILCO / Deisenroth-Peters prediction step (SPEC §7.2).
+    """PILCO / Deisenroth-Peters prediction step: the state is predicted unfiltered.
 
-    The policy sees ``Z_t ~ N(mu_x, Sig_x + Seps)`` and ``Cov[X, U] = Sig_x C^{zu}``.
+    The policy sees ``Z_t ~ N(mu_x, Sig_x + Seps)`` and ``Cov[X, U] = Sig_x C^{zu}`` (since
+    ``Cov[X, Z] = Sig_x``).
 
     Args: model, policy, mu_x ``(D,)``, Sig_x ``(D, D)``, Seps, Sw ``(D, D)``.
     Returns: ``mu_x (D,)``, ``Sig_x (D, D)`` at ``t+1`` (with ``Sw``).
@@ -41,7 +43,8 @@ def unfiltered_step(model: GPModel, policy: RBFPolicy, mu_x, Sig_x, Seps, Sw):
 
 
 class FilteredStepParts(NamedTuple):
-    """Every intermediate of one filtered prediction step (SPEC §6.5), for tests and plots."""
+    """Every intermediate of one filtered prediction step (``docs/belief-prediction.md`` §5),
+    for tests and plots."""
 
     mu_u: jax.Array  # mu^m_{t|t} (D,)
     Sig_u: jax.Array  # Sigma^m_{t|t} (D, D)
@@ -61,7 +64,8 @@ class FilteredStepParts(NamedTuple):
 def filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw) -> FilteredStepParts:
     """:func:`filtered_step` returning all intermediates."""
     mu_u, Sig_u, V_u = belief_update(mu_m, Sig_m, Vbar, Seps)
-    # SPEC §6.3: the policy sees the belief mean only, so its input covariance is Sigma^m_{t|t}.
+    # The policy sees the belief mean only, so its input covariance is Sigma^m_{t|t}, not
+    # Sigma^m + Vbar (docs/belief-prediction.md §3).
     mu_tilde, Sig_tilde, (Mu, Su, Cmu) = joint_with_action(mu_u, Sig_u, Sig_u, policy)
     V_tilde = zero_action_block(V_u, Mu.shape[0])
     mu_next, Sig_next, V_next, C = gp_moments_hierarchical(model, mu_tilde, Sig_tilde, V_tilde)
@@ -72,7 +76,10 @@ def filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw) -> FilteredS
 
 
 def filtered_step(model: GPModel, policy: RBFPolicy, mu_m, Sig_m, Vbar, Seps, Sw):
-    """Filtered PILCO prediction step (SPEC §6.5): update, policy on the belief mean, §6.4.
+    """Filtered PILCO prediction step: the update with a random observation (paper eq. 7), the
+    policy on the belief mean, the GP step at a hierarchically uncertain input (appendix E).
+    (Its counterpart during execution, with a real observation, is
+    :func:`algorithms.core.belief.execution_filter_step`.)
 
     Args: all at ``t|t-1``: mu_m ``(D,)``, Sig_m, Vbar, Seps, Sw ``(D, D)``.
     Returns: ``mu_m, Sig_m, Vbar`` at ``t+1|t`` (``Vbar`` includes ``Sw``).
@@ -82,7 +89,8 @@ def filtered_step(model: GPModel, policy: RBFPolicy, mu_m, Sig_m, Vbar, Seps, Sw
 
 
 def map_step(model: GPModel, policy: RBFPolicy, m: jax.Array):
-    """Dallaire-style MAP prediction step (SPEC §7.1): ``m_{t+1} = E_f f([m; pi(m)])``.
+    """Dallaire-style MAP prediction step: ``m_{t+1} = E_f f([m; pi(m)])``, the GP's posterior
+    mean (the most probable observation leaves the filter's mean unchanged).
 
     Returns: ``m_next (D,)``, ``u (F,)``.
     """

@@ -40,7 +40,8 @@ class UnfilteredRollout(NamedTuple):
 class FilteredRollout(NamedTuple):
     """Filtered PILCO prediction at ``t|t-1``: ``M ~ N(mu_m, Sig_m)``, beliefs ``N(M, Vbar)``.
 
-    The implied latent state is ``N(mu_m, Sig_m + Vbar)`` (SPEC §6.6), on which the cost is taken.
+    The implied latent state is ``N(mu_m, Sig_m + Vbar)``, on which the cost is taken
+    (``docs/belief-prediction.md`` §5).
     """
 
     mu_m: jax.Array  # (H+1, D)

@@ -1,4 +1,4 @@
-"""Type-II maximum-likelihood training of the SE-ARD dynamics GPs, full and FITC (SPEC §1.1, §2).
+"""Type-II maximum-likelihood training of the SE-ARD dynamics GPs, full and FITC.
 
 The hyperparameters are log-parameterised (``log ell (E, d)``, ``log s_f (E,)``, ``log s_n (E,)``)
 and, for FITC, the inducing inputs ``X_u (M, d)`` are free parameters too. The ``E`` outputs are
@@ -10,14 +10,15 @@ minimised by scipy's L-BFGS-B on a jitted ``jax.value_and_grad`` from several re
 the best. The curb penalty is PILCO's ``hypCurb``,
 ``((log ell - log std_x) / log ell_max_ratio)^30 + ((log s_f - log s_n) / log snr_max)^30``:
 negligible inside the allowed ranges and a wall outside, so the signal-to-noise ratio stays below
-about ``snr_max`` and every Cholesky of ``K + s_n^2 I`` stays well conditioned (SPEC §9.2) on
+about ``snr_max`` and every Cholesky of ``K + s_n^2 I`` stays well conditioned on
 real, noisy cartpole data.
 
 Choices (documented here once):
 
 * **Mean function.** ``learn_mean="none"`` uses the caller's fixed ``phi (E, d)``, ``b (E,)``
-  (both zero when not given: the zero-mean GP of original PILCO on difference targets, SPEC §1.5;
-  pass ``phi = [I, 0]`` for the equivalent linear-mean GP on absolute targets).
+  (both zero when not given: the zero-mean GP of original PILCO on difference targets; pass
+  ``phi = [I, 0]`` for the equivalent linear-mean GP on absolute targets: the residuals, and so
+  ``beta`` and every prediction, are the same).
   ``learn_mean="linear"`` fits ``phi, b`` by ordinary least squares of ``Y`` on ``[X, 1]`` first and
   then keeps them fixed while the GP is trained on the residuals.
 * **Noise floor.** Per output ``a`` the noise standard deviation is bounded below (a hard L-BFGS-B
@@ -76,7 +77,7 @@ class GPTrainConfig:
     """How :func:`train_gp` trains a GP.
 
     Attributes:
-        kind: ``"exact"`` (full GP, SPEC §1.1) or ``"fitc"`` (sparse, SPEC §2).
+        kind: ``"exact"`` (full GP) or ``"fitc"`` (sparse, FITC).
         num_inducing: ``M`` inducing inputs (FITC only; paper: 50).
         optimise_inducing: FITC only: learn the inducing inputs with the hyperparameters.
         restarts: optimiser restarts (the first from data-based values), ``>= 1``.

@@ -11,23 +11,19 @@ from typing import Any
 
 def machine_info() -> dict[str, Any]:
     """The machine the figures were measured on (figures mean nothing without it)."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
     from algorithms import runtime
 
+    model_names = runtime.cpuinfo_lines("model name")
+    if model_names:
+        cpu = model_names[0].split(":", 1)[1].strip()
+    else:
+        cpu = platform.processor() or platform.machine()
     pinned = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     return {
         "cpu": cpu,
         "cores_visible": os.cpu_count(),
         # The cores this command may use (the Direct training's workers spread over them), and
-        # the cores of each of its processes: one, see `algorithms`.
+        # the cores of each of its processes: one, see `algorithms.runtime`.
         "cores_usable": len(runtime.allowed_cpus()) or None,
         "cores_per_process": None if pinned is None else len(pinned),
         "python": platform.python_version(),
@@ -37,16 +33,14 @@ def machine_info() -> dict[str, Any]:
 
 def host_speed() -> dict[str, float]:
     """Fixed workloads that show how fast the host runs right now (shared virtual machines
-    drift by 2x within hours, which moves every figure).
+    drift in speed, which moves every figure; ``docs/performance.md``).
 
     ``exp_sum_ns_per_element``: exp-and-sum over a ``(10, 50, 50)`` float64 array (the Q
     kernels' inner work, in cache); ``small_ops_scan_step_us``: one step of a 60-step scan of
     small dependent operations (ten 5 x 5 Cholesky factorisations, solves and products, the kind
     of code the belief updates are made of); ``memory_sum_gb_per_s``: a sum over 32 MB, out of
-    cache, for the shared cache and memory that other guests may be using. In one run here the
-    rollouts slowed 1.8x within a minute while the two in-cache figures stayed put; whether the
-    memory figure catches such phases is not established yet. Measured before and after the
-    benchmarks; compare figures of two runs only together with these."""
+    cache, for the shared cache and memory that other guests may be using. Measured before and
+    after the benchmarks; compare figures of two runs only together with these."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -130,14 +124,13 @@ BENCHMARKS: dict[str, Callable[[], dict[str, Any]]] = {
 def run_benchmarks(targets: Sequence[str] | None = None) -> dict[str, Any]:
     """Run the named benchmarks (all when ``targets`` is empty or None).
 
-    Compilation times are cold: the persistent compilation cache (see :mod:`algorithms`) is
-    pointed at a fresh temporary directory for the run (worker processes take this process's
-    setting), so nothing compiled by earlier runs is reused (functions already compiled in this
-    process stay compiled in memory). The previous cache setting is restored afterwards.
+    Compilation times are cold: the persistent compilation cache (see
+    :mod:`algorithms.runtime`) is pointed at a fresh temporary directory for the run (worker
+    processes take this process's setting), so nothing compiled by earlier runs is reused
+    (functions already compiled in this process stay compiled in memory). The previous cache
+    setting is restored afterwards.
     ``host_cpu_steal_percent`` is the share of all CPU time, per benchmark and for the whole
-    run, that the hypervisor gave to other guests (None where ``/proc/stat`` is missing). The
-    same code measures up to 1.8x slower in some phases of the shared machines we use; whether
-    steal explains those phases is not established (one run at middling speed had 0.6 %).
+    run, that the hypervisor gave to other guests (None where ``/proc/stat`` is missing).
     """
     names = list(targets) if targets else list(BENCHMARKS)
     unknown = [name for name in names if name not in BENCHMARKS]

@@ -10,32 +10,17 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import tempfile
 from datetime import UTC, datetime
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from algorithms.storage import write_bytes_atomically
+
 CONFIG_FILE_NAME = "config.json"
 NOT_IDENTITY_KEYS = frozenset({"created", "versions"})
-
-
-def write_bytes_atomically(path: Path | str, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    finally:
-        Path(temporary).unlink(missing_ok=True)
-    return path
 
 
 def write_json_atomically(path: Path | str, content: Any) -> Path:
@@ -49,6 +34,18 @@ def write_npz_atomically(path: Path | str, compressed: bool = True, **arrays: An
     buffer = io.BytesIO()
     (np.savez_compressed if compressed else np.savez)(buffer, **arrays)
     return write_bytes_atomically(path, buffer.getvalue())
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of the packages that determine the results (recorded, not compared)."""
+    def get(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "unknown"
+
+    return {name: get(name) for name in ("fpilco", "jax", "jaxlib", "mujoco", "dm-control",
+                                         "numpy", "scipy")}
 
 
 def now_iso() -> str:

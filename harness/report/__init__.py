@@ -1,1 +1,1 @@
-"""report"""
+"""``fpilco report``: statistics, figures and the paper comparison of experiment folders."""

@@ -36,7 +36,6 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields, replace
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +54,7 @@ from algorithms.policy_search import PolicySearchConfig, compile_count, optimise
 from algorithms.problem import ControlProblem
 from harness.records.files import (
     load_or_create_config,
+    software_versions,
     write_bytes_atomically,
     write_npz_atomically,
 )
@@ -184,7 +184,7 @@ class LearningRun:
             raise ValueError(f"{self.out_dir} already holds a run; pass resume=True (--resume) "
                              "to continue it, or use a new folder")
         record = {**config.to_record(), "format": RUN_FORMAT, "problem": self.problem.to_record(),
-                  "versions": _versions()}
+                  "versions": software_versions()}
         self.record = load_or_create_config(self.out_dir, record, RUN_KIND)
         self.summaries = self._read_summaries()
 
@@ -235,7 +235,7 @@ class LearningRun:
     def run(self) -> list[dict[str, Any]]:
         """Run (or finish) every episode; returns the summary lines."""
         observations, actions = self._finished_data()
-        previous_fit, previous_policy = self._warm_starts()
+        previous_fit, previous_policies = self._warm_starts()
         finished = len(self.summaries)
         with _progress_bar(self.progress, self.config.total_episodes, finished) as (advance,
                                                                                   show):
@@ -243,9 +243,10 @@ class LearningRun:
                 if index < self.config.random_episodes:
                     outcome = self._random_episode(index)
                 else:
-                    outcome, previous_fit, previous_policy = self._learning_episode(
+                    outcome, previous_fit, policy = self._learning_episode(
                         index, np.stack(observations), np.stack(actions), previous_fit,
-                        previous_policy)
+                        previous_policies)
+                    previous_policies.append(policy)
                 observations.append(outcome.observations)
                 actions.append(outcome.actions)
                 self._append_summary(outcome.summary)
@@ -266,14 +267,16 @@ class LearningRun:
             actions.append(episode.action)
         return observations, actions
 
-    def _warm_starts(self) -> tuple[DynamicsFit | None, PolicyParams | None]:
+    def _warm_starts(self) -> tuple[DynamicsFit | None, list[PolicyParams]]:
+        """The last fit and every policy so far, read back from the checkpoints."""
         learnt = [s for s in self.summaries if s["kind"] == "learning"]
-        if not learnt:
-            return None, None
-        checkpoint = load_checkpoint(self.out_dir / CHECKPOINT_FOLDER
-                                     / checkpoint_name(learnt[-1]["episode"]))
-        return (DynamicsFit(checkpoint.dynamics, checkpoint.direct_params),
-                checkpoint.policy_params)
+        checkpoints = [load_checkpoint(self.out_dir / CHECKPOINT_FOLDER
+                                       / checkpoint_name(s["episode"])) for s in learnt]
+        if not checkpoints:
+            return None, []
+        last = checkpoints[-1]
+        return (DynamicsFit(last.dynamics, last.direct_params),
+                [c.policy_params for c in checkpoints])
 
     def _episode_config(self, index: int, kind: str) -> dict[str, Any]:
         return {**self.record, "episode_index": index, "episode_kind": kind,
@@ -293,13 +296,12 @@ class LearningRun:
 
     def _learning_episode(self, index: int, Z: np.ndarray, U: np.ndarray,
                           previous_fit: DynamicsFit | None,
-                          previous_policy: PolicyParams | None):
+                          previous_policies: list[PolicyParams]):
         config, seed = self.config, self.config.seed
         dynamics_seed = int(stream(seed, "dynamics", index).generate_state(1)[0])
         fit = learn_dynamics(Z, U, self.problem, config.dynamics, previous_fit, dynamics_seed,
                              fit_index=index - config.random_episodes)
-        start_params = previous_policy if previous_policy is not None else \
-            initial_policy_params(self.problem, config.policy, stream(seed, "policy_start", index))
+        start_params, start_from = self._policy_start(index, fit, previous_policies)
         search = optimise_policy(self.method, start_params, fit.dynamics, self.problem,
                                  config.search, config.policy,
                                  stream(seed, "policy_restarts", index))
@@ -345,7 +347,8 @@ class LearningRun:
             "policy": {
                 "predicted_total_cost": search.predicted_cost,
                 "initial_total_cost": search.initial_cost,
-                "start_costs": list(search.start_costs),
+                "start_costs": [c if np.isfinite(c) else None for c in search.start_costs],
+                "started_from_episode": start_from,
                 "iterations": search.iterations, "evaluations": search.evaluations,
                 "rejected_steps": search.rejected,
             },
@@ -361,6 +364,27 @@ class LearningRun:
         }
         outcome = EpisodeOutcome(summary, runs.observation[0], runs.action[0])
         return outcome, fit, search.params
+
+    def _policy_start(self, index: int, fit: DynamicsFit, previous: list[PolicyParams]
+                      ) -> tuple[PolicyParams, int | None]:
+        """The policy search's start: a random policy at first; then the last episode's policy,
+        or (``start_from="best-previous"``, the authors' ``learnPolicy``) the previous policy
+        with the lowest predicted cost under the new model. Returns it and its episode."""
+        config = self.config
+        if not previous:
+            return initial_policy_params(self.problem, config.policy,
+                                         stream(config.seed, "policy_start", index)), None
+        if config.search.start_from == "previous":
+            return previous[-1], index - 1
+        costs = [float(np.sum(predict(self.method, params, fit.dynamics, self.problem,
+                                      config.policy.pseudo_noise_std).cost_mean))
+                 for params in previous]
+        costs = [cost if np.isfinite(cost) else np.inf for cost in costs]
+        best = int(np.argmin(costs))
+        if not np.isfinite(costs[best]):  # no earlier policy is predictable under this model
+            return initial_policy_params(self.problem, config.policy,
+                                         stream(config.seed, "policy_start", index)), None
+        return previous[best], config.random_episodes + best
 
     def _write_log(self, runs: Executions, index: int, kind: str) -> None:
         mjcf = cartpole_mjcf(self.task.pole_length, self.task.force_limit)
@@ -439,17 +463,6 @@ def _progress_line(summary: dict[str, Any], total: int) -> str:
                  f"{evaluation['mean_second_half']:.3f}, balanced "
                  f"{evaluation['balanced_fraction']:.0%}")
     return line
-
-
-def _versions() -> dict[str, str]:
-    def get(name: str) -> str:
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return "unknown"
-
-    return {name: get(name) for name in ("fpilco", "jax", "mujoco", "dm-control", "numpy",
-                                         "scipy")}
 
 
 @contextmanager

@@ -27,7 +27,7 @@ from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
-from harness.records.files import load_or_create_config
+from harness.records.files import load_or_create_config, software_versions
 from harness.runs.experiments import (
     EXPERIMENT_KIND,
     Job,
@@ -56,7 +56,7 @@ def run_experiment(name: str, out_dir: Path | str, *, preset: str = "paper",
         raise ValueError(f"unknown executor {executor!r}; executors: {', '.join(EXECUTORS)}")
     spec = experiment_spec(name, preset, seeds)
     out_dir = Path(out_dir)
-    record = {**spec.to_record(), "plugins": list(plugins)}
+    record = {**spec.to_record(), "plugins": list(plugins), "versions": software_versions()}
     load_or_create_config(out_dir, record, EXPERIMENT_KIND, file_name="experiment.json")
     jobs = jobs_of(spec)
     workers = max(1, workers or len(_allowed_cpus()) or 1)

@@ -31,7 +31,6 @@ import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +50,7 @@ from harness.records.files import (
     differences,
     identity,
     load_or_create_config,
+    software_versions,
 )
 from harness.records.logs import (
     LogFormatError,
@@ -71,18 +71,6 @@ POLICY = "uniform_random_zero_order_hold"
 def episode_file_name(episode_index: int) -> str:
     """``episode_0003.mcap`` for episode 3."""
     return f"episode_{episode_index:04d}.mcap"
-
-
-def _package_version(name: str) -> str:
-    try:
-        return version(name)
-    except PackageNotFoundError:
-        return "unknown"
-
-
-def software_versions() -> dict[str, str]:
-    """Versions of the packages that determine the simulated data."""
-    return {name: _package_version(name) for name in ("fpilco", "mujoco", "dm-control", "numpy")}
 
 
 @dataclass(frozen=True)

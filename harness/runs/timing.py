@@ -22,7 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from algorithms.core.direct_train import DirectConfig, direct_loss_and_gradient, train_direct
+from algorithms.core.direct_config import DirectConfig
+from algorithms.core.direct_coordinates import direct_loss_and_gradient
+from algorithms.core.direct_train import train_direct
 from algorithms.core.gp import GPModel
 from algorithms.core.train import GPTrainConfig
 from algorithms.dynamics import Dynamics

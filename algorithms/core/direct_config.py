@@ -1,0 +1,65 @@
+"""Configuration of the Direct method's training (``algorithms.core.direct_train.train_direct``).
+
+Its own module because the initialisation, the optimiser's coordinates and the training driver
+all read it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from algorithms.core.train import GPTrainConfig
+
+
+@dataclass(frozen=True)
+class DirectConfig:
+    """Configuration of :func:`train_direct` (defaults: ``docs/direct-method.md`` and the paper's
+    sizes).
+
+    Attributes:
+        max_iterations: L-BFGS-B iterations on the Direct objective (150: the camera-noise
+            estimates are about as good as after 250, though the loss keeps falling slowly;
+            ``docs/performance.md``).
+        snr_limit: the barrier's signal-to-noise constant (2000, as the authors' code).
+        snr_power: the barrier's power (30, as the authors' code).
+        pseudo_noise_ratio: initial ``s_a / sigma_bar_a`` (300, as the authors' code).
+        learn_pseudo_inputs: also optimise ``Xbar`` (default False, as ``trainDirect.m``).
+        learn_linear_mean: optimise ``phi`` and ``b`` (default True); otherwise they stay at their
+            initial values (the difference form ``phi = [I, 0]``, ``b = 0`` from the AR GP).
+        ar_config: configuration of the autoregressive FITC GP of the initialisation; its
+            ``num_inducing`` is the number of pseudo-inputs ``Nbar`` (paper: M = 50).
+        tolerance: L-BFGS-B ``ftol`` (relative change of the loss that stops the optimiser).
+        history_size: L-BFGS-B memory (``maxcor``, correction pairs kept). scipy's default of 10
+            converges far more slowly on this ill-conditioned objective.
+        workers: processes that evaluate the objective, each on a shard of the trajectories
+            and pinned to its own core: this process and ``workers - 1`` worker processes
+            (:mod:`algorithms.core.direct_workers`). The default 1 evaluates in this process
+            alone, which suits running independent jobs side by side; set it to the number of
+            free cores to train one model faster.
+    """
+
+    max_iterations: int = 150
+    snr_limit: float = 2000.0
+    snr_power: float = 30.0
+    pseudo_noise_ratio: float = 300.0
+    learn_pseudo_inputs: bool = False
+    learn_linear_mean: bool = True
+    ar_config: GPTrainConfig = field(
+        default_factory=lambda: GPTrainConfig(kind="fitc", num_inducing=50, restarts=1)
+    )
+    tolerance: float = 1e-10
+    history_size: int = 200
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        if self.max_iterations < 0:
+            raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations}")
+        for name in ("history_size", "workers"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)}")
+        for name in ("snr_limit", "snr_power", "pseudo_noise_ratio", "tolerance"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a positive finite number, got {value}")

@@ -1,0 +1,174 @@
+"""The coordinates in which L-BFGS-B optimises the Direct objective, and its compiled
+value-and-gradient there (``docs/direct-method.md``, "Optimiser coordinates").
+
+Two invertible linear changes of variables, which leave the objective and its minimisers
+unchanged but condition the problem far better:
+
+* the pseudo-residuals ``r_a = (Kbar_a + sigma_bar_a^2 I) beta_a = ybar_a - Xbar phi_a - b_a``
+  (:func:`~algorithms.core.direct_params.pseudo_residuals`) in place of ``beta``, recovered by a
+  Cholesky solve: with ``beta`` free, every change of a length-scale or of ``s`` also moves the
+  function through the large, cancelling entries of ``(Kbar + sigma_bar^2 I)^{-1} r``;
+* units (:func:`coordinate_scales`): ``r_a`` and ``b_a`` in units of the initial noise std
+  ``sigma_a``, ``phi_aj`` in ``sigma_a / rms(x_j)``, because L-BFGS-B starts from a multiple of
+  the identity as its Hessian and the curvature otherwise spans orders of magnitude.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from algorithms.core.direct_config import DirectConfig
+from algorithms.core.direct_init import autoregressive_data
+from algorithms.core.direct_params import (
+    DirectParams,
+    direct_loss,
+    pseudo_residuals,
+    with_pseudo_residuals,
+)
+from algorithms.core.gp import GPModel
+
+_LINEAR_MEAN_FIELDS = ("phi", "b")
+
+
+def coordinate_scales(params: DirectParams, Z, U, config: DirectConfig) -> dict:
+    """Units of the optimiser's coordinates (module docstring), numpy arrays keyed like them.
+
+    ``sigma_a = sqrt(sigma_eps_a^2 + sigma_w_a^2)`` of ``params`` (at the initialisation: the
+    AR GP's noise) is the unit of ``pseudo_residuals_a`` and ``b_a``, ``sigma_a / rms(x_j)`` that
+    of ``phi_aj`` (``x = [z_t, u_t]``, root mean square over the data); 1 for the logarithms and
+    the input standard deviation for learnt pseudo-inputs. In these units the curvature of the
+    objective is of the same order in every coordinate.
+    """
+    noise = np.sqrt(np.exp(2.0 * np.asarray(params.log_obs_noise_std))
+                    + np.exp(2.0 * np.asarray(params.log_process_noise_std)))
+    X, _ = autoregressive_data(np.asarray(Z), np.asarray(U))
+    rms = np.sqrt(np.mean(X**2, axis=0))
+    std = X.std(axis=0)
+    rms = np.where(rms > 0, rms, 1.0)
+    std = np.where(std > 0, std, 1.0)
+    scales = {
+        f.name: np.ones_like(np.asarray(getattr(params, f.name), dtype=np.float64))
+        for f in fields(DirectParams) if f.name != "beta"
+    }
+    scales["pseudo_residuals"] = np.repeat(noise[:, None], params.beta.shape[1], axis=1)
+    scales["b"] = noise
+    scales["phi"] = noise[:, None] / rms[None, :]
+    scales["pseudo_inputs"] = np.broadcast_to(std, (params.beta.shape[1], X.shape[1])).copy()
+    if not config.learn_linear_mean:
+        del scales["b"], scales["phi"]
+    if not config.learn_pseudo_inputs:
+        del scales["pseudo_inputs"]
+    return scales
+
+
+def _training_coordinates(
+    params: DirectParams, pseudo_inputs: jax.Array, config: DirectConfig,
+    scales: dict | None = None,
+) -> tuple[dict, dict]:
+    """The optimiser's coordinates ``free`` and the ``fixed`` values of ``params``.
+
+    ``beta`` is replaced by the pseudo-residuals ``r_a`` (module docstring); ``phi, b`` are free
+    with ``config.learn_linear_mean``, the pseudo-inputs with ``config.learn_pseudo_inputs``.
+    Free values are divided by their ``scales`` (:func:`coordinate_scales`; None: units of 1),
+    which ``fixed["coordinate_scales"]`` keeps.
+    """
+    free_names = [
+        f.name
+        for f in fields(DirectParams)
+        if f.name != "beta" and (config.learn_linear_mean or f.name not in _LINEAR_MEAN_FIELDS)
+    ]
+    free = {name: getattr(params, name) for name in free_names}
+    free["pseudo_residuals"] = pseudo_residuals(params, pseudo_inputs)
+    fixed = {
+        f.name: getattr(params, f.name)
+        for f in fields(DirectParams)
+        if f.name not in free_names and f.name != "beta"
+    }
+    (free if config.learn_pseudo_inputs else fixed)["pseudo_inputs"] = jnp.asarray(pseudo_inputs)
+    if scales is None:
+        scales = {name: np.ones(np.shape(value)) for name, value in free.items()}
+    if set(scales) != set(free):
+        raise ValueError(f"scales for {sorted(scales)}, coordinates {sorted(free)}")
+    fixed["coordinate_scales"] = {name: jnp.asarray(scales[name]) for name in free}
+    free = {name: value / fixed["coordinate_scales"][name] for name, value in free.items()}
+    return free, fixed
+
+
+def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array]:
+    """:class:`DirectParams` and pseudo-inputs from the optimiser's coordinates ``free`` (with
+    ``pseudo_residuals`` in place of ``beta``, in units of ``fixed["coordinate_scales"]``) and
+    the ``fixed`` values."""
+    values = dict(fixed)
+    scales = values.pop("coordinate_scales")
+    values.update({name: value * scales[name] for name, value in free.items()})
+    inputs = values.pop("pseudo_inputs")
+    residuals = values.pop("pseudo_residuals")
+    params = DirectParams(beta=jnp.zeros_like(residuals), **values)
+    return with_pseudo_residuals(params, residuals, inputs), inputs
+
+
+def _coordinate_loss(free, fixed, Z, U, m0, S0, weights, barrier_weight, snr_limit, snr_power):
+    params, inputs = _split_coordinates(free, fixed)
+    return direct_loss(params, inputs, Z, U, m0, S0, snr_limit, snr_power, barrier_weight,
+                       weights)
+
+
+# One module-level jitted function: calls with the same shapes and the same free/fixed split
+# (restarts, repeated trainings on same-sized data, the worker processes) reuse one compilation.
+_loss_and_gradient = jax.jit(
+    jax.value_and_grad(_coordinate_loss), static_argnames=("snr_limit", "snr_power")
+)
+
+
+def _objective_data(Z, U, m0, S0, weights=None) -> tuple:
+    """The data arguments of the compiled objective: ``Z, U, m0, S0`` and the trajectory
+    weights ``(R,)`` (ones by default), as float64 arrays."""
+    Z = jnp.asarray(Z, dtype=jnp.float64)
+    weights = jnp.ones(Z.shape[0]) if weights is None else jnp.asarray(weights, dtype=jnp.float64)
+    return (Z, *(jnp.asarray(a, dtype=jnp.float64) for a in (U, m0, S0)), weights)
+
+
+def _template_coordinates(Z, U, config: DirectConfig, init_model: GPModel | None):
+    """Placeholder optimiser coordinates (numpy dicts) of the shapes :func:`train_direct` will
+    optimise, for compiling before the initialisation has run."""
+    D, d = Z.shape[2], Z.shape[2] + U.shape[2]
+    num_pseudo = config.ar_config.num_inducing if init_model is None else init_model.inputs.shape[0]
+    params = DirectParams(
+        beta=jnp.zeros((D, num_pseudo)), log_lengthscales=jnp.zeros((D, d)),
+        log_signal_std=jnp.zeros(D), log_pseudo_noise_std=jnp.zeros(D), phi=jnp.zeros((D, d)),
+        b=jnp.zeros(D), log_obs_noise_std=jnp.zeros(D), log_process_noise_std=jnp.zeros(D),
+    )
+    free, fixed = _training_coordinates(params, jnp.zeros((num_pseudo, d)), config)
+    return _as_numpy(free), _as_numpy(fixed)
+
+
+def _as_numpy(arrays: dict) -> dict:
+    """A (nested) dict of coordinates as float64 numpy arrays, for the worker pipes."""
+    return jax.tree_util.tree_map(lambda value: np.asarray(value, dtype=np.float64), arrays)
+
+
+def direct_loss_and_gradient(
+    params: DirectParams,
+    pseudo_inputs,
+    Z,
+    U,
+    m0,
+    S0,
+    config: DirectConfig | None = None,
+) -> tuple[jax.Array, dict]:
+    """The Direct objective and its gradient in the coordinates :func:`train_direct` optimises.
+
+    The same compiled function as the training (shared across calls with equal shapes).
+    Args: as :func:`~algorithms.core.direct_params.direct_loss`. Returns: the loss and the
+    gradient as a dict of arrays keyed by coordinate (``pseudo_residuals`` in place of
+    ``beta``), in the coordinates' own units (:func:`train_direct` also divides them by
+    :func:`coordinate_scales`).
+    """
+    config = DirectConfig() if config is None else config
+    free, fixed = _training_coordinates(params, pseudo_inputs, config)
+    return _loss_and_gradient(free, fixed, *_objective_data(Z, U, m0, S0), 1.0,
+                              snr_limit=config.snr_limit, snr_power=config.snr_power)

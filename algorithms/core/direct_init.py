@@ -1,0 +1,138 @@
+"""Initialisation of the Direct method's training: the authors' one, or a warm start.
+
+The authors' initialisation (``docs/direct-method.md``): an autoregressive FITC GP
+``(z_t, u_t) -> z_{t+1}`` trained by :func:`algorithms.core.train.train_gp` on the absolute next
+observation with the fixed difference-form linear mean ``phi = [I_D, 0]``, ``b = 0`` (the same
+model as PILCO's zero-mean GP on differences). Its inducing inputs become ``Xbar``, its
+predictive means there the pseudo-targets (giving ``beta``), its noise variance is split
+equally between observation and process noise, and ``log sigma_bar = log s - log 300``. The
+noise split is FITC's effective noise, not its ``sigma_a^2`` alone, which on noisy cartpole data
+comes out far below the camera noise (:func:`fitc_effective_noise_var`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from algorithms.core.direct_config import DirectConfig
+from algorithms.core.direct_params import DirectParams, params_from_model, with_pseudo_residuals
+from algorithms.core.gp import GPModel, fitc_terms, gp_predict
+from algorithms.core.train import train_gp
+
+
+@dataclass(frozen=True)
+class DirectWarmStart:
+    """A warm start of :func:`train_direct` from an earlier fit (e.g. the previous episode's).
+
+    The earlier length-scales, signal, pseudo-noise, linear mean and both learnt noises are
+    kept. The pseudo-targets are the earlier model's predictive means at the pseudo-inputs,
+    which are the earlier ones, or with ``refresh_pseudo_inputs`` the inducing inputs of an
+    autoregressive FITC GP on all the data (so that they cover the regions new data reached).
+
+    Attributes: params (:class:`DirectParams`), model (its :class:`GPModel`),
+        refresh_pseudo_inputs (bool, static).
+    """
+
+    params: DirectParams
+    model: GPModel
+    refresh_pseudo_inputs: bool = True
+
+
+def autoregressive_data(Z: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``([z_t, u_t], z_{t+1})`` of all trajectories.
+
+    Returns: ``X (R(T-1), D+F)``, ``Y (R(T-1), D)``.
+    """
+    R, T, D = Z.shape
+    X = np.concatenate([Z[:, :-1], U], axis=2).reshape(R * (T - 1), -1)
+    return X, Z[:, 1:].reshape(R * (T - 1), D)
+
+
+def identity_mean(D: int, d: int) -> np.ndarray:
+    """``(D, d)`` linear mean ``x_{t+1} = x_t``: PILCO's difference targets."""
+    return np.hstack([np.eye(D), np.zeros((D, d - D))])
+
+
+def default_prior(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Default prior on ``x_1``: ``N(mean_r z_1, I)`` (the authors' code's ``N(0, I)``, centred
+    on the data)."""
+    return Z[:, 0].mean(axis=0), np.eye(Z.shape[2])
+
+
+def fitc_effective_noise_var(model: GPModel, X) -> np.ndarray:
+    """``(E,)`` mean FITC noise ``mean_i diag(K_ff - Q_ff)_i + sigma_a^2`` at inputs ``X (n, d)``.
+
+    FITC's likelihood treats ``Lambda_F = diag(K_ff - Q_ff) + sigma^2 I`` as the noise. On noisy
+    cartpole data the trained ``sigma_a^2`` alone is often far below the observation noise (the
+    heteroscedastic ``diag(K_ff - Q_ff)`` absorbs it), so the Direct initialisation splits this
+    effective noise variance, not ``sigma_a^2``.
+    """
+    return np.asarray(_fitc_effective_noise_var(model, jnp.asarray(X, dtype=jnp.float64)),
+                      dtype=np.float64)
+
+
+@jax.jit
+def _fitc_effective_noise_var(model: GPModel, X: jax.Array) -> jax.Array:
+    # One compiled program: op by op, its many small compilations slowed a cold initialisation.
+    def one_output(ell, sf2, sn2):
+        zero = jnp.zeros(X.shape[0])
+        return jnp.mean(fitc_terms(X, model.inputs, ell, sf2, sn2, zero).lam)
+
+    return jax.vmap(one_output)(model.lengthscales, model.signal_var, model.noise_var)
+
+
+def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel | None,
+                    warm_start: DirectWarmStart | None = None, capacity: int | None = None,
+                    prior_mean=None):
+    """Initial parameters, pseudo-inputs and the AR GP: the authors' initialisation, or a warm
+    start (see :class:`DirectWarmStart`).
+
+    With ``init_model``, its ``noise_var`` is taken as the GP's own noise variance (as an AR GP's)
+    and split equally between observation and process noise.
+    """
+    D = Z.shape[2]
+    d = D + U.shape[2]
+    ar_model = None
+    need_ar = init_model is None and (warm_start is None or warm_start.refresh_pseudo_inputs)
+    if need_ar:
+        X, Y = autoregressive_data(Z, U)
+        phi = identity_mean(D, d) if prior_mean is None else np.asarray(prior_mean, float)
+        if phi.shape != (D, d):
+            raise ValueError(f"prior_mean must be ({D}, {d}), got {phi.shape}")
+        pad_to = None if capacity is None else capacity * (Z.shape[1] - 1)
+        ar_model, _ = train_gp(X, Y, config.ar_config, phi=phi, b=np.zeros(D), seed=seed,
+                               pad_to=pad_to if config.ar_config.kind == "fitc" else None)
+    if warm_start is not None:
+        inputs = jnp.asarray(ar_model.inputs if ar_model is not None
+                             else warm_start.model.inputs)
+        params = _warm_started(warm_start, inputs, config)
+        return params, inputs, ar_model
+    model = ar_model if init_model is None else init_model
+    if model.inputs.shape[1] != d or model.beta.shape[0] != D:
+        raise ValueError(
+            f"the initial model must map d = {d} inputs to E = D = {D} outputs; got inputs "
+            f"{model.inputs.shape} and beta {model.beta.shape}"
+        )
+    if ar_model is None:
+        noise_var = np.asarray(model.noise_var, dtype=np.float64)
+    else:
+        noise_var = fitc_effective_noise_var(ar_model, autoregressive_data(Z, U)[0])
+    half_noise = 0.5 * noise_var  # sigma_AR^2 / 2 each (the authors' initialisation)
+    params = params_from_model(model, half_noise, half_noise, config.pseudo_noise_ratio)
+    return params, jnp.asarray(model.inputs), ar_model
+
+
+def _warm_started(warm: DirectWarmStart, inputs: jax.Array, config: DirectConfig
+                  ) -> DirectParams:
+    """``warm.params`` with the pseudo-targets ``warm.model``'s means at ``inputs``."""
+    params = warm.params
+    if inputs.shape != jnp.shape(warm.model.inputs) or inputs.shape[0] != params.beta.shape[1]:
+        raise ValueError("the warm start has another number of pseudo-inputs than this "
+                         f"training ({inputs.shape} against {jnp.shape(warm.model.inputs)})")
+    targets, _ = gp_predict(warm.model, inputs)  # (Nbar, E)
+    residuals = (targets - inputs @ jnp.asarray(params.phi).T - jnp.asarray(params.b)).T
+    return with_pseudo_residuals(params, residuals, inputs)

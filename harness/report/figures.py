@@ -1,0 +1,156 @@
+"""The report's figures (PNG, matplotlib's Agg canvas): per-method bands against time or
+episode, z-scores, the noise sweep and the timing growth."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+
+from harness.records.files import write_bytes_atomically
+
+METHOD_COLORS = {"pilco": "#1f77b4", "dallaire": "#2ca02c", "deisenroth-peters": "#ff7f0e",
+                 "filtered-pilco": "#d62728"}
+METHOD_LABELS = {"pilco": "PILCO (Deisenroth 2011)", "dallaire": "Dallaire 2009",
+                 "deisenroth-peters": "Deisenroth & Peters 2012",
+                 "filtered-pilco": "Filtered PILCO"}
+OTHER_COLORS = ("#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+
+
+def method_color(method: str, index: int = 0) -> str:
+    return METHOD_COLORS.get(method, OTHER_COLORS[index % len(OTHER_COLORS)])
+
+
+def method_label(method: str) -> str:
+    return METHOD_LABELS.get(method, method)
+
+
+@dataclass(frozen=True)
+class Band:
+    """A line with a shaded ±1 sd band: ``x (L,)``, ``mean (L,)``, ``sd (L,)``."""
+
+    label: str
+    x: np.ndarray
+    mean: np.ndarray
+    sd: np.ndarray
+    color: str
+    style: str = "-"
+
+
+def _new(width: float = 7.0, height: float = 4.2, rows: int = 1, columns: int = 1,
+         sharey: bool = False):
+    figure = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(rows, columns, squeeze=False, sharey=sharey)
+    return figure, axes
+
+
+def _save(figure: Figure, path: Path) -> Path:
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=110)
+    return write_bytes_atomically(path, buffer.getvalue())
+
+
+def _draw_bands(axes, bands: Sequence[Band], markers: bool = False) -> None:
+    for band in bands:
+        if len(band.x) == 1:  # a band of one point: an error bar
+            axes.errorbar(band.x, band.mean, yerr=band.sd, fmt="o", color=band.color,
+                          label=band.label, capsize=3)
+            continue
+        axes.plot(band.x, band.mean, band.style, color=band.color, label=band.label,
+                  marker="o" if markers else None, markersize=3)
+        if np.any(band.sd > 0):
+            axes.fill_between(band.x, band.mean - band.sd, band.mean + band.sd,
+                              color=band.color, alpha=0.15, linewidth=0)
+
+
+def band_figure(path: Path, bands: Sequence[Band], title: str, xlabel: str, ylabel: str,
+                window_from: int | None = None, markers: bool = False) -> Path:
+    """One panel of bands (mean ± 1 sd); ``window_from`` shades ``t >= T/2``."""
+    figure, axes = _new()
+    ax = axes[0, 0]
+    if window_from is not None:
+        ax.axvspan(window_from, max(float(np.max(b.x)) for b in bands), color="0.9",
+                   label="t = T/2 .. T")
+    _draw_bands(ax, bands, markers)
+    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(figure, path)
+
+
+def z_figure(path: Path, t: np.ndarray, z: dict[str, np.ndarray], window_from: int) -> Path:
+    """Rank-sum z of filtered-pilco against each other method per timestep."""
+    figure, axes = _new()
+    ax = axes[0, 0]
+    ax.axvspan(window_from, float(t[-1]), color="0.9", label="t = T/2 .. T")
+    for index, (method, values) in enumerate(z.items()):
+        ax.plot(t, values, color=method_color(method, index),
+                label=f"vs {method_label(method)}")
+    ax.axhline(1.96, color="k", linestyle=":", linewidth=1, label="z = 1.96 (p = 0.05)")
+    ax.axhline(0.0, color="k", linewidth=0.5)
+    ax.set(title="Wilcoxon rank-sum z (positive: Filtered PILCO's costs lower)",
+           xlabel="timestep t", ylabel="z")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(figure, path)
+
+
+def panels_figure(path: Path, panels: dict[str, Sequence[Band]], title: str, xlabel: str,
+                  ylabel: str) -> Path:
+    """One panel per key (e.g. per noise factor k), sharing the y axis."""
+    count = len(panels)
+    columns = min(count, 3)
+    rows = -(-count // columns)
+    figure, axes = _new(4.0 * columns, 3.2 * rows, rows, columns, sharey=True)
+    flat = axes.ravel()
+    for ax, (name, bands) in zip(flat, panels.items(), strict=False):
+        _draw_bands(ax, bands, markers=True)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set(title=name, xlabel=xlabel, ylabel=ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in flat[count:]:
+        ax.set_visible(False)
+    figure.suptitle(title)
+    return _save(figure, path)
+
+
+def sweep_figure(path: Path, bands: Sequence[Band], title: str) -> Path:
+    """Final-episode losses against the noise factor k (log axis), with error bars."""
+    figure, axes = _new()
+    ax = axes[0, 0]
+    for band in bands:
+        ax.errorbar(band.x, band.mean, yerr=band.sd, fmt=band.style, color=band.color,
+                    label=band.label, marker="o", capsize=3)
+    ax.set_xscale("log", base=2)
+    ax.set(title=title, xlabel="noise factor k", ylabel="loss (sum of costs)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(figure, path)
+
+
+def timing_figure(path: Path, panels: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]
+                  ) -> Path:
+    """Seconds per evaluation against size, log-log; ``panels[variable][series] = (size,
+    seconds)``."""
+    count = len(panels)
+    figure, axes = _new(4.0 * count, 3.4, 1, count)
+    for ax, (variable, series) in zip(axes.ravel(), panels.items(), strict=True):
+        for number, (name, (size, seconds)) in enumerate(series.items()):
+            color = "k" if name == "dynamics" else method_color(name, number)
+            ax.plot(size, seconds, marker="o", color=color,
+                    label="dynamics (Direct)" if name == "dynamics" else method_label(name))
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set(title=f"vs {variable}", xlabel=variable, ylabel="seconds per evaluation")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    return _save(figure, path)

@@ -1,0 +1,204 @@
+"""The numbers McAllister & Rasmussen (NIPS 2017) state that these experiments can measure, and
+the rules (tolerances in :data:`TOLERANCES`) by which the report says whether ours agree."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+PAPER_Z_MIN = {"pilco": 4.99, "dallaire": 8.08, "deisenroth-peters": 3.51}
+PAPER_GAIN = {"filtered-pilco": -81.7, "pilco": -39.1, "deisenroth-peters": -39.1}
+PAPER_DATASET = {"episodes": 11, "seconds": 22.0, "N": 660, "M": 50, "P": 100, "T": 60}
+PAPER_LEARNT_EPISODE = 7  # filtered-pilco, full-rl at k = 3
+PAPER_NOISE_FACTOR = 3.0
+PAPER_HOURS = {"dataset": 4.0, "policy": 1.0}
+# stated complexities: O(D N M^2) for the dynamics; O(M^2 .. T + P^2 .. T) for the policy
+# optimisation of every method but dallaire, O(M .. T + P .. T) for dallaire's
+PAPER_EXPONENTS = {"dynamics": {"N": 1.0, "M": 2.0}, "policy": {"M": 2.0, "P": 2.0, "T": 1.0},
+                   "dallaire": {"M": 1.0, "P": 1.0, "T": 1.0}}
+
+Z_TOLERANCE = 1.0
+Z_SIGNIFICANT = 1.96
+GAIN_RELATIVE = 0.25
+EPISODE_TOLERANCE = 2
+TIME_FACTOR = 2.0
+EXPONENT_TOLERANCE = 0.5
+
+TOLERANCES = (
+    f"**yes**: a rank-sum z within {Z_TOLERANCE:g} of the paper's (a z-score's sampling "
+    f"standard deviation is about 1); a policy gain within {GAIN_RELATIVE:.0%} of the paper's "
+    "(same sign); a size equal to the paper's; the learning episode within "
+    f"{EPISODE_TOLERANCE} episodes of the paper's; a training time within a factor "
+    f"{TIME_FACTOR:g} of the paper's; a growth exponent within {EXPONENT_TOLERANCE:g} of the "
+    "stated complexity. **qualitatively**: the z-score is significant in the paper's direction "
+    f"(z >= {Z_SIGNIFICANT} at every t of the window: Filtered PILCO's costs lower at p < 0.05, "
+    "two-sided); the gain has the paper's sign; the method learnt, but at another episode. "
+    "**no**: otherwise. **n/a**: not measured here, or measured at the smoke preset (sizes far "
+    "below the paper's, so the numbers are reported but not compared)."
+)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One row of the paper-vs-measured table."""
+
+    quantity: str
+    paper: str
+    measured: str
+    agrees: str
+    note: str
+
+
+@dataclass
+class Measured:
+    """What the given experiment folders measured (None: that experiment was not given).
+
+    Attributes:
+        presets: experiment name -> preset, for every experiment given.
+        z_min: other method -> min over t = T/2 .. T of the rank-sum z (common-dataset).
+        gains: method -> d u / d theta at the goal (N/rad) (common-dataset).
+        dataset: episodes, seconds, N, M, P, T of the common data set.
+        learnt: (first episode the seed-mean window cost of filtered-pilco fell below 0.2 or
+            None, noise factor, seeds, learning episodes run) (full-rl).
+        hours: {"dataset": hours of the data-set job, "policy": mean hours of a policy job}.
+        exponents: (group, variable) -> fitted exponent or None (timing); group ``dynamics``
+            or a method name.
+    """
+
+    presets: dict[str, str] = field(default_factory=dict)
+    z_min: dict[str, float] | None = None
+    gains: dict[str, float] | None = None
+    dataset: dict[str, float] | None = None
+    learnt: tuple[int | None, float, int, int] | None = None
+    hours: dict[str, float] | None = None
+    exponents: dict[tuple[str, str], float | None] | None = None
+
+
+def judge_z(ours: float, paper: float) -> tuple[str, str]:
+    difference = ours - paper
+    if abs(difference) <= Z_TOLERANCE:
+        return "yes", f"differs by {difference:+.2f}"
+    if ours >= Z_SIGNIFICANT:
+        return "qualitatively", (f"differs by {difference:+.2f}, but Filtered PILCO is still "
+                                 "significantly better over the whole window")
+    return "no", (f"differs by {difference:+.2f}; Filtered PILCO is not significantly better "
+                  "at every t of the window")
+
+
+def judge_gain(ours: float, paper: float) -> tuple[str, str]:
+    if not math.isfinite(ours):
+        return "no", "not finite"
+    relative = (ours - paper) / abs(paper)
+    if abs(relative) <= GAIN_RELATIVE:
+        return "yes", f"{relative:+.0%} of the paper's"
+    if ours * paper > 0:
+        return "qualitatively", f"same sign, {relative:+.0%} of the paper's"
+    return "no", "opposite sign (or zero)"
+
+
+def judge_exact(ours: float, paper: float) -> tuple[str, str]:
+    if math.isclose(ours, paper, rel_tol=1e-6, abs_tol=1e-6):
+        return "yes", ""
+    return "no", f"{ours / paper:.2g} of the paper's" if paper else ""
+
+
+def judge_episode(ours: int | None, paper: int, episodes: int) -> tuple[str, str]:
+    if ours is None:
+        return "no", f"never fell below 0.2 in the {episodes} learning episodes run"
+    if abs(ours - paper) <= EPISODE_TOLERANCE:
+        return "yes", f"{ours - paper:+d} episodes"
+    return "qualitatively", f"learnt, {ours - paper:+d} episodes from the paper's"
+
+
+def judge_time(ours: float, paper: float) -> tuple[str, str]:
+    ratio = ours / paper
+    speed = (f"{1 / ratio:.3g}x faster" if ratio < 1 else f"{ratio:.3g}x slower")
+    if 1 / TIME_FACTOR <= ratio <= TIME_FACTOR:
+        return "yes", f"{speed} (another machine and implementation)"
+    return "no", f"{speed} (another machine and implementation: JAX on one CPU core)"
+
+
+def judge_exponent(ours: float | None, paper: float) -> tuple[str, str]:
+    if ours is None:
+        return "n/a", "one size only: no exponent"
+    difference = ours - paper
+    if abs(difference) <= EXPONENT_TOLERANCE:
+        return "yes", f"differs by {difference:+.2f}"
+    note = f"differs by {difference:+.2f}"
+    if ours < paper:
+        note += "; at small sizes fixed per-call costs hide the growth"
+    return "no", note
+
+
+def _row(quantity: str, paper: str, measured: str | None, judged: tuple[str, str] | None,
+         preset: str | None, missing: str) -> Comparison:
+    if measured is None or judged is None:
+        return Comparison(quantity, paper, "—", "n/a", f"not measured: {missing}")
+    agrees, note = judged
+    if preset != "paper":
+        return Comparison(quantity, paper, measured, f"n/a ({preset} preset)", note)
+    return Comparison(quantity, paper, measured, agrees, note)
+
+
+def comparison_rows(measured: Measured) -> list[Comparison]:
+    """The paper-vs-measured table, one row per stated number (module docstring)."""
+    from harness.report.figures import method_label
+
+    rows: list[Comparison] = []
+    cd = measured.presets.get("common-dataset")
+    need_cd = "needs a common-dataset folder"
+    for method, paper in PAPER_Z_MIN.items():
+        ours = None if measured.z_min is None else measured.z_min.get(method)
+        rows.append(_row(f"min rank-sum z over t = T/2..T, Filtered PILCO vs "
+                         f"{method_label(method)}", f"{paper:.2f}",
+                         None if ours is None else f"{ours:.2f}",
+                         None if ours is None else judge_z(ours, paper), cd, need_cd))
+    for method, paper in PAPER_GAIN.items():
+        ours = None if measured.gains is None else measured.gains.get(method)
+        rows.append(_row(f"policy gain d u / d theta at the goal, {method_label(method)} "
+                         "(N/rad)", f"{paper:.1f}", None if ours is None else f"{ours:.1f}",
+                         None if ours is None else judge_gain(ours, paper), cd, need_cd))
+    labels = {"episodes": "data set: episodes (1 random + 10 PILCO)",
+              "seconds": "data set: seconds of interaction", "N": "data set: transitions N",
+              "M": "dynamics pseudo-inputs M", "P": "policy RBF centres P",
+              "T": "horizon T (timesteps per episode)"}
+    for key, paper in PAPER_DATASET.items():
+        ours = None if measured.dataset is None else measured.dataset.get(key)
+        rows.append(_row(labels[key], f"{paper:g}", None if ours is None else f"{ours:g}",
+                         None if ours is None else judge_exact(ours, paper), cd, need_cd))
+    rl = measured.presets.get("full-rl")
+    if measured.learnt is None:
+        rows.append(_row("full RL: Filtered PILCO learnt by episode", "7", None, None, rl,
+                         "needs a full-rl folder"))
+    else:
+        episode, noise, seeds, episodes = measured.learnt
+        agrees, note = judge_episode(episode, PAPER_LEARNT_EPISODE, episodes)
+        note = (f"first episode whose seed-mean (over {seeds} seed(s)) mean cost over "
+                f"t = T/2..T is below 0.2; {note}")
+        if not math.isclose(noise, PAPER_NOISE_FACTOR):
+            agrees, note = "n/a", f"{note}; run at k = {noise:g}, not the paper's k = 3"
+        rows.append(_row("full RL (k = 3): Filtered PILCO learnt by episode",
+                         str(PAPER_LEARNT_EPISODE), "never" if episode is None else str(episode),
+                         (agrees, note), rl, ""))
+    for key, quantity in (("dataset", "training time: PILCO on the data set (hours)"),
+                          ("policy", "training time: re-optimising one policy (hours)")):
+        ours = None if measured.hours is None else measured.hours.get(key)
+        rows.append(_row(quantity, f"{PAPER_HOURS[key]:g}",
+                         None if ours is None else f"{ours:.3g}",
+                         None if ours is None else judge_time(ours, PAPER_HOURS[key]), cd,
+                         need_cd))
+    tm = measured.presets.get("timing")
+    if measured.exponents is None:
+        rows.append(_row("growth exponents (timing)", "see the timing section", None, None, tm,
+                         "needs a timing folder"))
+    else:
+        for (group, variable), ours in measured.exponents.items():
+            paper = (PAPER_EXPONENTS["dynamics"] if group == "dynamics" else
+                     PAPER_EXPONENTS["dallaire"] if group == "dallaire" else
+                     PAPER_EXPONENTS["policy"])[variable]
+            what = ("dynamics learning" if group == "dynamics"
+                    else f"policy optimisation, {method_label(group)}")
+            rows.append(_row(f"growth exponent of {what} in {variable}", f"{paper:g}",
+                             "—" if ours is None else f"{ours:.2f}",
+                             judge_exponent(ours, paper), tm, ""))
+    return rows

@@ -1,0 +1,75 @@
+"""The report's statistics, as pure functions of the raw arrays (so a reader can recompute them
+from ``<report>/data/*.npz``): per-timestep bands, rank-sum z-scores, learning episodes, gains."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from harness.runs.learn import second_half
+
+BALANCED_COST = 0.2  # a mean cost over t = T/2 .. T below this counts as balanced
+
+
+def mean_sd(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and sample standard deviation (``ddof=1``; 0 for a single value) along ``axis``."""
+    values = np.asarray(values, dtype=float)
+    mean = values.mean(axis=axis)
+    if values.shape[axis] < 2:
+        return mean, np.zeros_like(mean)
+    return mean, values.std(axis=axis, ddof=1)
+
+
+def window_start(steps: int) -> int:
+    """The first row ``T/2`` of the window ``t = T/2 .. T`` for ``T = steps``."""
+    return steps - second_half(np.zeros(steps + 1)).shape[-1] + 1
+
+
+def execution_summary(costs: np.ndarray) -> dict[str, float]:
+    """Of ``costs (n, T+1)``: the loss (total) mean and sd over executions, the mean cost over
+    ``t = T/2 .. T`` and the fraction of executions whose window mean is below 0.2."""
+    costs = np.asarray(costs, dtype=float)
+    totals = costs.sum(axis=1)
+    window = second_half(costs).mean(axis=1)
+    total_mean, total_sd = mean_sd(totals)
+    return {"total_mean": float(total_mean), "total_sd": float(total_sd),
+            "window_mean": float(window.mean()),
+            "balanced_fraction": float(np.mean(window < BALANCED_COST))}
+
+
+def ranksum_z(other: np.ndarray, filtered: np.ndarray) -> np.ndarray:
+    """Wilcoxon rank-sum z-score per timestep, ``(T+1,)``, of ``other (n, T+1)`` against
+    ``filtered (m, T+1)``: positive where filtered-pilco's costs are lower."""
+    other, filtered = np.asarray(other, dtype=float), np.asarray(filtered, dtype=float)
+    return np.array([stats.ranksums(other[:, t], filtered[:, t]).statistic
+                     for t in range(other.shape[1])])
+
+
+def window_minimum(values: np.ndarray) -> float:
+    """The minimum of ``values (T+1,)`` over ``t = T/2 .. T``."""
+    return float(np.min(second_half(np.asarray(values, dtype=float))))
+
+
+def first_below(episodes: np.ndarray, window_means: np.ndarray,
+                threshold: float = BALANCED_COST) -> int | None:
+    """The first of ``episodes (E,)`` whose ``window_means (E,)`` is below ``threshold``."""
+    below = np.flatnonzero(np.asarray(window_means, dtype=float) < threshold)
+    return int(np.asarray(episodes)[below[0]]) if below.size else None
+
+
+def policy_gain(policy: Any, goal: np.ndarray, index: int = 1) -> float:
+    """``d u / d x_index`` (N per unit of the state, N/rad for the pole angle) of the
+    deterministic policy ``algorithms.core.policy_action`` at ``goal (D,)``, by ``jax.grad``."""
+    import jax
+    import jax.numpy as jnp
+
+    from algorithms.core.policy import policy_action
+
+    goal = jnp.asarray(goal, dtype=jnp.float64)
+
+    def action(value: jax.Array) -> jax.Array:
+        return policy_action(policy, goal.at[index].set(value))[0]
+
+    return float(jax.grad(action)(goal[index]))

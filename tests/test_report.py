@@ -1,0 +1,332 @@
+"""``fpilco report`` on real smoke experiments: a complete Markdown and HTML report whose
+statistics equal those recomputed from the raw arrays, and clear refusals of bad folders."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from harness.cli import main
+from harness.report.build import build_report
+from harness.report.document import Document, Image, Paragraph, Table, to_html, to_markdown
+from harness.report.paper import (
+    Measured,
+    comparison_rows,
+    judge_episode,
+    judge_gain,
+    judge_time,
+    judge_z,
+)
+from harness.report.statistics import first_below, mean_sd, policy_gain, window_start
+from harness.runs.experiments import PAPER_METHODS
+
+EXPERIMENT_NAMES = ("common-dataset", "full-rl", "noise-sweep", "timing")
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def experiments(smoke_experiment) -> dict[str, Path]:
+    """The four experiments at the smoke preset, run once for the test session (shared with
+    other test modules: the tests copy a folder before changing it)."""
+    return {name: smoke_experiment(name) for name in EXPERIMENT_NAMES}
+
+
+@pytest.fixture(scope="module")
+def report(experiments, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("report") / "report"
+    # an order other than the report's: the report sorts its sections
+    folders = [experiments[name] for name in ("timing", "noise-sweep", "common-dataset",
+                                              "full-rl")]
+    assert build_report(folders, out) == out
+    return out
+
+
+def _table(markdown: str, first_header: str) -> list[list[str]]:
+    """The rows (cells) of the Markdown table whose header starts with the cells
+    ``first_header`` (``"a | b"`` for two)."""
+    lines = markdown.splitlines()
+    for index, line in enumerate(lines):
+        if line.startswith(f"| {first_header} |"):
+            rows = []
+            for row in lines[index + 2:]:
+                if not row.startswith("|"):
+                    break
+                rows.append([cell.strip() for cell in row.strip().strip("|").split(" | ")])
+            return rows
+    raise AssertionError(f"no table starting with {first_header!r}")
+
+
+# -- the whole report ---------------------------------------------------------------------------
+
+def test_report_of_every_experiment_is_complete(report):
+    markdown = (report / "report.md").read_text()
+    page = (report / "report.html").read_text()
+    assert "smoke preset: sizes far below the paper's; numbers are not comparable" in markdown
+    for heading in ("Paper vs measured", "Common data set", "Full reinforcement learning",
+                    "Noise sweep", "Timing", "Wilcoxon rank-sum test",
+                    "Linearised policy gain at the goal", "Measured wall times"):
+        assert heading in markdown and heading in page
+    referenced = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", markdown)
+    assert len(referenced) >= 8  # Fig. 5, 6, z, 7, 8, 9, 10, timing
+    for relative in referenced:
+        assert relative.startswith("figures/") and relative.endswith(".png")
+        assert (report / relative).read_bytes().startswith(PNG)
+    # self-contained HTML: every image embedded, nothing fetched from elsewhere
+    assert page.count('src="data:image/png;base64,') == len(referenced)
+    assert not re.search(r'(src|href)="(?!data:)', page)
+    assert "<th>quantity</th><th>paper</th><th>measured</th><th>agrees</th>" in page
+    for command in ("fpilco experiment common-dataset --preset smoke --seeds 0 --out",
+                    "fpilco experiment timing --preset smoke --seeds 0 --out"):
+        assert command in markdown and command in page
+    for name in EXPERIMENT_NAMES:
+        with np.load(report / "data" / f"{name}.npz") as data:
+            assert data.files
+
+
+def test_paper_vs_measured_table_lists_every_stated_number(report):
+    rows = _table((report / "report.md").read_text(), "quantity")
+    paper = [row[1] for row in rows]
+    for value in ("4.99", "8.08", "3.51", "-81.7", "-39.1", "11", "22", "660", "50", "100",
+                  "60", "7", "4", "1"):
+        assert value in paper, value
+    for row in rows:
+        assert len(row) == 5
+        assert row[3] == "n/a (smoke preset)"  # every experiment here is a smoke run
+        assert row[2] != "—" or "one size only" in row[4]  # all four experiments were given
+    dataset = {row[0]: row[2] for row in rows}
+    assert dataset["data set: transitions N"] == "60"  # smoke: 3 episodes of 20 steps
+    assert dataset["horizon T (timesteps per episode)"] == "20"
+
+
+def test_wilcoxon_table_equals_ranksums_of_the_raw_arrays(report, experiments):
+    markdown = (report / "report.md").read_text()
+    rows = {row[0]: row for row in _table(markdown, "Filtered PILCO vs")}
+    labels = {"pilco": "PILCO (Deisenroth 2011)", "dallaire": "Dallaire 2009",
+              "deisenroth-peters": "Deisenroth & Peters 2012"}
+    with np.load(report / "data" / "common-dataset.npz") as data:
+        exported = {name: data[name] for name in data.files}
+    jobs = experiments["common-dataset"] / "jobs"
+    filtered = exported["filtered-pilco/latent_cost"]
+    with np.load(jobs / "policy-filtered-pilco" / "evaluation.npz") as evaluation:
+        np.testing.assert_array_equal(filtered, evaluation["latent_cost"])
+    steps = filtered.shape[1] - 1
+    start = window_start(steps)
+    assert start == steps // 2 == int(exported["window_start"])
+    for method, label in labels.items():
+        costs = exported[f"{method}/latent_cost"]
+        with np.load(jobs / f"policy-{method}" / "evaluation.npz") as evaluation:
+            np.testing.assert_array_equal(costs, evaluation["latent_cost"])
+        z = np.array([stats.ranksums(costs[:, t], filtered[:, t]).statistic
+                      for t in range(steps + 1)])
+        np.testing.assert_allclose(exported[f"z/{method}"], z, rtol=0, atol=1e-12)
+        row = rows[label]
+        assert float(row[1]) == pytest.approx(z[start:].min(), abs=0.005)
+        assert int(row[2]) == start + int(np.argmin(z[start:]))
+        assert float(row[3]) == pytest.approx(z[-1], abs=0.005)
+    paper_rows = {row[0]: row for row in _table(markdown, "quantity")}
+    vs_pilco = paper_rows["min rank-sum z over t = T/2..T, Filtered PILCO vs PILCO "
+                          "(Deisenroth 2011)"]
+    assert float(vs_pilco[2]) == pytest.approx(float(rows[labels["pilco"]][1]))
+
+
+def test_method_table_matches_the_job_records(report, experiments):
+    rows = {row[0]: row for row in _table((report / "report.md").read_text(),
+                                          "method | predicted total cost")}
+    for method, label in (("pilco", "PILCO (Deisenroth 2011)"), ("filtered-pilco",
+                                                                 "Filtered PILCO")):
+        record = json.loads((experiments["common-dataset"] / "jobs" / f"policy-{method}" /
+                             "job.json").read_text())["result"]
+        row = rows[label]
+        assert float(row[1]) == pytest.approx(record["predicted_total_cost"], abs=0.005)
+        mean, sd = (float(v) for v in row[2].split(" ± "))
+        assert mean == pytest.approx(record["evaluation"]["total_mean"], abs=0.005)
+        assert sd == pytest.approx(record["evaluation"]["total_sd"], abs=0.005)
+        assert float(row[3]) == pytest.approx(record["evaluation"]["mean_second_half"],
+                                              abs=5e-4)
+        assert float(row[4]) == pytest.approx(record["evaluation"]["balanced_fraction"],
+                                              abs=0.005)
+
+
+def test_learning_run_arrays_reproduce_the_run_summaries(report, experiments):
+    """The per-execution totals and window means exported for full-rl and noise-sweep give
+    the evaluation summaries the runs wrote themselves."""
+    for name in ("full-rl", "noise-sweep"):
+        with np.load(report / "data" / f"{name}.npz") as data:
+            exported = {key: data[key] for key in data.files}
+        jobs = sorted((experiments[name] / "jobs").iterdir())
+        assert jobs
+        for job in jobs:
+            summaries = [json.loads(line) for line in
+                         (job / "summary.jsonl").read_text().splitlines()]
+            learning = [s for s in summaries if s["kind"] == "learning"]
+            np.testing.assert_array_equal(exported[f"{job.name}/episodes"],
+                                          [s["episode"] for s in learning])
+            totals = exported[f"{job.name}/total_cost"]
+            windows = exported[f"{job.name}/window_mean"]
+            for index, summary in enumerate(learning):
+                evaluation = summary["evaluation"]
+                assert totals[index].mean() == pytest.approx(evaluation["total_mean"])
+                assert windows[index].mean() == pytest.approx(evaluation["mean_second_half"])
+                assert np.mean(windows[index] < 0.2) == evaluation["balanced_fraction"]
+            np.testing.assert_allclose(exported[f"{job.name}/predicted_total"],
+                                       [s["policy"]["predicted_total_cost"] for s in learning])
+
+
+def test_policy_gain_equals_a_finite_difference(report, experiments):
+    import jax.numpy as jnp
+
+    from algorithms.checkpoint import load_checkpoint
+    from algorithms.core.policy import policy_action
+
+    with np.load(report / "data" / "common-dataset.npz") as data:
+        exported = {name: float(data[f"{name}/policy_gain"]) for name in PAPER_METHODS}
+    gains = {}
+    for method in PAPER_METHODS:
+        policy = load_checkpoint(experiments["common-dataset"] / "jobs" / f"policy-{method}" /
+                                 "policy.npz").policy
+        step = 1e-5
+        up = jnp.array([0.0, step, 0.0, 0.0])
+        difference = float((policy_action(policy, up)[0] - policy_action(policy, -up)[0])
+                           / (2 * step))
+        gains[method] = policy_gain(policy, np.zeros(4))
+        assert gains[method] == pytest.approx(difference, rel=1e-6, abs=1e-8)
+        assert exported[method] == pytest.approx(gains[method], rel=1e-12)
+    assert max(abs(g) for g in gains.values()) > 1e-3  # a real slope, not a trivial zero
+    # pilco and deisenroth-peters optimise the same prediction from the same start
+    assert gains["pilco"] == pytest.approx(gains["deisenroth-peters"])
+    rows = {row[0]: row for row in _table((report / "report.md").read_text(),
+                                          "method | d u / d theta (N/rad)")}
+    assert float(rows["Filtered PILCO"][1]) == pytest.approx(gains["filtered-pilco"], abs=0.05)
+
+
+# -- refusals ---------------------------------------------------------------------------------
+
+def _copy(source: Path, tmp_path: Path) -> Path:
+    target = tmp_path / source.name
+    shutil.copytree(source, target)
+    return target
+
+
+def test_bad_folders_are_refused_clearly(tmp_path, experiments):
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match="does not exist"):
+        build_report([tmp_path / "nowhere"], out)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ValueError, match=r"is not an fpilco experiment folder \(no "
+                                         r"experiment\.json\)"):
+        build_report([empty], out)
+    run_folder = experiments["full-rl"] / "jobs" / "pilco-seed0"
+    with pytest.raises(ValueError, match=r"not an fpilco experiment folder.*learning run"):
+        build_report([run_folder], out)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "experiment.json").write_text(json.dumps({"kind": "something.else"}))
+    with pytest.raises(ValueError, match="is not an fpilco experiment folder"):
+        build_report([foreign], out)
+    with pytest.raises(ValueError, match="both hold a timing experiment"):
+        build_report([experiments["timing"], _copy(experiments["timing"], tmp_path)], out)
+    with pytest.raises(ValueError, match="at least one"):
+        build_report([], out)
+    assert not out.exists()  # nothing written for a refused report
+
+
+def test_incomplete_experiment_names_the_unfinished_jobs(tmp_path, experiments):
+    folder = _copy(experiments["common-dataset"], tmp_path)
+    (folder / "jobs" / "policy-dallaire" / "job.json").unlink()
+    with pytest.raises(ValueError) as error:
+        build_report([folder], tmp_path / "out")
+    message = str(error.value)
+    assert "incomplete" in message and "policy-dallaire" in message
+    assert "policy-pilco" not in message
+    assert f"fpilco experiment common-dataset --preset smoke --seeds 0 --out {folder}" in message
+    assert "again to finish it" in message
+
+
+@pytest.mark.parametrize(("name", "file"), [
+    ("common-dataset", "jobs/policy-pilco/evaluation.npz"),
+    ("common-dataset", "jobs/policy-filtered-pilco/policy.npz"),
+    ("full-rl", "jobs/dallaire-seed0/evaluations/episode_0001.npz"),
+    ("noise-sweep", "jobs/pilco-k16-seed0/summary.jsonl"),
+    ("timing", "jobs/timing/timing.json"),
+])
+def test_a_missing_file_is_named(tmp_path, experiments, name, file):
+    folder = _copy(experiments[name], tmp_path)
+    (folder / file).unlink()
+    with pytest.raises(ValueError, match=re.escape(Path(file).name)) as error:
+        build_report([folder], tmp_path / "out")
+    assert str(folder / file) in str(error.value)
+    assert not (tmp_path / "out").exists()
+
+
+# -- the command line ---------------------------------------------------------------------------
+
+def test_cli_writes_the_report_and_refuses_bad_folders(tmp_path, experiments, capsys):
+    out = tmp_path / "report"
+    assert main(["report", str(experiments["timing"]), "--out", str(out)]) == 0
+    assert f"wrote {out / 'report.md'} and {out / 'report.html'}" in capsys.readouterr().out
+    assert (out / "report.html").read_text().count("data:image/png;base64,") == 1
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err
+    assert "fpilco report: error:" in err and "does not exist" in err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["report", str(empty)]) == 2
+    assert "no experiment.json" in capsys.readouterr().err
+
+
+def test_default_report_folder_is_inside_the_first_folder(tmp_path, experiments):
+    folder = _copy(experiments["timing"], tmp_path)
+    assert build_report([folder]) == folder / "report"
+    assert (folder / "report" / "report.md").is_file()
+
+
+# -- the parts --------------------------------------------------------------------------------
+
+def test_statistics_helpers():
+    assert window_start(60) == 30 and window_start(20) == 10 and window_start(7) == 3
+    assert first_below(np.array([1, 2, 3]), np.array([0.5, 0.1, 0.05])) == 2
+    assert first_below(np.array([1, 2]), np.array([0.5, 0.3])) is None
+    mean, sd = mean_sd(np.array([[1.0, 2.0], [3.0, 6.0]]))
+    np.testing.assert_allclose(mean, [2.0, 4.0])
+    np.testing.assert_allclose(sd, [np.sqrt(2.0), np.sqrt(8.0)])
+    np.testing.assert_array_equal(mean_sd(np.ones((1, 3)))[1], np.zeros(3))
+
+
+def test_agreement_rules():
+    assert judge_z(5.5, 4.99)[0] == "yes"
+    assert judge_z(2.5, 4.99)[0] == "qualitatively"
+    assert judge_z(0.5, 4.99)[0] == "no"
+    assert judge_gain(-75.0, -81.7)[0] == "yes"
+    assert judge_gain(-20.0, -39.1)[0] == "qualitatively"
+    assert judge_gain(5.0, -39.1)[0] == "no"
+    assert judge_episode(8, 7, 15)[0] == "yes"
+    assert judge_episode(12, 7, 15)[0] == "qualitatively"
+    assert judge_episode(None, 7, 15)[0] == "no"
+    assert judge_time(3.0, 4.0)[0] == "yes" and judge_time(0.1, 4.0)[0] == "no"
+    paper_scale = Measured(presets={"common-dataset": "paper"},
+                           z_min={"pilco": 5.2, "dallaire": 2.5, "deisenroth-peters": 0.3})
+    rows = {row.quantity: row for row in comparison_rows(paper_scale)}
+    verdicts = [row.agrees for name, row in rows.items() if name.startswith("min rank-sum")]
+    assert verdicts == ["yes", "qualitatively", "no"]
+    learnt = next(row for name, row in rows.items() if "learnt" in name)
+    assert learnt.agrees == "n/a" and "needs a full-rl folder" in learnt.note
+
+
+def test_markdown_and_html_hold_the_same_content(tmp_path):
+    (tmp_path / "figures").mkdir()
+    (tmp_path / "figures" / "a.png").write_bytes(PNG + b"rest")
+    document = Document("T", [Paragraph("a `b<c>` **d**"),
+                              Table(["x", "y|z"], [["1", "<2>"]]),
+                              Image("figures/a.png", "caption & more")])
+    markdown = to_markdown(document)
+    assert "| x | y\\|z |" in markdown and "](figures/a.png)" in markdown
+    page = to_html(document, tmp_path)
+    assert "<code>b&lt;c&gt;</code>" in page and "<strong>d</strong>" in page
+    assert "<td>&lt;2&gt;</td>" in page and "data:image/png;base64," in page
