@@ -202,3 +202,23 @@ def test_compiled_model_has_the_paper_values() -> None:
     assert model.actuator_ctrllimited[0] == 1
     np.testing.assert_array_equal(model.actuator_ctrlrange[0], [-10.0, 10.0])
     assert model.camera("fixed").id >= 0
+
+
+@pytest.mark.parametrize("seed", FORCE_SEEDS[:3])
+def test_the_uniform_pole_matches_the_papers_printed_equations(seed: int) -> None:
+    """``pole_mass="uniform"`` is the rod the paper's printed ODE describes; the default point
+    mass is not (the two differ by order 1 within the episode)."""
+    forces = random_forces(seed)
+    env = make_env(noise_factor=0.0, seed=0, episode_steps=STEPS, pole_mass="uniform")
+    env.reset()
+    env.physics.set_latent_state(HANGING)
+    states = [env.physics.latent_state()]
+    for force in forces:
+        env.step(np.array([force]))
+        states.append(env.physics.latent_state())
+    rod = simulate_ode(HANGING, forces, params=CartpoleParams(mass="uniform"))
+    assert np.abs(np.array(states) - rod).max() < 1e-5
+    assert np.abs(simulate_ode(HANGING, forces) - rod).max() > 0.1
+    with pytest.raises(ValueError, match="pole_mass"):
+        TaskConfig(pole_mass="heavy")
+

@@ -89,6 +89,7 @@ class RunConfig:
         policy, search, dynamics: the policy's size and start, its optimiser, the dynamics.
         plugins: modules or ``.py`` files imported first (they register extra methods).
         figures: draw the per-episode figure.
+        pole_mass: the simulated pole (``harness.simulation.env.TaskConfig.pole_mass``).
     """
 
     algorithm: str
@@ -103,6 +104,7 @@ class RunConfig:
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     plugins: tuple[str, ...] = ()
     figures: bool = True
+    pole_mass: str = "tip"
 
     def __post_init__(self) -> None:
         if not isinstance(self.algorithm, str) or not self.algorithm:
@@ -121,7 +123,8 @@ class RunConfig:
 
     @property
     def task(self) -> TaskConfig:
-        return TaskConfig(noise_factor=self.noise_factor, episode_steps=self.episode_steps)
+        return TaskConfig(noise_factor=self.noise_factor, episode_steps=self.episode_steps,
+                          pole_mass=self.pole_mass)
 
     @property
     def total_episodes(self) -> int:
@@ -387,7 +390,8 @@ class LearningRun:
         return previous[best], config.random_episodes + best
 
     def _write_log(self, runs: Executions, index: int, kind: str) -> None:
-        mjcf = cartpole_mjcf(self.task.pole_length, self.task.force_limit)
+        mjcf = cartpole_mjcf(self.task.pole_length, self.task.force_limit,
+                             self.task.pole_mass)
         episode = runs.episode(0, episode_index=index,
                                metadata=self._episode_config(index, kind), mjcf=mjcf)
         write_episode(self.path(EPISODE_FOLDER, index, ".mcap"), episode)

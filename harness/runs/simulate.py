@@ -204,7 +204,7 @@ def simulate_episode(config: SimulationConfig, episode_config: dict[str, Any], i
     task = TaskConfig(noise_factor=config.noise_factor, episode_steps=config.steps)
     episode = run_random_episodes(config, [index]).episode(
         0, episode_index=index, metadata=episode_config,
-        mjcf=cartpole_mjcf(task.pole_length, task.force_limit))
+        mjcf=cartpole_mjcf(task.pole_length, task.force_limit, task.pole_mass))
     return write_episode(path, episode)
 
 

@@ -1,4 +1,4 @@
-"""Reference ODE of the point-mass cartpole (McAllister & Rasmussen 2017, section 5).
+"""Reference ODEs of the cartpole (McAllister & Rasmussen 2017, section 5).
 
 Used to check the MuJoCo model (``models/cartpole.xml``); the harness never simulates with it.
 
@@ -23,6 +23,16 @@ Solving the 2x2 system (determinant ``m_p l^2 (m_c + m_p sin^2 theta)``), with
 
     xddot_c   = (f + m_p g sin(theta) cos(theta)) / (m_c + m_p sin^2 theta)
     thetaddot = ((m_c + m_p) g sin(theta) + f cos(theta)) / (l (m_c + m_p sin^2 theta))
+
+The paper's text puts the pole's mass at its tip, but the equations of motion it prints are
+those of a uniform rod of length ``l`` (centre of mass at ``l/2``, inertia ``m_p l^2 / 12`` about
+it); in this convention they read, with ``s = sin(theta)``, ``c = cos(theta)``,
+``M = m_c + m_p``::
+
+    xddot_c   = (4 (u - b xdot_c) - 2 m_p l thetadot^2 s + 3 m_p g s c) / (4 M - 3 m_p c^2)
+    thetaddot = (6 (u - b xdot_c) c - 3 m_p l thetadot^2 s c + 6 M g s) / (l (4 M - 3 m_p c^2))
+
+``CartpoleParams(mass="uniform")`` selects them (``TaskConfig(pole_mass="uniform")`` in MuJoCo).
 """
 
 from __future__ import annotations
@@ -44,6 +54,7 @@ class CartpoleParams:
     pole_length: float = 0.2  # l (m)
     friction: float = 0.1  # b (N s/m), viscous, on the cart
     gravity: float = 9.82  # g (m/s^2)
+    mass: str = "tip"  # "tip": a point mass at the tip; "uniform": a rod (the printed ODE)
 
 
 PAPER_PARAMS = CartpoleParams()
@@ -59,6 +70,17 @@ def cartpole_derivative(
     _, theta, cart_velocity, angular_velocity = np.asarray(state, dtype=np.float64)
     m_c, m_p, l = params.cart_mass, params.pole_mass, params.pole_length
     sin_theta, cos_theta = np.sin(theta), np.cos(theta)
+    if params.mass == "uniform":
+        drive = float(u) - params.friction * cart_velocity
+        denominator = 4.0 * (m_c + m_p) - 3.0 * m_p * cos_theta**2
+        cart_acceleration = (4.0 * drive - 2.0 * m_p * l * angular_velocity**2 * sin_theta
+                             + 3.0 * m_p * params.gravity * sin_theta * cos_theta) / denominator
+        angular_acceleration = (6.0 * drive * cos_theta
+                                - 3.0 * m_p * l * angular_velocity**2 * sin_theta * cos_theta
+                                + 6.0 * (m_c + m_p) * params.gravity * sin_theta) / (
+                                    l * denominator)
+        return np.array([cart_velocity, angular_velocity, cart_acceleration,
+                         angular_acceleration])
     effective_mass = m_c + m_p * sin_theta**2
     force = float(u) - params.friction * cart_velocity - m_p * l * sin_theta * angular_velocity**2
     cart_acceleration = (force + m_p * params.gravity * sin_theta * cos_theta) / effective_mass

@@ -87,6 +87,8 @@ class TaskConfig:
         pole_length: ``l`` (m); rewrites the MJCF (tip mass position) and enters the cost.
         cost_width: ``sigma_c`` (m) of the saturating cost.
         force_limit: the force is clipped to ``[-force_limit, force_limit]`` N (MuJoCo ctrlrange).
+        pole_mass: ``"tip"`` (the paper's text: a point mass at the tip) or ``"uniform"`` (a
+            rod, as the paper's printed equations of motion; see :func:`cartpole_mjcf`).
     """
 
     noise_factor: float = 3.0
@@ -96,6 +98,7 @@ class TaskConfig:
     pole_length: float = POLE_LENGTH
     cost_width: float = COST_WIDTH
     force_limit: float = FORCE_LIMIT
+    pole_mass: str = "tip"
 
     def __post_init__(self) -> None:
         _finite_real("noise_factor", self.noise_factor, minimum=0.0)
@@ -116,6 +119,8 @@ class TaskConfig:
         object.__setattr__(self, "initial_std", std)
         for name in ("pole_length", "cost_width", "force_limit"):
             _finite_real(name, getattr(self, name), minimum=0.0, strict=True)
+        if self.pole_mass not in POLE_MASSES:
+            raise ValueError(f"pole_mass must be one of {POLE_MASSES}, got {self.pole_mass!r}")
 
     @property
     def initial_std_vector(self) -> np.ndarray:
@@ -140,14 +145,30 @@ class TaskConfig:
         )
 
 
-def cartpole_mjcf(pole_length: float = 0.2, force_limit: float = 10.0) -> str:
-    """MJCF text of the cartpole; the shipped file verbatim for the paper's values."""
+POLE_MASSES = ("tip", "uniform")
+POLE_MASS = 0.5  # kg
+
+
+def cartpole_mjcf(pole_length: float = 0.2, force_limit: float = 10.0,
+                  pole_mass: str = "tip") -> str:
+    """MJCF text of the cartpole; the shipped file verbatim for the paper's values.
+
+    ``pole_mass="uniform"`` spreads the pole's 0.5 kg along it (a rod: centre of mass at
+    ``l / 2``, inertia ``m l^2 / 12`` about it), the body the paper's printed equations of
+    motion describe; the default ``"tip"`` is the point mass at the tip its text describes.
+    """
+    if pole_mass not in POLE_MASSES:
+        raise ValueError(f"pole_mass must be one of {POLE_MASSES}, got {pole_mass!r}")
     text = model_path().read_text()
-    if pole_length == 0.2 and force_limit == 10.0:
+    if pole_length == 0.2 and force_limit == 10.0 and pole_mass == "tip":
         return text
     root = ElementTree.fromstring(text)
     pole = _find_named(root, "body", "pole")
-    _set_component(_single(pole, "inertial"), "pos", 2, pole_length)
+    inertial = _single(pole, "inertial")
+    _set_component(inertial, "pos", 2, pole_length if pole_mass == "tip" else pole_length / 2)
+    if pole_mass == "uniform":
+        rod = POLE_MASS * pole_length**2 / 12.0
+        inertial.set("diaginertia", f"{rod!r} {rod!r} 1e-12")
     _set_component(_find_named(root, "site", "tip"), "pos", 2, pole_length)
     _set_component(_find_named(root, "site", "goal"), "pos", 2, pole_length)
     _set_component(_find_named(root, "geom", "tip_ball"), "pos", 2, pole_length)
@@ -162,7 +183,8 @@ class CartpolePhysics(mujoco.Physics):
     @classmethod
     def from_config(cls, config: TaskConfig) -> CartpolePhysics:
         """Physics compiled from the MJCF for ``config.pole_length`` and ``config.force_limit``."""
-        return cls.from_xml_string(cartpole_mjcf(config.pole_length, config.force_limit))
+        return cls.from_xml_string(cartpole_mjcf(config.pole_length, config.force_limit,
+                                                 config.pole_mass))
 
     def latent_state(self) -> np.ndarray:
         """``(4,)`` float64 noise-free state ``[x_c, theta, xdot_c, thetadot]`` (a copy)."""
