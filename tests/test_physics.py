@@ -27,9 +27,9 @@ def random_forces(seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-10.0, 10.0, STEPS)
 
 
-def mujoco_trajectory(x0: np.ndarray, forces: np.ndarray) -> np.ndarray:
+def mujoco_trajectory(x0: np.ndarray, forces: np.ndarray, **overrides) -> np.ndarray:
     """``(T + 1, 4)`` latent states through the dm_control environment (10 RK4 sub-steps)."""
-    env = make_env(noise_factor=0.0, seed=0, episode_steps=len(forces))
+    env = make_env(noise_factor=0.0, seed=0, episode_steps=len(forces), **overrides)
     env.reset()
     env.physics.set_latent_state(x0)
     states = [env.physics.latent_state()]
@@ -209,15 +209,9 @@ def test_the_uniform_pole_matches_the_papers_printed_equations(seed: int) -> Non
     """``pole_mass="uniform"`` is the rod the paper's printed ODE describes; the default point
     mass is not (the two differ by order 1 within the episode)."""
     forces = random_forces(seed)
-    env = make_env(noise_factor=0.0, seed=0, episode_steps=STEPS, pole_mass="uniform")
-    env.reset()
-    env.physics.set_latent_state(HANGING)
-    states = [env.physics.latent_state()]
-    for force in forces:
-        env.step(np.array([force]))
-        states.append(env.physics.latent_state())
+    states = mujoco_trajectory(HANGING, forces, pole_mass="uniform")
     rod = simulate_ode(HANGING, forces, params=CartpoleParams(mass="uniform"))
-    assert np.abs(np.array(states) - rod).max() < 1e-5
+    assert np.abs(states - rod).max() < 1e-5
     assert np.abs(simulate_ode(HANGING, forces) - rod).max() > 0.1
     with pytest.raises(ValueError, match="pole_mass"):
         TaskConfig(pole_mass="heavy")

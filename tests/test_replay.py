@@ -15,6 +15,7 @@ import pytest
 import rerun as rr
 from fpilco_models import model_path
 
+from algorithms.problem import STATE_NAMES
 from harness.records.episode import Episode
 from harness.records.logs import LogFormatError, read_episodes, write_episode
 from harness.simulation.env import cartpole_mjcf
@@ -39,7 +40,6 @@ from harness.viewing.server import (
 STEPS = 30  # control steps T: T + 1 states, T actions
 STATES = STEPS + 1
 STEP_NS = 33_333_333
-STATE_NAMES = ("x_c", "theta", "xdot_c", "thetadot")
 SCENE_ENTITIES = {
     "/world/latent/cart",
     "/world/latent/pole",

@@ -124,6 +124,11 @@ _loss_and_gradient = jax.jit(
 )
 
 
+def compile_count() -> int:
+    """Compiled versions of the Direct objective in this process (one per data shape)."""
+    return int(_loss_and_gradient._cache_size())
+
+
 def _objective_data(Z, U, m0, S0, weights=None) -> tuple:
     """The data arguments of the compiled objective: ``Z, U, m0, S0`` and the trajectory
     weights ``(R,)`` (ones by default), as float64 arrays."""

@@ -133,13 +133,10 @@ def _run_versions(experiment: Experiment) -> set[str]:
 
 
 def _machine() -> dict[str, str]:
-    cpu = platform.processor() or platform.machine()
-    with suppress(OSError), open("/proc/cpuinfo") as handle:
-        for line in handle:
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    return {"platform": platform.platform(), "cpu": cpu}
+    from harness.bench.run import machine_info
+
+    info = machine_info()
+    return {"platform": info["platform"], "cpu": info["cpu"]}
 
 
 def _git_commit(root: Path | None = None) -> str | None:

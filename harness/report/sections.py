@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from algorithms.problem import CONTROL_TIMESTEP
 from harness.report import figures as fig
 from harness.report.document import Document, Heading, Image, Paragraph, Table
 from harness.report.load import (
@@ -99,7 +100,7 @@ def collect_common_dataset(experiment: Experiment) -> CommonDataset:
     result = dynamics_record.get("result") or {}
     inputs = read_arrays(experiment.job_dir("dynamics") / "dynamics.npz",
                          ("dynamics/model/inputs",), f"job dynamics of {experiment.folder}")
-    dt = float((config.get("problem") or {}).get("dt", 1.0 / 30.0))
+    dt = float((config.get("problem") or {}).get("dt", CONTROL_TIMESTEP))
     try:
         transitions = int(result["transitions"])
         dataset = {"episodes": int(result["trajectories"]), "seconds": transitions * dt,

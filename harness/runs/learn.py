@@ -47,6 +47,7 @@ from algorithms.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from algorithms.core.direct_coordinates import compile_count as direct_compile_count
 from algorithms.dynamics import DynamicsConfig, DynamicsFit, learn_dynamics
 from algorithms.methods import get_method, load_plugin
 from algorithms.policy import PolicyConfig, PolicyParams, initial_policy_params
@@ -363,6 +364,7 @@ class LearningRun:
                 "policy_s": search.wall_time_s,
                 "execution_and_evaluation_s": execution_time,
                 "policy_objective_compilations": compile_count(),
+                "dynamics_objective_compilations": direct_compile_count(),
             },
         }
         outcome = EpisodeOutcome(summary, runs.observation[0], runs.action[0])
