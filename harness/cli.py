@@ -47,8 +47,9 @@ def _positive_int(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fpilco",
-        description="Filtered PILCO benchmark harness: noisy MuJoCo cartpole, JAX GP/belief "
-        "core, MCAP episode logs, replay.",
+        description="Filtered PILCO benchmark harness: the noisy MuJoCo cartpole, four learning "
+        "methods on one JAX GP/belief core, the paper's experiments and their report, MCAP "
+        "episode logs and replay.",
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

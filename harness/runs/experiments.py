@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +49,9 @@ class Sizes:
 
     Attributes: as :class:`harness.runs.learn.RunConfig` and its parts; ``dataset_episodes``
     are the learning episodes of ``common-dataset``'s data set, ``rl_episodes`` those of
-    ``full-rl``, ``sweep_episodes`` those of ``noise-sweep``.
+    ``full-rl``, ``sweep_episodes`` those of ``noise-sweep``; ``dataset_dynamics_workers``
+    processes fit the dynamics of ``common-dataset``'s data set (the only job then running,
+    so it may use every core).
     """
 
     episode_steps: int = 60
@@ -66,6 +68,7 @@ class Sizes:
     sweep_episodes: int = 10
     noise_factor: float = 3.0
     noise_levels: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0)
+    dataset_dynamics_workers: int = 2
 
     def run_config(self, algorithm: str, noise_factor: float, episodes: int, seed: int
                    ) -> RunConfig:
@@ -89,7 +92,7 @@ PRESET_SIZES = {
     "smoke": Sizes(episode_steps=20, num_basis=10, num_inducing=12, policy_iterations=10,
                    dynamics_iterations=10, warm_dynamics_iterations=5, ar_iterations=20,
                    fresh_fits=1, evaluation_executions=10, dataset_episodes=2, rl_episodes=2,
-                   sweep_episodes=1, noise_levels=(1.0, 16.0)),
+                   sweep_episodes=1, noise_levels=(1.0, 16.0), dataset_dynamics_workers=1),
 }
 
 
@@ -175,10 +178,12 @@ def _learning_job(job_id: str, config: RunConfig) -> Job:
 
 def _common_dataset_jobs(spec: ExperimentSpec) -> list[Job]:
     sizes, seed = spec.sizes, spec.seeds[0]
-    dataset = _learning_job("dataset", sizes.run_config("pilco", sizes.noise_factor,
-                                                        sizes.dataset_episodes, seed))
+    config = sizes.run_config("pilco", sizes.noise_factor, sizes.dataset_episodes, seed)
+    dataset = _learning_job("dataset", replace(config, dynamics=replace(
+        config.dynamics, workers=sizes.dataset_dynamics_workers)))
+    shared_dynamics = replace(sizes.dynamics_config(), workers=sizes.dataset_dynamics_workers)
     dynamics = Job("dynamics", "shared-dynamics",
-                   {"dataset": "dataset", "dynamics": asdict(sizes.dynamics_config()),
+                   {"dataset": "dataset", "dynamics": asdict(shared_dynamics),
                     "seed": seed}, depends_on=("dataset",))
     policies = [
         Job(f"policy-{method}", "policy",

@@ -122,8 +122,12 @@ def _init_local_worker(counter, cpus: tuple[int, ...]) -> None:
     from algorithms import runtime
 
     if cpus and os.environ.get("FPILCO_CPU_AFFINITY", "").lower() != "all":
-        os.sched_setaffinity(0, {cpus[index % len(cpus)]})
-    runtime.configure(cpu="auto" if cpus else None)
+        # every usable core first (a spawned process inherits the controller's one), so that a
+        # job's own worker processes (the Direct fit's) may use the others
+        os.sched_setaffinity(0, set(cpus))
+        runtime.configure(cpu=index)
+    else:
+        runtime.configure(cpu=None)
 
 
 def _local_pool(workers: int):
