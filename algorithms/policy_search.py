@@ -66,8 +66,9 @@ class PolicySearchResult:
     """What :func:`optimise_policy` did.
 
     Attributes:
-        params: the best :class:`PolicyParams` found.
-        predicted_cost: its predicted total cost; initial_cost: the warm start's.
+        params: the best :class:`PolicyParams` found (the warm start, unchanged, when the
+            predicted cost is not finite at any start).
+        predicted_cost: its predicted total cost (NaN then); initial_cost: the warm start's.
         iterations, evaluations, rejected: summed over the starts.
         start_costs: the final predicted cost of each start (the warm start first).
         history: ``(iterations + 1,)`` the best cost per iteration of the chosen start.
@@ -143,7 +144,13 @@ def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
         except ValueError:  # a start whose predicted cost is not finite: skipped
             results.append(None)
     if all(result is None for result in results):
-        raise ValueError(f"{method.name}: the predicted cost is not finite at any start")
+        # Nothing to optimise (a model whose predictions diverge for every policy, e.g. fitted
+        # to one episode of heavy noise): the warm start is returned unchanged, its cost NaN.
+        return PolicySearchResult(
+            params=jax.tree_util.tree_map(jnp.asarray, params0), predicted_cost=float("nan"),
+            initial_cost=float("nan"), iterations=0, evaluations=len(starts), rejected=0,
+            start_costs=tuple(float("nan") for _ in starts), history=np.full(1, np.nan),
+            wall_time_s=time.perf_counter() - start_time)
     finite = [i for i, result in enumerate(results) if result is not None]
     best = min(finite, key=lambda i: (results[i].value, i))
     chosen = results[best]

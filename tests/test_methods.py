@@ -109,3 +109,18 @@ def test_policy_weights_solve_the_pseudo_target_system():
     grad = jax.grad(lambda p: jnp.sum(core.policy_action(rbf_policy(p, PROBLEM),
                                                          jnp.asarray(PROBLEM.mu0))))(params)
     assert set(vars(grad)) == {"centers", "targets", "log_lengthscales"}
+
+
+def test_a_model_whose_predictions_diverge_leaves_the_policy_unchanged():
+    """Every start's predicted cost is NaN (a model fitted to one episode of heavy noise can
+    diverge for every policy): the search returns the warm start instead of failing the run."""
+    dynamics = _dynamics()
+    broken = Dynamics(dynamics.model, dynamics.obs_noise_cov * np.nan, dynamics.process_noise_cov)
+    small = PolicyConfig(num_basis=6)
+    start = initial_policy_params(PROBLEM, small, 2)
+    result = optimise_policy(get_method("pilco"), start, broken, PROBLEM,
+                             PolicySearchConfig(max_iterations=3, restarts=1), small)
+    assert np.isnan(result.predicted_cost) and result.iterations == 0
+    for a, b in zip(jax.tree_util.tree_leaves(result.params), jax.tree_util.tree_leaves(start),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -225,7 +225,7 @@ def read_policy_job(experiment: Experiment, job_id: str) -> PolicyJob:
             method=str(result["method"]), latent_cost=arrays["latent_cost"],
             predicted_cost_mean=arrays["predicted_cost_mean"],
             predicted_cost_var=arrays["predicted_cost_var"],
-            predicted_total=float(result["predicted_total_cost"]),
+            predicted_total=_number(result["predicted_total_cost"]),
             policy_s=float(result["policy_s"]), iterations=int(result["iterations"]),
             wall_time_s=float(record["wall_time_s"]), policy=checkpoint.policy,
             goal=np.zeros_like(np.asarray(checkpoint.problem.mu0, dtype=float)))
@@ -299,7 +299,7 @@ def read_run(experiment: Experiment, job_id: str) -> RunData:
         arrays = read_arrays(path, EVALUATION_ARRAYS, f"episode {index} of {what}")
         cost = arrays["latent_cost"]
         try:
-            columns["predicted_total"].append(float(summary["policy"]["predicted_total_cost"]))
+            columns["predicted_total"].append(_number(summary["policy"]["predicted_total_cost"]))
             columns["dynamics_s"].append(float(summary["timing"]["dynamics_s"]))
             columns["policy_s"].append(float(summary["timing"]["policy_s"]))
         except (KeyError, TypeError) as error:
@@ -317,3 +317,8 @@ def read_run(experiment: Experiment, job_id: str) -> RunData:
                    seed=int(config.get("seed", 0)),
                    **{key: np.asarray(value) for key, value in columns.items()},
                    wall_time_s=float(record.get("wall_time_s", 0.0)))
+
+
+def _number(value: Any) -> float:
+    """A summary's number as a float; None (not finite when it was written) becomes NaN."""
+    return float("nan") if value is None else float(value)

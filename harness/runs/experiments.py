@@ -297,7 +297,7 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
     from algorithms.policy import PolicyConfig, initial_policy_params
     from algorithms.policy_search import optimise_policy, predict
     from harness.records.files import write_npz_atomically
-    from harness.runs.learn import evaluation_summary, stream
+    from harness.runs.learn import evaluation_summary, finite_or_none, stream
     from harness.simulation.env import TaskConfig
     from harness.simulation.episodes import run_executions
 
@@ -330,8 +330,9 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
         predicted_cost_var=np.asarray(prediction.cost_var),
         predicted_state_mean=np.asarray(prediction.state_mean),
         predicted_state_cov=np.asarray(prediction.state_cov))
-    return {"method": method.name, "predicted_total_cost": search.predicted_cost,
-            "initial_total_cost": search.initial_cost, "iterations": search.iterations,
+    return {"method": method.name, "predicted_total_cost": finite_or_none(search.predicted_cost),
+            "initial_total_cost": finite_or_none(search.initial_cost),
+            "iterations": search.iterations,
             "policy_s": search.wall_time_s, "evaluation": evaluation_summary(runs.cost)}
 
 

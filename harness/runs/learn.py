@@ -349,8 +349,8 @@ class LearningRun:
             "dynamics": {k: v for k, v in fit.report.items()
                          if k not in ("wall_time_s", "init_time_s")},
             "policy": {
-                "predicted_total_cost": search.predicted_cost,
-                "initial_total_cost": search.initial_cost,
+                "predicted_total_cost": finite_or_none(search.predicted_cost),
+                "initial_total_cost": finite_or_none(search.initial_cost),
                 "start_costs": [c if np.isfinite(c) else None for c in search.start_costs],
                 "started_from_episode": start_from,
                 "iterations": search.iterations, "evaluations": search.evaluations,
@@ -432,8 +432,14 @@ def second_half(costs: np.ndarray) -> np.ndarray:
     return costs[..., steps // 2:]
 
 
-def _cost_summary(costs: np.ndarray) -> dict[str, float]:
-    return {"total": float(np.sum(costs)), "mean_second_half": float(np.mean(second_half(costs)))}
+def finite_or_none(value: float) -> float | None:
+    """``value``, or None where it is not finite (JSON has no NaN)."""
+    return float(value) if np.isfinite(value) else None
+
+
+def _cost_summary(costs: np.ndarray) -> dict[str, float | None]:
+    return {"total": finite_or_none(np.sum(costs)),
+            "mean_second_half": finite_or_none(np.mean(second_half(costs)))}
 
 
 def evaluation_summary(costs: np.ndarray) -> dict[str, Any]:
@@ -460,9 +466,11 @@ def _progress_line(summary: dict[str, Any], total: int) -> str:
         return f"{head}: random forces, observed cost {summary['episode_cost']['total']:.1f}"
     timing, dynamics, policy = summary["timing"], summary["dynamics"], summary["policy"]
     evaluation = summary["evaluation"]
+    predicted = policy["predicted_total_cost"]
+    predicted = "not finite" if predicted is None else f"{predicted:.1f}"
     line = (f"{head}: dynamics {timing['dynamics_s']:.1f} s ({dynamics['iterations']} it, "
             f"loss {dynamics['final_loss']:.1f}) | policy {timing['policy_s']:.1f} s "
-            f"({policy['iterations']} it, predicted {policy['predicted_total_cost']:.1f}) | "
+            f"({policy['iterations']} it, predicted {predicted}) | "
             f"observed {summary['episode_cost']['total']:.1f}")
     if evaluation is not None:
         line += (f" | evaluation ({evaluation['executions']}) mean cost t>=T/2 "
