@@ -306,6 +306,9 @@ def test_agreement_rules():
     assert judge_gain(-75.0, -81.7)[0] == "yes"
     assert judge_gain(-20.0, -39.1)[0] == "qualitatively"
     assert judge_gain(5.0, -39.1)[0] == "no"
+    assert judge_gain(-0.2, -39.1)[0] == "no"  # the paper's sign, but a flat policy
+    assert judge_gain(-70.0, -39.1)[0] == "qualitatively"
+    assert judge_gain(-100.0, -39.1)[0] == "no"
     assert judge_episode(8, 7, 15)[0] == "yes"
     assert judge_episode(12, 7, 15)[0] == "qualitatively"
     assert judge_episode(None, 7, 15)[0] == "no"

@@ -20,6 +20,7 @@ PAPER_EXPONENTS = {"dynamics": {"N": 1.0, "M": 2.0}, "policy": {"M": 2.0, "P": 2
 Z_TOLERANCE = 1.0
 Z_SIGNIFICANT = 1.96
 GAIN_RELATIVE = 0.25
+GAIN_FACTOR = 2.0
 EPISODE_TOLERANCE = 2
 TIME_FACTOR = 2.0
 EXPONENT_TOLERANCE = 0.5
@@ -32,7 +33,8 @@ TOLERANCES = (
     f"{TIME_FACTOR:g} of the paper's; a growth exponent within {EXPONENT_TOLERANCE:g} of the "
     "stated complexity. **qualitatively**: the z-score is significant in the paper's direction "
     f"(z >= {Z_SIGNIFICANT} at every t of the window: Filtered PILCO's costs lower at p < 0.05, "
-    "two-sided); the gain has the paper's sign; the method learnt, but at another episode. "
+    "two-sided); the gain has the paper's sign and is within a factor "
+    f"{GAIN_FACTOR:g} of it; the method learnt, but at another episode. "
     "**no**: otherwise. **n/a**: not measured here, or measured at the smoke preset (sizes far "
     "below the paper's, so the numbers are reported but not compared)."
 )
@@ -88,11 +90,13 @@ def judge_z(ours: float, paper: float) -> tuple[str, str]:
 def judge_gain(ours: float, paper: float) -> tuple[str, str]:
     if not math.isfinite(ours):
         return "no", "not finite"
-    relative = (ours - paper) / abs(paper)
-    if abs(relative) <= GAIN_RELATIVE:
-        return "yes", f"{relative:+.0%} of the paper's"
-    if ours * paper > 0:
-        return "qualitatively", f"same sign, {relative:+.0%} of the paper's"
+    ratio = ours / paper
+    if abs(ratio - 1) <= GAIN_RELATIVE:
+        return "yes", f"differs by {ratio - 1:+.0%}"
+    if 1 / GAIN_FACTOR <= ratio <= GAIN_FACTOR:
+        return "qualitatively", f"same sign, {ratio:.0%} of the paper's"
+    if ratio > 0:
+        return "no", f"same sign but {ratio:.1%} of the paper's"
     return "no", "opposite sign (or zero)"
 
 
