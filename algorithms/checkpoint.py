@@ -90,7 +90,7 @@ def save_checkpoint(path: Path | str, *, episode: int, method: str, controller: 
         "dynamics/obs_noise_cov": dynamics.obs_noise_cov,
         "dynamics/process_noise_cov": dynamics.process_noise_cov,
     }
-    for field in fields(GPModel):
+    for field in _array_fields(GPModel):
         arrays[f"dynamics/model/{field.name}"] = getattr(dynamics.model, field.name)
     if direct_params is not None:
         for field in fields(DirectParams):
@@ -99,13 +99,19 @@ def save_checkpoint(path: Path | str, *, episode: int, method: str, controller: 
         "format": FORMAT, "version": VERSION, "episode": int(episode), "method": method,
         "controller": controller, "problem": problem.to_record(),
         "policy_input_idx": list(policy.input_idx), "policy_angle_idx": list(policy.angle_idx),
-        "pseudo_noise_std": float(pseudo_noise_std), **(extra or {}),
+        "pseudo_noise_std": float(pseudo_noise_std),
+        "dynamics_angle_inputs": list(dynamics.model.angle_inputs), **(extra or {}),
     }
     arrays = {name: np.asarray(value, dtype=np.float64) for name, value in arrays.items()}
     arrays["meta"] = np.asarray(json.dumps(meta, sort_keys=True))
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     return write_bytes_atomically(path, buffer.getvalue())
+
+
+def _array_fields(cls):
+    """The array fields of a pytree dataclass (its static fields go into ``meta``)."""
+    return [field for field in fields(cls) if not field.metadata.get("static", False)]
 
 
 def load_checkpoint(path: Path | str) -> Checkpoint:
@@ -126,7 +132,8 @@ def load_checkpoint(path: Path | str) -> Checkpoint:
         policy_params = PolicyParams(*(jnp.asarray(arrays[f"policy/{name}"])
                                        for name in ("centers", "targets", "log_lengthscales")))
         model = GPModel(**{field.name: jnp.asarray(arrays[f"dynamics/model/{field.name}"])
-                           for field in fields(GPModel)})
+                           for field in _array_fields(GPModel)},
+                        angle_inputs=tuple(int(i) for i in meta.get("dynamics_angle_inputs", ())))
         dynamics = Dynamics(model, jnp.asarray(arrays["dynamics/obs_noise_cov"]),
                             jnp.asarray(arrays["dynamics/process_noise_cov"]))
         direct = None

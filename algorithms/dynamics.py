@@ -38,14 +38,15 @@ from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_init import (
     DirectWarmStart,
     autoregressive_data,
+    fit_autoregressive_gp,
     fitc_effective_noise_var,
     identity_mean,
 )
 from algorithms.core.direct_params import DirectParams, direct_model
 from algorithms.core.direct_train import train_direct
 from algorithms.core.gp import GPModel
-from algorithms.core.train import GPTrainConfig, train_gp
-from algorithms.problem import ControlProblem
+from algorithms.core.train import GPTrainConfig
+from algorithms.problem import ANGLE_INDICES, ControlProblem
 
 
 @jax.tree_util.register_dataclass
@@ -82,6 +83,11 @@ class DynamicsConfig:
         prior_mean: the GP's starting linear mean: ``"euler"`` (positions advanced by
             ``dt`` times their velocities, as the authors' cartpole GP) or ``"identity"``
             (``x_{t+1} = x_t``, PILCO's difference targets).
+        angle_inputs: how the GP's kernel sees the pole angle: ``"raw"`` (the angle itself,
+            as the paper's equations write the GP) or ``"trig"`` (its sine and cosine in its
+            place, as the authors' code's ``gpa`` and pilco-matlab do; the learnt dynamics are
+            then periodic in the angle, so data of one turn inform the next). The linear prior
+            mean stays on the raw state either way.
     """
 
     method: Literal["direct", "fitc"] = "direct"
@@ -94,8 +100,11 @@ class DynamicsConfig:
     workers: int = 1
     pad_multiple: int = 4
     prior_mean: Literal["euler", "identity"] = "euler"
+    angle_inputs: Literal["raw", "trig"] = "raw"
 
     def __post_init__(self) -> None:
+        if self.angle_inputs not in ("raw", "trig"):
+            raise ValueError(f"angle_inputs must be 'raw' or 'trig', got {self.angle_inputs!r}")
         if self.method not in ("direct", "fitc"):
             raise ValueError(f"dynamics method must be 'direct' or 'fitc', got {self.method!r}")
         if self.prior_mean not in ("euler", "identity"):
@@ -109,6 +118,11 @@ class DynamicsConfig:
             minimum = 0 if name.endswith("iterations") or name == "fresh_fits" else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+    @property
+    def kernel_angles(self) -> tuple[int, ...]:
+        """The state indices the kernel sees as sine and cosine (``GPModel.angle_inputs``)."""
+        return ANGLE_INDICES if self.angle_inputs == "trig" else ()
 
     def ar_config(self) -> GPTrainConfig:
         return GPTrainConfig(kind="fitc", num_inducing=self.num_inducing, restarts=1,
@@ -158,14 +172,16 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     if config.method == "fitc":
         return _learn_fitc(Z, U, _prior_mean(problem, config), config, capacity, seed, start)
     direct_config = DirectConfig(
-        max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers)
+        max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers,
+        angle_inputs=config.kernel_angles)
     warm = None
     if (previous is not None and previous.direct_params is not None
             and config.warm_start != "none" and fit_index >= config.fresh_fits):
         warm = DirectWarmStart(previous.direct_params, previous.dynamics.model,
                                refresh_pseudo_inputs=config.warm_start == "refresh")
         direct_config = DirectConfig(max_iterations=config.warm_iterations,
-                                     ar_config=config.ar_config(), workers=config.workers)
+                                     ar_config=config.ar_config(), workers=config.workers,
+                                     angle_inputs=config.kernel_angles)
     result = train_direct(Z, U, direct_config, m0=problem.mu0, S0=problem.V0, seed=seed,
                           warm_start=warm, pad_to=capacity,
                           prior_mean=_prior_mean(problem, config))
@@ -196,9 +212,9 @@ def _prior_mean(problem: ControlProblem, config: DynamicsConfig) -> np.ndarray:
 
 def _learn_fitc(Z, U, phi, config: DynamicsConfig, capacity: int, seed: int, start: float):
     X, Y = autoregressive_data(Z, U)
-    D = Z.shape[2]
-    model, train_report = train_gp(X, Y, config.ar_config(), phi=phi, b=np.zeros(D), seed=seed,
-                                   pad_to=capacity * (Z.shape[1] - 1))
+    model, train_report = fit_autoregressive_gp(X, Y, config.ar_config(), phi,
+                                                config.kernel_angles, seed=seed,
+                                                pad_to=capacity * (Z.shape[1] - 1))
     half_noise = 0.5 * fitc_effective_noise_var(model, X)
     noise = jnp.diag(jnp.asarray(half_noise))
     report = {
@@ -215,9 +231,10 @@ def _learn_fitc(Z, U, phi, config: DynamicsConfig, capacity: int, seed: int, sta
     return DynamicsFit(Dynamics(model, noise, noise), None, report)
 
 
-def dynamics_from_direct(params: DirectParams, pseudo_inputs) -> Dynamics:
+def dynamics_from_direct(params: DirectParams, pseudo_inputs,
+                         angle_inputs: tuple[int, ...] = ()) -> Dynamics:
     """The :class:`Dynamics` of Direct-method parameters (e.g. read from a checkpoint)."""
     from algorithms.core.direct_params import noise_covariances
 
     Seps, Sw = noise_covariances(params)
-    return Dynamics(direct_model(params, jnp.asarray(pseudo_inputs)), Seps, Sw)
+    return Dynamics(direct_model(params, jnp.asarray(pseudo_inputs), angle_inputs), Seps, Sw)

@@ -31,6 +31,7 @@ from algorithms.core.gp import (
     fitc_nlml,
     gp_exact,
     gp_fitc,
+    gp_kernel_mean,
     gp_predict,
     se_kernel,
 )
@@ -108,6 +109,7 @@ __all__ = [
     "fitc_nlml",
     "gp_exact",
     "gp_fitc",
+    "gp_kernel_mean",
     "gp_moments",
     "gp_moments_hierarchical",
     "gp_moments_known_action",

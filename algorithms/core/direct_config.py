@@ -38,6 +38,8 @@ class DirectConfig:
             (:mod:`algorithms.core.direct_workers`). The default 1 evaluates in this process
             alone, which suits running independent jobs side by side; set it to the number of
             free cores to train one model faster.
+        angle_inputs: state indices whose sine and cosine the GP's kernel sees in place of the
+            angle (:class:`~algorithms.core.gp.GPModel`); empty: the kernel sees ``[x; u]``.
     """
 
     max_iterations: int = 150
@@ -52,8 +54,10 @@ class DirectConfig:
     tolerance: float = 1e-10
     history_size: int = 200
     workers: int = 1
+    angle_inputs: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "angle_inputs", tuple(int(i) for i in self.angle_inputs))
         if self.max_iterations < 0:
             raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations}")
         for name in ("history_size", "workers"):

@@ -30,6 +30,7 @@ from algorithms.core.direct_params import (
     with_pseudo_residuals,
 )
 from algorithms.core.gp import GPModel
+from algorithms.core.trig import kernel_inputs
 
 _LINEAR_MEAN_FIELDS = ("phi", "b")
 
@@ -47,7 +48,7 @@ def coordinate_scales(params: DirectParams, Z, U, config: DirectConfig) -> dict:
                     + np.exp(2.0 * np.asarray(params.log_process_noise_std)))
     X, _ = autoregressive_data(np.asarray(Z), np.asarray(U))
     rms = np.sqrt(np.mean(X**2, axis=0))
-    std = X.std(axis=0)
+    std = np.asarray(kernel_inputs(X, Z.shape[2], config.angle_inputs)).std(axis=0)
     rms = np.where(rms > 0, rms, 1.0)
     std = np.where(std > 0, std, 1.0)
     scales = {
@@ -57,7 +58,7 @@ def coordinate_scales(params: DirectParams, Z, U, config: DirectConfig) -> dict:
     scales["pseudo_residuals"] = np.repeat(noise[:, None], params.beta.shape[1], axis=1)
     scales["b"] = noise
     scales["phi"] = noise[:, None] / rms[None, :]
-    scales["pseudo_inputs"] = np.broadcast_to(std, (params.beta.shape[1], X.shape[1])).copy()
+    scales["pseudo_inputs"] = np.broadcast_to(std, (params.beta.shape[1], std.shape[0])).copy()
     if not config.learn_linear_mean:
         del scales["b"], scales["phi"]
     if not config.learn_pseudo_inputs:
@@ -111,16 +112,18 @@ def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array
     return with_pseudo_residuals(params, residuals, inputs), inputs
 
 
-def _coordinate_loss(free, fixed, Z, U, m0, S0, weights, barrier_weight, snr_limit, snr_power):
+def _coordinate_loss(free, fixed, Z, U, m0, S0, weights, barrier_weight, snr_limit, snr_power,
+                     angle_inputs=()):
     params, inputs = _split_coordinates(free, fixed)
     return direct_loss(params, inputs, Z, U, m0, S0, snr_limit, snr_power, barrier_weight,
-                       weights)
+                       weights, angle_inputs)
 
 
 # One module-level jitted function: calls with the same shapes and the same free/fixed split
 # (restarts, repeated trainings on same-sized data, the worker processes) reuse one compilation.
 _loss_and_gradient = jax.jit(
-    jax.value_and_grad(_coordinate_loss), static_argnames=("snr_limit", "snr_power")
+    jax.value_and_grad(_coordinate_loss),
+    static_argnames=("snr_limit", "snr_power", "angle_inputs"),
 )
 
 
@@ -141,13 +144,14 @@ def _template_coordinates(Z, U, config: DirectConfig, init_model: GPModel | None
     """Placeholder optimiser coordinates (numpy dicts) of the shapes :func:`train_direct` will
     optimise, for compiling before the initialisation has run."""
     D, d = Z.shape[2], Z.shape[2] + U.shape[2]
+    d_kernel = d + len(config.angle_inputs)
     num_pseudo = config.ar_config.num_inducing if init_model is None else init_model.inputs.shape[0]
     params = DirectParams(
-        beta=jnp.zeros((D, num_pseudo)), log_lengthscales=jnp.zeros((D, d)),
+        beta=jnp.zeros((D, num_pseudo)), log_lengthscales=jnp.zeros((D, d_kernel)),
         log_signal_std=jnp.zeros(D), log_pseudo_noise_std=jnp.zeros(D), phi=jnp.zeros((D, d)),
         b=jnp.zeros(D), log_obs_noise_std=jnp.zeros(D), log_process_noise_std=jnp.zeros(D),
     )
-    free, fixed = _training_coordinates(params, jnp.zeros((num_pseudo, d)), config)
+    free, fixed = _training_coordinates(params, jnp.zeros((num_pseudo, d_kernel)), config)
     return _as_numpy(free), _as_numpy(fixed)
 
 
@@ -176,4 +180,5 @@ def direct_loss_and_gradient(
     config = DirectConfig() if config is None else config
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
     return _loss_and_gradient(free, fixed, *_objective_data(Z, U, m0, S0), 1.0,
-                              snr_limit=config.snr_limit, snr_power=config.snr_power)
+                              snr_limit=config.snr_limit, snr_power=config.snr_power,
+                              angle_inputs=config.angle_inputs)

@@ -12,7 +12,7 @@ comes out far below the camera noise (:func:`fitc_effective_noise_var`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import jax
 import jax.numpy as jnp
@@ -20,8 +20,9 @@ import numpy as np
 
 from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_params import DirectParams, params_from_model, with_pseudo_residuals
-from algorithms.core.gp import GPModel, fitc_terms, gp_predict
-from algorithms.core.train import train_gp
+from algorithms.core.gp import GPModel, fitc_terms, gp_kernel_mean, gp_predict
+from algorithms.core.train import GPTrainConfig, TrainReport, train_gp
+from algorithms.core.trig import kernel_inputs
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,25 @@ def autoregressive_data(Z: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.nd
     return X, Z[:, 1:].reshape(R * (T - 1), D)
 
 
+def fit_autoregressive_gp(X, Y, config: GPTrainConfig, phi, angle_inputs=(), seed: int = 0,
+                          pad_to: int | None = None) -> tuple[GPModel, TrainReport]:
+    """The autoregressive GP ``X = [z_t, u_t] -> Y = z_{t+1}`` with the fixed linear mean
+    ``phi (D, d)`` (:func:`~algorithms.core.train.train_gp`).
+
+    With ``angle_inputs`` the kernel runs on :func:`~algorithms.core.trig.kernel_inputs` of
+    ``X`` and is trained on ``Y`` less the linear mean, which stays on ``X``
+    (:class:`GPModel`).
+    """
+    X, Y, phi = (np.asarray(a, dtype=np.float64) for a in (X, Y, phi))
+    zero = np.zeros(Y.shape[1])
+    if not len(angle_inputs):
+        return train_gp(X, Y, config, phi=phi, b=zero, seed=seed, pad_to=pad_to)
+    features = np.asarray(kernel_inputs(jnp.asarray(X), Y.shape[1], tuple(angle_inputs)))
+    model, report = train_gp(features, Y - X @ phi.T, config, seed=seed, pad_to=pad_to)
+    return replace(model, phi=jnp.asarray(phi), b=jnp.asarray(zero),
+                   angle_inputs=tuple(int(i) for i in angle_inputs)), report
+
+
 def identity_mean(D: int, d: int) -> np.ndarray:
     """``(D, d)`` linear mean ``x_{t+1} = x_t``: PILCO's difference targets."""
     return np.hstack([np.eye(D), np.zeros((D, d - D))])
@@ -69,10 +89,11 @@ def fitc_effective_noise_var(model: GPModel, X) -> np.ndarray:
     FITC's likelihood treats ``Lambda_F = diag(K_ff - Q_ff) + sigma^2 I`` as the noise. On noisy
     cartpole data the trained ``sigma_a^2`` alone is often far below the observation noise (the
     heteroscedastic ``diag(K_ff - Q_ff)`` absorbs it), so the Direct initialisation splits this
-    effective noise variance, not ``sigma_a^2``.
+    effective noise variance, not ``sigma_a^2``. ``X`` are the model's inputs ``[x; u]`` (for
+    a model with angle inputs, mapped to its kernel inputs here).
     """
-    return np.asarray(_fitc_effective_noise_var(model, jnp.asarray(X, dtype=jnp.float64)),
-                      dtype=np.float64)
+    X = kernel_inputs(jnp.asarray(X, dtype=jnp.float64), model.num_outputs, model.angle_inputs)
+    return np.asarray(_fitc_effective_noise_var(model, X), dtype=np.float64)
 
 
 @jax.jit
@@ -104,15 +125,16 @@ def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel |
         if phi.shape != (D, d):
             raise ValueError(f"prior_mean must be ({D}, {d}), got {phi.shape}")
         pad_to = None if capacity is None else capacity * (Z.shape[1] - 1)
-        ar_model, _ = train_gp(X, Y, config.ar_config, phi=phi, b=np.zeros(D), seed=seed,
-                               pad_to=pad_to if config.ar_config.kind == "fitc" else None)
+        ar_model, _ = fit_autoregressive_gp(
+            X, Y, config.ar_config, phi, config.angle_inputs, seed=seed,
+            pad_to=pad_to if config.ar_config.kind == "fitc" else None)
     if warm_start is not None:
         inputs = jnp.asarray(ar_model.inputs if ar_model is not None
                              else warm_start.model.inputs)
         params = _warm_started(warm_start, inputs, config)
         return params, inputs, ar_model
     model = ar_model if init_model is None else init_model
-    if model.inputs.shape[1] != d or model.beta.shape[0] != D:
+    if model.input_dim != d or model.beta.shape[0] != D:
         raise ValueError(
             f"the initial model must map d = {d} inputs to E = D = {D} outputs; got inputs "
             f"{model.inputs.shape} and beta {model.beta.shape}"
@@ -133,6 +155,11 @@ def _warm_started(warm: DirectWarmStart, inputs: jax.Array, config: DirectConfig
     if inputs.shape != jnp.shape(warm.model.inputs) or inputs.shape[0] != params.beta.shape[1]:
         raise ValueError("the warm start has another number of pseudo-inputs than this "
                          f"training ({inputs.shape} against {jnp.shape(warm.model.inputs)})")
+    if warm.model.angle_inputs != config.angle_inputs:
+        raise ValueError(f"the warm start has angle inputs {warm.model.angle_inputs}, this "
+                         f"training {config.angle_inputs}")
+    if warm.model.angle_inputs:  # inputs are kernel inputs: the residual is the kernel part
+        return with_pseudo_residuals(params, gp_kernel_mean(warm.model, inputs).T, inputs)
     targets, _ = gp_predict(warm.model, inputs)  # (Nbar, E)
     residuals = (targets - inputs @ jnp.asarray(params.phi).T - jnp.asarray(params.b)).T
     return with_pseudo_residuals(params, residuals, inputs)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from algorithms.core.direct import direct_nll_batch
-from algorithms.core.gp import GPModel, gp_predict, se_kernel
+from algorithms.core.gp import GPModel, gp_kernel_mean, gp_predict, se_kernel
 from algorithms.core.linalg import cho_solve, safe_cholesky, symmetrize
 
 
@@ -60,13 +60,22 @@ def _pseudo_data_covariances(params: DirectParams, pseudo_inputs: jax.Array) -> 
     )
 
 
-def direct_model(params: DirectParams, pseudo_inputs: jax.Array) -> GPModel:
-    """The pseudo-data GP of ``params`` on ``pseudo_inputs (Nbar, d)``.
+def direct_model(params: DirectParams, pseudo_inputs: jax.Array,
+                 angle_inputs: tuple[int, ...] = ()) -> GPModel:
+    """The pseudo-data GP of ``params`` on ``pseudo_inputs (Nbar, d)`` (kernel inputs, so
+    ``d + k`` columns with ``k`` ``angle_inputs``; see :class:`GPModel`).
 
     ``G_a = (Kbar_a + sigma_bar_a^2 I)^{-1}`` by Cholesky. ``noise_var`` is the GP's own noise,
     the pseudo-noise ``sigma_bar^2`` of its pseudo-targets; the process and observation noise
     are separate (:func:`noise_covariances`).
+    Raises: ValueError if the shapes do not fit together (checked while tracing too).
     """
+    kernel_dim = params.phi.shape[1] + len(angle_inputs)
+    if pseudo_inputs.shape[1] != kernel_dim or params.log_lengthscales.shape[1] != kernel_dim:
+        raise ValueError(
+            f"pseudo-inputs {pseudo_inputs.shape} and log-lengthscales "
+            f"{params.log_lengthscales.shape} need {kernel_dim} columns: the {params.phi.shape[1]} "
+            f"model inputs and one more per angle input {tuple(angle_inputs)}")
     eye = jnp.eye(pseudo_inputs.shape[0])
     G = jax.vmap(lambda K: symmetrize(cho_solve(safe_cholesky(K), eye)))(
         _pseudo_data_covariances(params, pseudo_inputs)
@@ -80,6 +89,7 @@ def direct_model(params: DirectParams, pseudo_inputs: jax.Array) -> GPModel:
         noise_var=jnp.exp(2.0 * params.log_pseudo_noise_std),
         phi=params.phi,
         b=params.b,
+        angle_inputs=tuple(angle_inputs),
     )
 
 
@@ -129,16 +139,19 @@ def direct_loss(
     snr_power: float = 30.0,
     barrier_weight: float = 1.0,
     trajectory_weights: jax.Array | None = None,
+    angle_inputs: tuple[int, ...] = (),
 ) -> jax.Array:
     """The Direct objective: summed forward-filter NLL plus the SNR barrier.
 
     Args: pseudo_inputs ``(Nbar, d)``, Z ``(R, T, D)``, U ``(R, T-1, F)``, m0 ``(D,)``,
         S0 ``(D, D)`` prior on ``x_1``; ``barrier_weight`` scales the barrier and
         ``trajectory_weights (R,)`` the trajectories' NLLs (workers: the barrier on one shard
-        only, 0 for padding trajectories). Returns a scalar.
+        only, 0 for padding trajectories); ``angle_inputs`` as :func:`direct_model`. Returns a
+        scalar.
     """
     Seps, Sw = noise_covariances(params)
-    nll = direct_nll_batch(direct_model(params, pseudo_inputs), Z, U, m0, S0, Sw, Seps,
+    nll = direct_nll_batch(direct_model(params, pseudo_inputs, angle_inputs), Z, U, m0, S0, Sw,
+                           Seps,
                            trajectory_weights)
     return nll + barrier_weight * snr_barrier(params, snr_limit, snr_power)
 
@@ -156,7 +169,7 @@ def params_from_model(
     many small compilations slowed a cold initialisation.
     """
     X = jnp.asarray(model.inputs)
-    y_bar, _ = gp_predict(model, X)  # (Nbar, E)
+    y_bar = None if model.angle_inputs else gp_predict(model, X)[0]  # (Nbar, E)
     log_signal_std = 0.5 * jnp.log(model.signal_var)
     params = DirectParams(
         beta=jnp.zeros_like(model.beta),
@@ -168,4 +181,6 @@ def params_from_model(
         log_obs_noise_std=0.5 * jnp.log(jnp.asarray(obs_noise_var, dtype=jnp.float64)),
         log_process_noise_std=0.5 * jnp.log(jnp.asarray(process_noise_var, dtype=jnp.float64)),
     )
+    if model.angle_inputs:  # X are kernel inputs: the residual is the kernel part
+        return with_pseudo_residuals(params, gp_kernel_mean(model, X).T, X)
     return with_pseudo_residuals(params, (y_bar - X @ model.phi.T - model.b).T, X)

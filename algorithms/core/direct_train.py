@@ -183,7 +183,7 @@ def train_direct(
                 Z, U, config, init_model if warm_start is None else warm_start.model)
             pool = stack.enter_context(DirectWorkerPool(
                 Z, U, m0, S0, bounds[1:], config.snr_limit, config.snr_power, *template,
-                with_barrier=False, shard_size=shard_size,
+                with_barrier=False, shard_size=shard_size, angle_inputs=config.angle_inputs,
             ))
         own_shard = padded_shard(Z, U, *bounds[0], shard_size)
         return _train_direct(Z, U, m0, S0, config, seed, init_model, warm_start, capacity,
@@ -194,7 +194,8 @@ def _train_direct(
     Z, U, m0, S0, config, seed, init_model, warm_start, capacity, pool, own_shard, template,
     start, prior_mean=None
 ) -> DirectResult:
-    static = {"snr_limit": config.snr_limit, "snr_power": config.snr_power}
+    static = {"snr_limit": config.snr_limit, "snr_power": config.snr_power,
+              "angle_inputs": config.angle_inputs}
     own_data = _objective_data(*own_shard[:2], m0, S0, own_shard[2])
     if pool is not None:
         # This process's shard (the first, with the barrier), traced now while the workers
@@ -242,7 +243,7 @@ def _train_direct(
     _check_finite_params("train_direct", params)
     Seps, Sw = noise_covariances(params)
     return DirectResult(
-        model=direct_model(params, pseudo_inputs),
+        model=direct_model(params, pseudo_inputs, config.angle_inputs),
         params=params,
         pseudo_inputs=np.asarray(pseudo_inputs),
         Seps=np.asarray(Seps),

@@ -111,7 +111,8 @@ def _serve(requests, replies) -> None:
     runtime.configure(cpu=None if shard["cpu"] is None else "auto",
                       compilation_cache=shard["cache_dir"])
     data = _objective_data(*(shard[name] for name in ("Z", "U", "m0", "S0", "weights")))
-    static = {"snr_limit": shard["snr_limit"], "snr_power": shard["snr_power"]}
+    static = {"snr_limit": shard["snr_limit"], "snr_power": shard["snr_power"],
+              "angle_inputs": tuple(shard.get("angle_inputs", ()))}
 
     arguments = (*data, shard["barrier_weight"])
     fixed = shard["template_fixed"]
@@ -187,6 +188,7 @@ class DirectWorkerPool:
         Z, U, m0, S0: the data and prior of :func:`algorithms.core.direct_params.direct_loss`.
         bounds: ``[start, stop)`` trajectory ranges, one per worker (:func:`shard_bounds`).
         snr_limit, snr_power: the barrier's constants.
+        angle_inputs: the model's angle inputs (``DirectConfig.angle_inputs``).
         template_free, template_fixed: placeholder coordinates (numpy dicts) of the final
             shapes, compiled for by each worker at start.
         with_barrier: whether the first worker's shard carries the SNR barrier (False when
@@ -196,7 +198,8 @@ class DirectWorkerPool:
 
     def __init__(self, Z, U, m0, S0, bounds: Sequence[tuple[int, int]], snr_limit: float,
                  snr_power: float, template_free: dict, template_fixed: dict,
-                 with_barrier: bool = True, shard_size: int | None = None) -> None:
+                 with_barrier: bool = True, shard_size: int | None = None,
+                 angle_inputs: tuple[int, ...] = ()) -> None:
         self._processes: list[subprocess.Popen] = []
         environment = _worker_environment()
         cache_dir = jax.config.jax_compilation_cache_dir
@@ -219,6 +222,7 @@ class DirectWorkerPool:
                     "cpu": cpu, "Z": shard_Z, "U": shard_U,
                     "m0": np.asarray(m0), "S0": np.asarray(S0), "weights": weights,
                     "snr_limit": snr_limit, "snr_power": snr_power,
+                    "angle_inputs": list(angle_inputs),
                     "barrier_weight": 1.0 if index == 0 and with_barrier else 0.0,
                     "cache_dir": cache_dir, "lock_path": self._lock_path,
                     "template_free": template_free, "template_fixed": template_fixed,

@@ -9,7 +9,7 @@ code works on this one form, so full, FITC and Direct models are interchangeable
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import jax
@@ -24,6 +24,7 @@ from algorithms.core.linalg import (
     symmetrize,
     tri_solve,
 )
+from algorithms.core.trig import kernel_inputs
 
 # Relative jitter on K_uu of a FITC model, 1e-8 * signal_var: part of gp_fitc's public
 # definition (the reference test vectors were made with it).
@@ -48,6 +49,14 @@ class GPModel:
             reference: the moment formulas are latent, and process noise is passed separately.
         phi: ``(E, d)`` linear-mean slopes.
         b: ``(E,)`` linear-mean offsets.
+        angle_inputs: static state indices whose sine and cosine the kernel sees in place of
+            the angle (empty: the kernel sees ``[x; u]``). A dynamics model (``E = D``
+            outputs, inputs ``v = [x; u]``) with angles runs its kernel on
+            ``f(v) = [x without the angles, sin, cos, u]``
+            (:func:`algorithms.core.trig.kernel_inputs`), as the authors' ``gpa`` does:
+            ``inputs``, ``lengthscales`` are then over ``f`` (``d_f = d + k`` columns for
+            ``k`` angles), while the linear mean ``phi`` stays on ``v``. The dynamics are then
+            periodic in the angle, so that data of one turn of the pole inform the next.
     """
 
     inputs: jax.Array
@@ -58,6 +67,7 @@ class GPModel:
     noise_var: jax.Array
     phi: jax.Array
     b: jax.Array
+    angle_inputs: tuple[int, ...] = field(default=(), metadata={"static": True})
 
     @property
     def num_outputs(self) -> int:
@@ -65,6 +75,12 @@ class GPModel:
 
     @property
     def input_dim(self) -> int:
+        """Columns of a point the model is evaluated at: ``v = [x; u]``."""
+        return self.phi.shape[1]
+
+    @property
+    def kernel_dim(self) -> int:
+        """Columns of the kernel's inputs (``input_dim`` plus one per angle input)."""
         return self.inputs.shape[1]
 
 
@@ -281,8 +297,10 @@ def gp_predict(model: GPModel, Xs: jax.Array) -> tuple[jax.Array, jax.Array]:
     if Xs.shape[1] != model.input_dim:
         raise ValueError(f"Xs must have {model.input_dim} columns; got shape {Xs.shape}")
 
+    features = kernel_inputs(Xs, model.num_outputs, model.angle_inputs)
+
     def one_output(ell, sf2, beta_a, G_a):
-        k = se_kernel(Xs, model.inputs, ell, sf2)  # (n, N)
+        k = se_kernel(features, model.inputs, ell, sf2)  # (n, N)
         return k @ beta_a, sf2 - jnp.sum((k @ G_a) * k, axis=1)
 
     mean_gp, var = jax.vmap(one_output)(
@@ -290,3 +308,12 @@ def gp_predict(model: GPModel, Xs: jax.Array) -> tuple[jax.Array, jax.Array]:
     )
     mean = mean_gp.T + Xs @ model.phi.T + model.b
     return mean, var.T
+
+
+def gp_kernel_mean(model: GPModel, features: jax.Array) -> jax.Array:
+    """The kernel part ``k(f, X) beta`` ``(n, E)`` of the posterior mean at kernel inputs
+    ``features (n, kernel_dim)``: the posterior mean less the linear mean (e.g. the residual
+    pseudo-targets of the model's own inputs)."""
+    features = jnp.atleast_2d(jnp.asarray(features, dtype=jnp.float64))
+    return jax.vmap(lambda ell, sf2, beta_a: se_kernel(features, model.inputs, ell, sf2) @ beta_a
+                    )(model.lengthscales, model.signal_var, model.beta).T

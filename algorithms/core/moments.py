@@ -25,6 +25,7 @@ from algorithms.core.linalg import (
     symmetrize,
     tri_solve,
 )
+from algorithms.core.trig import kernel_input_moments, kernel_input_moments_hierarchical
 
 
 def _pair_indices(num_outputs: int) -> tuple[np.ndarray, np.ndarray]:
@@ -292,22 +293,41 @@ def gp_moments(model: GPModel, mu: jax.Array, S: jax.Array):
     """Exact moments of the latent GP output at ``x ~ N(mu, S)`` (PILCO's moment matching with
     a linear prior mean).
 
+    With ``model.angle_inputs`` the kernel inputs ``f(x)`` are moment matched first
+    (:func:`~algorithms.core.trig.kernel_input_moments`, exact) and the GP at that Gaussian
+    (exact for a Gaussian ``f``, so the chain is approximate), as PILCO's ``gpa``.
+
     Args: model (``E`` outputs on ``d`` inputs), mu ``(d,)``, S ``(d, d)`` PSD (may be singular).
     Returns: ``M (E,)``, ``S (E, E)`` (latent, no GP noise), ``C (d, E)``.
     """
     sf2 = model.signal_var
     Phi = model.phi.T
+    mu_f, S_f, chain = _kernel_gaussian(model, mu, S)
     mean_gp, cov_gp, C_hat_unit, traces = se_network_moments(
         model.inputs,
         sf2[:, None] * model.beta,
         model.lengthscales,
-        mu,
-        S,
+        mu_f,
+        S_f,
         (sf2**2)[:, None, None] * model.variance_matrix,
     )
+    C_hat_unit = _chained(chain, C_hat_unit)
     M = small_matmul(model.phi, mu) + model.b + mean_gp
     cov = cov_gp + jnp.diag(sf2 - traces) + _linear_mean_terms(C_hat_unit, Phi, S)
     return M, symmetrize(cov), C_hat_unit + Phi
+
+
+def _kernel_gaussian(model: GPModel, mu: jax.Array, S: jax.Array, state_dim: int | None = None):
+    """The Gaussian of the kernel inputs and the chain factor ``J`` (None without angles)."""
+    if not model.angle_inputs:
+        return mu, S, None
+    D = model.num_outputs if state_dim is None else state_dim
+    return kernel_input_moments(mu, S, D, model.angle_inputs)
+
+
+def _chained(chain, C_f: jax.Array) -> jax.Array:
+    """``J C_f``: a kernel-input ``C`` in the model's input coordinates."""
+    return C_f if chain is None else small_matmul(chain, C_f)
 
 
 def gp_moments_known_action(model: GPModel, m: jax.Array, V: jax.Array, u: jax.Array):
@@ -317,7 +337,8 @@ def gp_moments_known_action(model: GPModel, m: jax.Array, V: jax.Array, u: jax.A
     algebra in the ``D`` state dimensions only (the action folded into factors of q and Q): the
     execution filter's and the Direct method's prediction, where the action is known. Cheaper
     than the ``D + F`` form (``docs/performance.md``) and equal to it up to rounding, which the
-    Direct filter amplifies through ``G = (Kbar + sigma_bar^2 I)^{-1}``.
+    Direct filter amplifies through ``G = (Kbar + sigma_bar^2 I)^{-1}``. With angle inputs
+    the state's kernel inputs ``[x without angles, sin, cos]`` are moment matched first.
 
     Args: model (``E`` outputs on ``D + F`` inputs), m ``(D,)``, V ``(D, D)`` PSD, u ``(F,)``.
     Returns: ``M (E,)``, ``S (E, E)`` (latent, no GP noise), ``C (D, E)`` (the state rows of
@@ -326,22 +347,26 @@ def gp_moments_known_action(model: GPModel, m: jax.Array, V: jax.Array, u: jax.A
     sf2 = model.signal_var
     D = m.shape[0]
     Phi = model.phi.T
+    # With angle inputs the state's kernel inputs [x without angles, sin, cos] come first.
+    m_f, V_f, chain = _kernel_gaussian(model, m, V, state_dim=D)
+    D_f = m_f.shape[0]
     # With no variance in the action dimensions the Gaussian integrals q and Q factorise:
     # q_ai = g_ai q_ai(D) and Q^ab_ij = g_ai g_bj Q^ab_ij(D), log g_ai = -1/2 |(x_i,u - u) /
     # ell_a,u|^2, where (D) marks the integrals over the state dimensions alone (for diagonal
     # widths R = blkdiag(R_D, I) and T = R^{-1} S is zero outside its D x D block).
     log_action = -0.5 * jnp.sum(
-        ((model.inputs[None, :, D:] - u) / model.lengthscales[:, None, D:]) ** 2, axis=-1
+        ((model.inputs[None, :, D_f:] - u) / model.lengthscales[:, None, D_f:]) ** 2, axis=-1
     )  # (E, N)
     mean_gp, cov_gp, C_hat_unit, traces = se_network_moments(
-        model.inputs[:, :D],
+        model.inputs[:, :D_f],
         sf2[:, None] * model.beta,
-        model.lengthscales[:, :D],
-        m,
-        V,
+        model.lengthscales[:, :D_f],
+        m_f,
+        V_f,
         (sf2**2)[:, None, None] * model.variance_matrix,
         log_action,
     )
+    C_hat_unit = _chained(chain, C_hat_unit)
     M = small_matmul(model.phi, jnp.concatenate([m, u])) + model.b + mean_gp
     cov = cov_gp + jnp.diag(sf2 - traces) + _linear_mean_terms(C_hat_unit, Phi[:D], V)
     return M, symmetrize(cov), C_hat_unit + Phi[:D]
@@ -352,6 +377,8 @@ def gp_moments_hierarchical(model: GPModel, mu: jax.Array, S: jax.Array, V: jax.
     ``docs/belief-prediction.md`` §4).
 
     The input is ``B | M ~ N(M, V)`` with ``M ~ N(mu, S)``; ``V`` may have a zero action block.
+    With ``model.angle_inputs`` the kernel inputs' means over beliefs and their expected belief
+    covariance come first (:func:`~algorithms.core.trig.kernel_input_moments_hierarchical`).
 
     Args: model, mu ``(d,)``, S ``(d, d)`` covariance of the belief mean, V ``(d, d)`` belief
         covariance.
@@ -361,25 +388,31 @@ def gp_moments_hierarchical(model: GPModel, mu: jax.Array, S: jax.Array, V: jax.
     sf2 = model.signal_var
     Phi = model.phi.T
     weights = sf2[:, None] * model.beta
+    chain = None
+    mu_f, S_f, V_f = mu, S, V
+    if model.angle_inputs:  # the kernel inputs' distribution over beliefs (gTrigh)
+        mu_f, S_f, V_f, chain = kernel_input_moments_hierarchical(
+            mu, S, V, model.num_outputs, model.angle_inputs)
     # Standard widths at the total covariance S + V: mean, C and Q~ (identity 1 of
     # docs/belief-prediction.md §7).
     mean_gp, cov_total_gp, C_hat, traces = se_network_moments(
         model.inputs,
         weights,
         model.lengthscales,
-        mu,
-        S + V,
+        mu_f,
+        S_f + V_f,
         (sf2**2)[:, None, None] * model.variance_matrix,
     )
+    C_hat = _chained(chain, C_hat)
     quad_tilde = cov_total_gp + jnp.outer(mean_gp, mean_gp)
     # Q^ : widths Lambda_a + V (full matrices) and prefactors c_a, at input covariance S.
-    widths = _diag_widths(model.lengthscales) + V
+    widths = _diag_widths(model.lengthscales) + V_f
     factors = cholesky(widths)
-    precisions = symmetrize(cho_solve_batched(factors, jnp.broadcast_to(jnp.eye(V.shape[0]),
+    precisions = symmetrize(cho_solve_batched(factors, jnp.broadcast_to(jnp.eye(V_f.shape[0]),
                                                                         factors.shape)))
     log_c = 0.5 * (2.0 * jnp.sum(jnp.log(model.lengthscales), axis=1)
                    - logdet_from_cholesky(factors))
-    quad_hat, _ = _pair_quadratics(model.inputs - mu, weights, precisions, S, log_c, None)
+    quad_hat, _ = _pair_quadratics(model.inputs - mu_f, weights, precisions, S_f, log_c, None)
     Sigma_m = quad_hat - jnp.outer(mean_gp, mean_gp) + _linear_mean_terms(C_hat, Phi, S)
     Vbar = quad_tilde - quad_hat + jnp.diag(sf2 - traces) + _linear_mean_terms(C_hat, Phi, V)
     M = small_matmul(model.phi, mu) + model.b + mean_gp

@@ -10,63 +10,13 @@ import numpy as np
 
 from algorithms.core.linalg import small_matmul, symmetrize
 from algorithms.core.moments import se_network_moments
-
-
-def static_indices(idx) -> tuple[int, ...]:
-    """Index arguments are static (they fix shapes): any int sequence becomes a tuple."""
-    return tuple(int(i) for i in np.atleast_1d(np.asarray(idx)))
-
-
-_EXPM1_SWITCH = 30.0
-
-
-def damped_expm1(c: jax.Array, h: jax.Array) -> jax.Array:
-    """``0.5 exp(-h) (exp(c) - 1)``, finite for any ``c`` and ``h >= |c|``.
-
-    The covariances of sines and cosines of Gaussians take this form; computed as written, a
-    variance above about 700 gives ``0 * inf = NaN`` (predictions that spread over many turns
-    of the pole reach it). Beyond ``|c| = 30`` it is evaluated as ``0.5 (exp(c - h) - exp(-h))``.
-    """
-    small = jnp.abs(c) <= _EXPM1_SWITCH
-    c_small = jnp.clip(c, -_EXPM1_SWITCH, _EXPM1_SWITCH)
-    c_large = jnp.where(small, _EXPM1_SWITCH, c)
-    return jnp.where(small, 0.5 * jnp.exp(-h) * jnp.expm1(c_small),
-                     0.5 * (jnp.exp(c_large - h) - jnp.exp(-h)))
-
-
-def trig_moments(m: jax.Array, v: jax.Array, idx):
-    """Moments of ``[sin x_i, cos x_i]`` for the angle indices ``idx`` (exact for Gaussian ``x``;
-    PILCO's ``gTrig``).
-
-    Args: m ``(D,)``, v ``(D, D)``, idx ``(k,)`` static angle indices.
-    Returns: ``M (2k,)``, ``V (2k, 2k)``, ``C (D, 2k)`` with ``Cov[x, trig] = v C``; order
-        ``[sin x_i1, cos x_i1, sin x_i2, ...]``. ``C`` is sparse (angle rows only), by Stein.
-    """
-    idx = np.array(static_indices(idx))
-    m, v = jnp.asarray(m), jnp.asarray(v)
-    D = m.shape[0]
-    k = len(idx)
-    mu = m[idx]
-    var = jnp.diagonal(v)[idx]
-    cov = v[np.ix_(idx, idx)]
-    damp = jnp.exp(-0.5 * var)
-    e_sin = damp * jnp.sin(mu)
-    e_cos = damp * jnp.cos(mu)
-    half_sum = 0.5 * (var[:, None] + var[None, :])
-    p = damped_expm1(cov, half_sum)  # 0.5 e^{-(v_i + v_j)/2} (e^{cov} - 1)
-    n = damped_expm1(-cov, half_sum)
-    diff = mu[:, None] - mu[None, :]
-    total = mu[:, None] + mu[None, :]
-    ss = p * jnp.cos(diff) - n * jnp.cos(total)
-    cc = p * jnp.cos(diff) + n * jnp.cos(total)
-    sc = p * jnp.sin(diff) + n * jnp.sin(total)  # Cov[sin_i, cos_j]
-    M = jnp.stack([e_sin, e_cos], axis=1).reshape(2 * k)
-    V = jnp.stack(
-        [jnp.stack([ss, sc], axis=-1), jnp.stack([sc.T, cc], axis=-1)], axis=1
-    ).reshape(2 * k, 2 * k)
-    C = jnp.zeros((D, 2 * k))
-    C = C.at[idx, 2 * np.arange(k)].set(e_cos).at[idx, 2 * np.arange(k) + 1].set(-e_sin)
-    return M, symmetrize(V), C
+from algorithms.core.trig import (  # noqa: F401  (re-exported: the policy's augmentation)
+    augment,
+    augmented_moments,
+    damped_expm1,
+    static_indices,
+    trig_moments,
+)
 
 
 def squash_moments(m: jax.Array, S: jax.Array, umax: jax.Array):
@@ -152,13 +102,6 @@ class LinearPolicy:
 jax.tree_util.register_dataclass(LinearPolicy, data_fields=["W", "offset"], meta_fields=[])
 
 
-def augment(x: jax.Array, angle_idx: tuple[int, ...]) -> jax.Array:
-    """``aug(x) = [x, sin x_a1, cos x_a1, ...]`` for points ``x (..., D)``."""
-    angles = x[..., np.array(angle_idx)]
-    trig = jnp.stack([jnp.sin(angles), jnp.cos(angles)], axis=-1)
-    return jnp.concatenate([x, trig.reshape(*x.shape[:-1], 2 * len(angle_idx))], axis=-1)
-
-
 def policy_action(policy: RBFPolicy | LinearPolicy, x: jax.Array) -> jax.Array:
     """Deterministic action ``u (F,)`` for ``x (D,)``, or ``(n, F)`` for ``x (n, D)``."""
     x = jnp.asarray(x, dtype=jnp.float64)
@@ -170,19 +113,6 @@ def policy_action(policy: RBFPolicy | LinearPolicy, x: jax.Array) -> jax.Array:
     activation = jnp.exp(-0.5 * jnp.sum(scaled * scaled, axis=-1))
     r = jnp.sum(policy.weights * activation, axis=-1)
     return squash(r, jnp.asarray(policy.umax))
-
-
-def augmented_moments(m: jax.Array, S: jax.Array, angle_idx, input_idx):
-    """Gaussian moments of ``y = aug(x)[input_idx]`` and ``C_xy`` with ``Cov[x, y] = S C_xy``."""
-    m, S = jnp.asarray(m), jnp.asarray(S)
-    M_t, V_t, C_t = trig_moments(m, S, tuple(angle_idx))
-    D = m.shape[0]
-    cross = small_matmul(S, C_t)
-    mean = jnp.concatenate([m, M_t])
-    cov = jnp.block([[S, cross], [cross.T, V_t]])
-    C_full = jnp.concatenate([jnp.eye(D), C_t], axis=1)
-    sel = np.array(static_indices(input_idx))
-    return mean[sel], cov[np.ix_(sel, sel)], C_full[:, sel]
 
 
 def policy_moments(policy: RBFPolicy | LinearPolicy, m: jax.Array, S: jax.Array):
