@@ -1,6 +1,7 @@
 """Policy search: minimise a method's predicted total cost over the policy's parameters.
 
-One jitted value-and-gradient of ``sum_t E[c_t]`` (the method's prediction of ``T + 1`` rows)
+One jitted value-and-gradient of ``sum_t E[c_t]`` (the method's prediction of ``T + 1`` rows;
+with ``PolicySearchConfig.exploration = b``, ``sum_t E[c_t] + b sd[c_t]``)
 with respect to :class:`~algorithms.policy.PolicyParams`, driven by the shared L-BFGS
 (:mod:`algorithms.core.optimize`: non-finite steps rejected, never worse than the start).
 The compiled function is cached per (method, problem, policy noise), so a learning run
@@ -44,14 +45,22 @@ class PolicySearchConfig:
         start_from: where a learning run's next search starts: ``"best-previous"`` (the
             earlier policy predicted best under the new model, as the authors' code) or
             ``"previous"`` (the last one).
+        exploration: weight ``b`` of the predicted cost's standard deviation in the objective
+            ``sum_t (E[c_t] + b sd[c_t])`` (pilco-matlab's ``cost.expl``): negative values are
+            optimistic about uncertain predictions and so explore; 0 (default) is the paper's
+            expected total cost.
     """
 
     max_iterations: int = 300
     history_size: int = 20
     restarts: int = 0
     start_from: str = "best-previous"
+    exploration: float = 0.0
 
     def __post_init__(self) -> None:
+        if not np.isfinite(self.exploration):
+            raise ValueError(f"exploration must be finite, got {self.exploration!r}")
+        object.__setattr__(self, "exploration", float(self.exploration))
         for name, minimum in (("max_iterations", 0), ("history_size", 1), ("restarts", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
@@ -97,19 +106,32 @@ def _prediction(method, problem, pseudo_noise_std, params, dynamics):
     return method.predict(rbf_policy(params, problem, pseudo_noise_std), dynamics, problem)
 
 
-def _total_cost(method, problem, pseudo_noise_std, params, dynamics):
+def search_objective(prediction: Prediction, exploration: float = 0.0) -> jax.Array:
+    """What the policy search minimises: ``sum_t E[c_t]``, plus ``exploration * sum_t sd[c_t]``
+    when ``exploration`` is not 0."""
+    total = jnp.sum(prediction.cost_mean)
+    if exploration == 0.0:
+        return total
+    # The floor keeps the gradient finite where a point prediction has no variance.
+    return total + exploration * jnp.sum(jnp.sqrt(jnp.maximum(prediction.cost_var, 0.0) + 1e-12))
+
+
+def _total_cost(method, problem, pseudo_noise_std, exploration, params, dynamics):
     policy = rbf_policy(params, problem, pseudo_noise_std)
-    return jnp.sum(method.predict(policy, dynamics, problem).cost_mean)
+    return search_objective(method.predict(policy, dynamics, problem), exploration)
 
 
-# One compilation per (method, problem, pseudo-noise) and parameter shapes.
-_value_and_grad = jax.jit(jax.value_and_grad(_total_cost, argnums=3), static_argnums=(0, 1, 2))
+# One compilation per (method, problem, pseudo-noise, exploration) and parameter shapes.
+_value_and_grad = jax.jit(jax.value_and_grad(_total_cost, argnums=4),
+                          static_argnums=(0, 1, 2, 3))
 
 
 def value_and_gradient(method: Method, params: PolicyParams, dynamics: Dynamics,
-                       problem: ControlProblem, pseudo_noise_std: float = 0.01):
-    """The predicted total cost of ``params`` and its gradient (the optimiser's objective)."""
-    return _value_and_grad(method, problem, pseudo_noise_std, params, dynamics)
+                       problem: ControlProblem, pseudo_noise_std: float = 0.01,
+                       exploration: float = 0.0):
+    """The search objective of ``params`` and its gradient (:func:`search_objective`)."""
+    return _value_and_grad(method, problem, pseudo_noise_std, float(exploration), params,
+                           dynamics)
 
 
 def compile_count() -> int:
@@ -125,7 +147,7 @@ def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
     fresh starts drawn from ``seed``)."""
     start_time = time.perf_counter()
     policy_config = PolicyConfig() if policy_config is None else policy_config
-    static = (method, problem, policy_config.pseudo_noise_std)
+    static = (method, problem, policy_config.pseudo_noise_std, config.exploration)
 
     def value_and_grad(params):
         return _value_and_grad(*static, params, dynamics)

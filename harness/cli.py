@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -41,6 +42,13 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return value
 
 
@@ -88,8 +96,17 @@ def build_parser() -> argparse.ArgumentParser:
                      help="L-BFGS iterations of the later, warm-started Direct fits (75)")
     run.add_argument("--dynamics", choices=("direct", "fitc"), default="direct",
                      help="learn the dynamics by the Direct method (default) or FITC on z")
+    run.add_argument("--angle-inputs", choices=("raw", "trig"), default="raw",
+                     help="the dynamics GP's kernel sees the pole angle itself (raw, default) "
+                          "or its sine and cosine (trig, as the authors' code)")
     run.add_argument("--evaluations", type=_non_negative_int, default=100,
                      help="executions evaluating each episode's controller (100)")
+    run.add_argument("--exploration", type=float, default=0.0,
+                     help="weight b of the predicted cost's standard deviation in the policy "
+                          "objective sum_t E[c_t] + b sd[c_t] (0: the paper's; < 0 explores)")
+    run.add_argument("--policy-cost-width", type=_positive_float, default=None,
+                     help="sigma_c (m) of the cost the policy search minimises (default: the "
+                          "task's 0.25); executions are always scored with the task's cost")
     run.add_argument("--restarts", type=_non_negative_int, default=0,
                      help="extra random starts of each policy optimisation (0)")
     run.add_argument("--steps", type=_positive_int, default=60,
@@ -171,12 +188,14 @@ def _run_run(args: argparse.Namespace) -> None:
         algorithm=args.algorithm, noise_factor=args.noise, episodes=args.episodes,
         seed=args.seed, evaluation_executions=args.evaluations, episode_steps=args.steps,
         policy=PolicyConfig(num_basis=args.rbf),
-        search=PolicySearchConfig(max_iterations=args.policy_iterations, restarts=args.restarts),
+        search=PolicySearchConfig(max_iterations=args.policy_iterations, restarts=args.restarts,
+                                  exploration=args.exploration),
         dynamics=DynamicsConfig(method=args.dynamics, num_inducing=args.inducing,
                                 iterations=args.dynamics_iterations,
                                 warm_iterations=args.warm_dynamics_iterations,
-                                workers=args.workers),
+                                workers=args.workers, angle_inputs=args.angle_inputs),
         plugins=tuple(args.plugin), figures=not args.no_figures,
+        policy_cost_width=args.policy_cost_width,
     )
     summaries = run_learning(config, args.out, resume=args.resume,
                              progress=not args.no_progress)

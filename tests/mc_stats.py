@@ -68,6 +68,18 @@ def assert_mc_agrees(name: str, analytic, estimate, standard_error, max_z: float
     return worst
 
 
+def assert_transform_moments_agree(name: str, mean, cov, cross, x: np.ndarray, y: np.ndarray
+                                   ) -> None:
+    """Analytic moments of ``y = g(x)`` against MC of the samples ``x (n, p)``, ``y (n, q)``:
+    ``mean = E[y]``, ``cov = Cov[y]`` and ``cross = Cov[x, y]`` (each via
+    :func:`assert_mc_agrees`)."""
+    samples = {"x": x, "y": y}
+    assert_mc_agrees(f"{name} mean", mean, *batch_statistics(samples, lambda s: s["y"].mean(0)))
+    assert_mc_agrees(f"{name} cov", cov, *batch_statistics(samples, lambda s: sample_cov(s["y"])))
+    assert_mc_agrees(f"{name} cross", cross,
+                     *batch_statistics(samples, lambda s: sample_cov(s["x"], s["y"])))
+
+
 def psd_sqrt(S: np.ndarray) -> np.ndarray:
     """``L`` with ``L L^T = S`` for a PSD (possibly singular) ``S``, via ``eigh``."""
     w, U = np.linalg.eigh(0.5 * (S + S.T))

@@ -24,7 +24,13 @@ from algorithms.core.trig import (
     kernel_input_moments_hierarchical,
     kernel_inputs,
 )
-from tests.mc_stats import assert_mc_agrees, batch_statistics, sample_cov, sample_gaussian
+from tests.mc_stats import (
+    assert_mc_agrees,
+    assert_transform_moments_agree,
+    batch_statistics,
+    sample_cov,
+    sample_gaussian,
+)
 from tests.problems import D, F, d, random_hyperparameters, random_spd, random_spd_correlated
 from tests.test_core_mc import check_gp_moments
 
@@ -87,11 +93,7 @@ def test_kernel_input_moments_against_monte_carlo(seed):
     rng = np.random.default_rng(seed)
     v = sample_gaussian(rng, mu, S, SAMPLES)
     f = np.asarray(kernel_inputs(jnp.asarray(v), D, ANGLES))
-    samples = {"v": v, "f": f}
-    assert_mc_agrees("mean", mu_f, *batch_statistics(samples, lambda s: s["f"].mean(0)))
-    assert_mc_agrees("cov", S_f, *batch_statistics(samples, lambda s: sample_cov(s["f"])))
-    assert_mc_agrees("S J", S @ np.asarray(J),
-                     *batch_statistics(samples, lambda s: sample_cov(s["v"], s["f"])))
+    assert_transform_moments_agree("kernel inputs", mu_f, S_f, S @ np.asarray(J), v, f)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -126,14 +128,21 @@ def test_gp_moments_with_a_known_angle_against_monte_carlo(seed, fitc):
     check_gp_moments(f"angle inputs seed={seed} fitc={fitc}", model, mu, S, seed)
 
 
-def test_monte_carlo_sees_a_dropped_chain():
-    """The MC check above fails if the kernel's ``C`` is not chained back to ``v`` (the test
-    can fail)."""
+def test_monte_carlo_sees_kernel_inputs_out_of_order(monkeypatch):
+    """The MC check above fails when the moments' kernel inputs are laid out differently from
+    the points' (sin and cos swapped): the test can fail."""
+    import algorithms.core.moments as moments
+
+    def swapped(mu, S, state_dim, angle_inputs):
+        mean, cov, J = kernel_input_moments(mu, S, state_dim, angle_inputs)
+        order = np.array([0, 1, 2, 4, 3, 5])
+        return mean[order], cov[np.ix_(order, order)], J[:, order]
+
     model = angle_gp(0)
     mu, S = gaussian_input(0, angle_known=True)
-    broken = dataclasses.replace(model, angle_inputs=())
-    with pytest.raises((AssertionError, ValueError, TypeError)):
-        check_gp_moments("angle inputs ignored", broken, mu, S, 0)
+    monkeypatch.setattr(moments, "kernel_input_moments", swapped)
+    with pytest.raises(AssertionError, match="differs from MC"):
+        check_gp_moments("sin and cos swapped", model, mu, S, 0)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

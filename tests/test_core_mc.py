@@ -15,7 +15,13 @@ import numpy as np
 import pytest
 
 import algorithms.core as core
-from tests.mc_stats import assert_mc_agrees, batch_statistics, sample_cov, sample_gaussian
+from tests.mc_stats import (
+    assert_mc_agrees,
+    assert_transform_moments_agree,
+    batch_statistics,
+    sample_cov,
+    sample_gaussian,
+)
 from tests.problems import (
     D,
     block_state,
@@ -123,11 +129,7 @@ def test_trig_moments(seed):
     M, V, C = core.trig_moments(m, v, idx)
     x = sample_gaussian(rng, m, v, SAMPLES)
     trig = np.stack([np.sin(x[:, 1]), np.cos(x[:, 1]), np.sin(x[:, 3]), np.cos(x[:, 3])], 1)
-    samples = {"x": x, "t": trig}
-    assert_mc_agrees("trig M", M, *batch_statistics(samples, lambda s: s["t"].mean(0)))
-    assert_mc_agrees("trig V", V, *batch_statistics(samples, lambda s: sample_cov(s["t"])))
-    assert_mc_agrees("trig v C", v @ np.asarray(C),
-                     *batch_statistics(samples, lambda s: sample_cov(s["x"], s["t"])))
+    assert_transform_moments_agree("trig", M, V, v @ np.asarray(C), x, trig)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

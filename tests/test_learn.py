@@ -223,3 +223,43 @@ def test_a_method_registered_from_outside_the_package_runs_a_learning_run(tmp_pa
     assert [s["algorithm"] for s in summaries] == ["test-plugin-method"] * 2
     assert not read_episode(out / "episodes" / "episode_0001.mcap").has_belief
     assert json.loads((out / "config.json").read_text())["plugins"] == [str(plugin)]
+
+
+def test_a_run_folder_written_before_the_newer_options_resumes(tmp_path, filtered_run):
+    """A ``config.json`` without the options added later (``angle_inputs``, ``exploration``,
+    ``policy_cost_width``) is the same configuration at their defaults; a changed option is
+    still refused."""
+    import shutil
+
+    copy = tmp_path / "old"
+    shutil.copytree(filtered_run, copy)
+    config_path = copy / "config.json"
+    record = json.loads(config_path.read_text())
+    del record["dynamics"]["angle_inputs"], record["search"]["exploration"]
+    del record["policy_cost_width"]
+    config_path.write_text(json.dumps(record))
+    summaries = _quiet_run(SMALL, copy, resume=True)  # nothing to do: both episodes are done
+    assert len(summaries) == 3
+    with pytest.raises(ValueError, match=r"another configuration.*dynamics"):
+        _quiet_run(replace(SMALL, dynamics=replace(SMALL.dynamics, angle_inputs="trig")), copy,
+                   resume=True)
+
+
+def test_the_policy_cost_width_changes_the_learner_not_the_score(tmp_path):
+    """``policy_cost_width`` is the learner's cost: its predictions and checkpoints use it;
+    executions and evaluations score the task's (paper) cost."""
+    from harness.simulation.env import TaskConfig
+
+    config = replace(SMALL, algorithm="pilco", episodes=1, policy_cost_width=0.1, figures=False)
+    summaries = _quiet_run(config, tmp_path / "run")
+    checkpoint = load_checkpoint(tmp_path / "run" / "checkpoints" / "episode_0001.npz")
+    assert checkpoint.problem.cost_width == 0.1
+    episode = read_episode(tmp_path / "run" / "episodes" / "episode_0001.mcap")
+    task = TaskConfig(noise_factor=3.0, episode_steps=STEPS)
+    from algorithms.problem import saturating_cost
+
+    paper_cost = saturating_cost(episode.latent_state, task.pole_length, task.cost_width)
+    np.testing.assert_allclose(episode.cost, paper_cost, rtol=1e-12)
+    assert summaries[1]["episode_cost"]["total"] == pytest.approx(float(episode.cost.sum()))
+    with pytest.raises(ValueError, match="policy_cost_width"):
+        RunConfig(algorithm="pilco", policy_cost_width=-0.1)

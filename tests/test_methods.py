@@ -124,3 +124,50 @@ def test_a_model_whose_predictions_diverge_leaves_the_policy_unchanged():
     for a, b in zip(jax.tree_util.tree_leaves(result.params), jax.tree_util.tree_leaves(start),
                     strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("name", ["pilco", "filtered-pilco", "dallaire"])
+def test_the_exploration_weight_adds_the_cost_sd_to_the_objective(name):
+    """``exploration = b``: the objective is ``sum_t E[c_t] + b sd[c_t]`` with a finite
+    gradient (also for Dallaire's zero-variance prediction), and a search under it lowers it."""
+    from algorithms.policy_search import search_objective, value_and_gradient
+
+    dynamics = _dynamics()
+    method = get_method(name)
+    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12), 7)
+    prediction = predict(method, params, dynamics, PROBLEM)
+    mean = float(np.sum(prediction.cost_mean))
+    sd = float(np.sum(np.sqrt(np.maximum(np.asarray(prediction.cost_var), 0.0))))
+    value, grad = value_and_gradient(method, params, dynamics, PROBLEM, exploration=-0.5)
+    assert float(value) == pytest.approx(mean - 0.5 * sd, rel=1e-9, abs=1e-5)
+    assert float(search_objective(prediction, 0.0)) == pytest.approx(mean, rel=1e-12)
+    assert all(np.all(np.isfinite(g)) for g in jax.tree_util.tree_leaves(grad))
+    if name != "dallaire":
+        assert sd > 0.1  # the term matters for the probabilistic predictions
+    config = PolicySearchConfig(max_iterations=5, exploration=-0.5)
+    result = optimise_policy(method, params, dynamics, PROBLEM, config)
+    assert result.initial_cost == pytest.approx(float(value), rel=1e-9)
+    assert result.predicted_cost <= result.initial_cost
+    with pytest.raises(ValueError, match="exploration"):
+        PolicySearchConfig(exploration=float("nan"))
+
+
+@pytest.mark.parametrize("name", ["pilco", "filtered-pilco", "dallaire"])
+def test_a_prediction_rescored_under_its_own_cost_is_unchanged(name):
+    """``scored`` recomputes the cost from the state moments: under the prediction's own cost
+    it reproduces it, under another width it is the cost of the same states."""
+    from dataclasses import replace as replace_field
+
+    from algorithms.methods.predictions import scored
+
+    dynamics = _dynamics()
+    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12), 8)
+    prediction = predict(get_method(name), params, dynamics, PROBLEM)
+    again = scored(prediction, PROBLEM)
+    np.testing.assert_allclose(again.cost_mean, prediction.cost_mean, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(again.cost_var, prediction.cost_var, rtol=1e-9, atol=1e-14)
+    sharper = replace_field(PROBLEM, cost_width=0.1)
+    direct = predict(get_method(name), params, dynamics, sharper)
+    rescored = scored(direct, PROBLEM)
+    np.testing.assert_allclose(rescored.cost_mean, prediction.cost_mean, rtol=1e-10, atol=1e-14)
+    assert np.all(np.asarray(direct.cost_mean)[1:] > np.asarray(prediction.cost_mean)[1:])

@@ -7,11 +7,13 @@ prediction implies. They wrap the core's rollouts (``algorithms.core.rollout``).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from algorithms.core.cost import cartpole_cost_moments
 from algorithms.core.policy import RBFPolicy
 from algorithms.core.rollout import rollout_filtered, rollout_map, rollout_unfiltered
 from algorithms.dynamics import Dynamics
@@ -60,3 +62,19 @@ def maximum_a_posteriori(policy: RBFPolicy, dynamics: Dynamics,
     D = out.mean.shape[1]
     return Prediction(out.cost, jnp.zeros_like(out.cost), out.mean,
                       jnp.zeros((out.mean.shape[0], D, D)))
+
+
+def scored(prediction: Prediction, problem: ControlProblem) -> Prediction:
+    """``prediction`` with its cost moments recomputed under ``problem``'s cost (pole length,
+    width) from its state moments: each method's predicted cost is the moment-matched cost of
+    its ``N(state_mean, state_cov)`` (a point cost at zero covariance), so a prediction made
+    for a learner's cost can be compared with executions scored by the task's."""
+    mean, var = _cost_moments(problem.pole_length, problem.cost_width, prediction.state_mean,
+                              prediction.state_cov)
+    return prediction._replace(cost_mean=mean, cost_var=var)
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _cost_moments(pole_length, cost_width, state_mean, state_cov):
+    return jax.vmap(lambda m, S: cartpole_cost_moments(m, S, pole_length, cost_width))(
+        state_mean, state_cov)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Callable
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -74,10 +75,13 @@ def differences(found: dict[str, Any], expected: dict[str, Any]) -> list[str]:
 
 
 def load_or_create_config(out_dir: Path, record: dict[str, Any], kind: str,
-                          file_name: str = CONFIG_FILE_NAME) -> dict[str, Any]:
+                          file_name: str = CONFIG_FILE_NAME,
+                          normalise: Callable[[dict[str, Any]], dict[str, Any]] | None = None
+                          ) -> dict[str, Any]:
     """The folder's configuration record: the existing ``config.json`` (or ``file_name``) if it
     matches ``record``
-    (``created`` and ``versions`` aside), else a new one written atomically.
+    (``created`` and ``versions`` aside), else a new one written atomically. ``normalise``
+    maps the existing record before the comparison (e.g. to fill in options added later).
 
     Raises:
         ValueError: ``out_dir`` is a file, or holds a ``config.json`` of another kind or
@@ -100,7 +104,8 @@ def load_or_create_config(out_dir: Path, record: dict[str, Any], kind: str,
         found = existing.get("kind") if isinstance(existing, dict) else None
         raise ValueError(f"{path} is not an fpilco {kind} configuration (kind {found!r}); use "
                          "a new folder")
-    changed = differences(identity(existing), identity(fresh))
+    compared = existing if normalise is None else normalise(existing)
+    changed = differences(identity(compared), identity(fresh))
     if changed:
         raise ValueError(f"{out_dir} already holds a run of another configuration; use a new "
                          "folder or the same arguments. Differences: " + "; ".join(changed))

@@ -33,7 +33,7 @@ from algorithms.dynamics import DynamicsConfig
 from algorithms.policy import PolicyConfig
 from algorithms.policy_search import PolicySearchConfig
 from harness.records.files import write_json_atomically
-from harness.runs.learn import RunConfig
+from harness.runs.learn import DEFAULT_POLICY_COST_WIDTH, RunConfig
 
 EXPERIMENT_KIND = "fpilco.experiment"
 EXPERIMENT_FILE = "experiment.json"
@@ -51,7 +51,8 @@ class Sizes:
     are the learning episodes of ``common-dataset``'s data set, ``rl_episodes`` those of
     ``full-rl``, ``sweep_episodes`` those of ``noise-sweep``; ``dataset_dynamics_workers``
     processes fit the dynamics of ``common-dataset``'s data set (the only job then running,
-    so it may use every core).
+    so it may use every core); ``policy_cost_width`` is the learner's cost width
+    (:class:`~harness.runs.learn.RunConfig`).
     """
 
     episode_steps: int = 60
@@ -69,6 +70,7 @@ class Sizes:
     noise_factor: float = 3.0
     noise_levels: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0)
     dataset_dynamics_workers: int = 2
+    policy_cost_width: float | None = DEFAULT_POLICY_COST_WIDTH
 
     def run_config(self, algorithm: str, noise_factor: float, episodes: int, seed: int
                    ) -> RunConfig:
@@ -78,6 +80,7 @@ class Sizes:
             policy=PolicyConfig(num_basis=self.num_basis),
             search=PolicySearchConfig(max_iterations=self.policy_iterations),
             dynamics=self.dynamics_config(), figures=True,
+            policy_cost_width=self.policy_cost_width,
         )
 
     def dynamics_config(self) -> DynamicsConfig:
@@ -191,7 +194,8 @@ def _common_dataset_jobs(spec: ExperimentSpec) -> list[Job]:
              "noise_factor": sizes.noise_factor, "episode_steps": sizes.episode_steps,
              "policy": asdict(PolicyConfig(num_basis=sizes.num_basis)),
              "search": asdict(PolicySearchConfig(max_iterations=sizes.policy_iterations)),
-             "evaluation_executions": sizes.evaluation_executions},
+             "evaluation_executions": sizes.evaluation_executions,
+             "policy_cost_width": sizes.policy_cost_width},
             depends_on=("dynamics",))
         for method in PAPER_METHODS
     ]
@@ -294,6 +298,7 @@ def _run_shared_dynamics(job: Job, folder: Path, experiment_dir: Path) -> dict[s
 def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, Any]:
     from algorithms.checkpoint import load_checkpoint, save_checkpoint
     from algorithms.methods import get_method
+    from algorithms.methods.predictions import scored
     from algorithms.policy import PolicyConfig, initial_policy_params
     from algorithms.policy_search import optimise_policy, predict
     from harness.records.files import write_npz_atomically
@@ -305,7 +310,9 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
     shared = load_checkpoint(job_dir(experiment_dir, p["dynamics"]) / "dynamics.npz")
     method = get_method(p["method"])
     task = TaskConfig(noise_factor=p["noise_factor"], episode_steps=p["episode_steps"])
-    problem = task.problem()
+    problem = task.problem()  # the learner's: with the policy cost width
+    if p.get("policy_cost_width") is not None:
+        problem = replace(problem, cost_width=float(p["policy_cost_width"]))
     policy_config = PolicyConfig(**p["policy"])
     start = initial_policy_params(problem, policy_config, np.random.SeedSequence(p["seed"]))
     search = optimise_policy(method, start, shared.dynamics, problem,
@@ -313,6 +320,8 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
                              np.random.SeedSequence(p["seed"]))
     prediction = predict(method, search.params, shared.dynamics, problem,
                          policy_config.pseudo_noise_std)
+    if problem != task.problem():  # recorded under the cost that scores the executions
+        prediction = scored(prediction, task.problem())
     save_checkpoint(folder / "policy.npz", episode=0, method=method.name,
                     controller=method.controller.name, problem=problem,
                     policy_params=search.params, dynamics=shared.dynamics,

@@ -50,8 +50,15 @@ from algorithms.checkpoint import (
 from algorithms.core.direct_coordinates import compile_count as direct_compile_count
 from algorithms.dynamics import DynamicsConfig, DynamicsFit, learn_dynamics
 from algorithms.methods import get_method, load_plugin
+from algorithms.methods.predictions import scored
 from algorithms.policy import PolicyConfig, PolicyParams, initial_policy_params
-from algorithms.policy_search import PolicySearchConfig, compile_count, optimise_policy, predict
+from algorithms.policy_search import (
+    PolicySearchConfig,
+    compile_count,
+    optimise_policy,
+    predict,
+    search_objective,
+)
 from algorithms.problem import ControlProblem
 from harness.records.files import (
     load_or_create_config,
@@ -63,6 +70,8 @@ from harness.records.logs import LogFormatError, read_episode, write_episode
 from harness.simulation.env import TaskConfig, cartpole_mjcf
 from harness.simulation.episodes import Executions, UniformRandomController, run_executions
 
+# The learner's cost width sigma_c (m) by default: None, the task's (the paper's 0.25 m).
+DEFAULT_POLICY_COST_WIDTH: float | None = None
 RUN_KIND = "fpilco.run"
 RUN_FORMAT = 1
 SUMMARY_FILE = "summary.jsonl"
@@ -91,6 +100,10 @@ class RunConfig:
         plugins: modules or ``.py`` files imported first (they register extra methods).
         figures: draw the per-episode figure.
         pole_mass: the simulated pole (``harness.simulation.env.TaskConfig.pole_mass``).
+        policy_cost_width: ``sigma_c`` (m) of the cost the learner predicts and the policy
+            search minimises; None (default): the task's (paper: 0.25). Executions and
+            evaluations always score the task's cost, so runs with another width stay
+            comparable.
     """
 
     algorithm: str
@@ -106,8 +119,14 @@ class RunConfig:
     plugins: tuple[str, ...] = ()
     figures: bool = True
     pole_mass: str = "tip"
+    policy_cost_width: float | None = DEFAULT_POLICY_COST_WIDTH
 
     def __post_init__(self) -> None:
+        width = self.policy_cost_width
+        if width is not None and (isinstance(width, bool) or not isinstance(width, (int, float))
+                                  or not math.isfinite(width) or width <= 0):
+            raise ValueError(f"policy_cost_width must be a positive number or None, got "
+                             f"{width!r}")
         if not isinstance(self.algorithm, str) or not self.algorithm:
             raise ValueError(f"algorithm must be a method name, got {self.algorithm!r}")
         for name, minimum in (("episodes", 1), ("seed", 0), ("random_episodes", 1),
@@ -143,11 +162,21 @@ class RunConfig:
         """Inverse of :meth:`to_record`."""
         values = {f.name: record[f.name] for f in fields(cls) if f.name in record
                   and f.name not in ("policy", "search", "dynamics", "plugins")}
+        values.setdefault("policy_cost_width", None)  # records from before it: the task's cost
         return cls(**values, episodes=episodes, figures=figures,
                    policy=PolicyConfig(**record["policy"]),
                    search=PolicySearchConfig(**record["search"]),
                    dynamics=DynamicsConfig(**record["dynamics"]),
                    plugins=tuple(record.get("plugins", ())))
+
+
+def _with_defaults(found: dict[str, Any], episodes: int) -> dict[str, Any]:
+    """A stored run record with the options added since it was written at their defaults
+    (which reproduce what that version did), so that older run folders can be resumed."""
+    try:
+        return {**found, **RunConfig.from_record(found, episodes).to_record()}
+    except (KeyError, TypeError, ValueError):
+        return found  # compared as it is: the differences are reported
 
 
 def stream(seed: int, purpose: str, episode: int) -> np.random.SeedSequence:
@@ -180,6 +209,8 @@ class LearningRun:
         self.out_dir = Path(out_dir)
         self.task = config.task
         self.problem: ControlProblem = self.task.problem()
+        if config.policy_cost_width is not None:
+            self.problem = replace(self.problem, cost_width=float(config.policy_cost_width))
         self.progress = progress
         self._default_log = log is None
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -189,7 +220,9 @@ class LearningRun:
                              "to continue it, or use a new folder")
         record = {**config.to_record(), "format": RUN_FORMAT, "problem": self.problem.to_record(),
                   "versions": software_versions()}
-        self.record = load_or_create_config(self.out_dir, record, RUN_KIND)
+        self.record = load_or_create_config(
+            self.out_dir, record, RUN_KIND,
+            normalise=lambda found: _with_defaults(found, config.episodes))
         self.summaries = self._read_summaries()
 
     # -- the folder ---------------------------------------------------------------------------
@@ -311,6 +344,8 @@ class LearningRun:
                                  stream(seed, "policy_restarts", index))
         prediction = predict(self.method, search.params, fit.dynamics, self.problem,
                              config.policy.pseudo_noise_std)
+        if self.problem != self.task.problem():  # record it under the cost that scores runs
+            prediction = scored(prediction, self.task.problem())
         save_checkpoint(self.out_dir / CHECKPOINT_FOLDER / checkpoint_name(index),
                         episode=index, method=self.method.name,
                         controller=self.method.controller.name, problem=self.problem,
@@ -381,8 +416,9 @@ class LearningRun:
                                          stream(config.seed, "policy_start", index)), None
         if config.search.start_from == "previous":
             return previous[-1], index - 1
-        costs = [float(np.sum(predict(self.method, params, fit.dynamics, self.problem,
-                                      config.policy.pseudo_noise_std).cost_mean))
+        costs = [float(search_objective(predict(self.method, params, fit.dynamics, self.problem,
+                                                config.policy.pseudo_noise_std),
+                                        config.search.exploration))
                  for params in previous]
         costs = [cost if np.isfinite(cost) else np.inf for cost in costs]
         best = int(np.argmin(costs))
