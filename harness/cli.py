@@ -107,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--policy-cost-width", type=_positive_float, default=None,
                      help="sigma_c (m) of the cost the policy search minimises (default: the "
                           "task's 0.25); executions are always scored with the task's cost")
+    run.add_argument("--policy-cost-pole-length", type=_positive_float, default=None,
+                     help="pole length l (m) in the cost the policy search minimises (default: "
+                          "the task's 0.2)")
     run.add_argument("--restarts", type=_non_negative_int, default=0,
                      help="extra random starts of each policy optimisation (0)")
     run.add_argument("--steps", type=_positive_int, default=60,
@@ -196,6 +199,7 @@ def _run_run(args: argparse.Namespace) -> None:
                                 workers=args.workers, angle_inputs=args.angle_inputs),
         plugins=tuple(args.plugin), figures=not args.no_figures,
         policy_cost_width=args.policy_cost_width,
+        policy_cost_pole_length=args.policy_cost_pole_length,
     )
     summaries = run_learning(config, args.out, resume=args.resume,
                              progress=not args.no_progress)

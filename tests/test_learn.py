@@ -227,8 +227,8 @@ def test_a_method_registered_from_outside_the_package_runs_a_learning_run(tmp_pa
 
 def test_a_run_folder_written_before_the_newer_options_resumes(tmp_path, filtered_run):
     """A ``config.json`` without the options added later (``angle_inputs``, ``exploration``,
-    ``policy_cost_width``) is the same configuration at their defaults; a changed option is
-    still refused."""
+    ``policy_cost_width``, ``policy_cost_pole_length``) is the same configuration at their
+    defaults; a changed option is still refused."""
     import shutil
 
     copy = tmp_path / "old"
@@ -236,7 +236,7 @@ def test_a_run_folder_written_before_the_newer_options_resumes(tmp_path, filtere
     config_path = copy / "config.json"
     record = json.loads(config_path.read_text())
     del record["dynamics"]["angle_inputs"], record["search"]["exploration"]
-    del record["policy_cost_width"]
+    del record["policy_cost_width"], record["policy_cost_pole_length"]
     config_path.write_text(json.dumps(record))
     summaries = _quiet_run(SMALL, copy, resume=True)  # nothing to do: both episodes are done
     assert len(summaries) == 3
@@ -250,10 +250,11 @@ def test_the_policy_cost_width_changes_the_learner_not_the_score(tmp_path):
     executions and evaluations score the task's (paper) cost."""
     from harness.simulation.env import TaskConfig
 
-    config = replace(SMALL, algorithm="pilco", episodes=1, policy_cost_width=0.1, figures=False)
+    config = replace(SMALL, algorithm="pilco", episodes=1, policy_cost_width=0.1,
+                     policy_cost_pole_length=0.5, figures=False)
     summaries = _quiet_run(config, tmp_path / "run")
     checkpoint = load_checkpoint(tmp_path / "run" / "checkpoints" / "episode_0001.npz")
-    assert checkpoint.problem.cost_width == 0.1
+    assert checkpoint.problem.cost_width == 0.1 and checkpoint.problem.pole_length == 0.5
     episode = read_episode(tmp_path / "run" / "episodes" / "episode_0001.mcap")
     task = TaskConfig(noise_factor=3.0, episode_steps=STEPS)
     from algorithms.problem import saturating_cost
@@ -263,3 +264,5 @@ def test_the_policy_cost_width_changes_the_learner_not_the_score(tmp_path):
     assert summaries[1]["episode_cost"]["total"] == pytest.approx(float(episode.cost.sum()))
     with pytest.raises(ValueError, match="policy_cost_width"):
         RunConfig(algorithm="pilco", policy_cost_width=-0.1)
+    with pytest.raises(ValueError, match="policy_cost_pole_length"):
+        RunConfig(algorithm="pilco", policy_cost_pole_length=float("inf"))

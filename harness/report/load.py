@@ -140,7 +140,8 @@ def _sizes(record: dict[str, Any], path: Path) -> Sizes:
         raise ValueError(f"{path} has no sizes; the experiment folder is corrupt")
     known = {f.name for f in fields(Sizes)}
     values = {key: value for key, value in raw.items() if key in known}
-    values.setdefault("policy_cost_width", None)  # folders written before it: the task's cost
+    for name in ("policy_cost_width", "policy_cost_pole_length"):
+        values.setdefault(name, None)  # folders written before them: the task's cost
     if "noise_levels" in values:
         values["noise_levels"] = tuple(float(k) for k in values["noise_levels"])
     try:

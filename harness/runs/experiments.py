@@ -51,8 +51,8 @@ class Sizes:
     are the learning episodes of ``common-dataset``'s data set, ``rl_episodes`` those of
     ``full-rl``, ``sweep_episodes`` those of ``noise-sweep``; ``dataset_dynamics_workers``
     processes fit the dynamics of ``common-dataset``'s data set (the only job then running,
-    so it may use every core); ``policy_cost_width`` is the learner's cost width
-    (:class:`~harness.runs.learn.RunConfig`).
+    so it may use every core); ``policy_cost_width`` and ``policy_cost_pole_length`` are the
+    learner's cost geometry (:class:`~harness.runs.learn.RunConfig`).
     """
 
     episode_steps: int = 60
@@ -71,6 +71,7 @@ class Sizes:
     noise_levels: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0, 16.0)
     dataset_dynamics_workers: int = 2
     policy_cost_width: float | None = DEFAULT_POLICY_COST_WIDTH
+    policy_cost_pole_length: float | None = None
 
     def run_config(self, algorithm: str, noise_factor: float, episodes: int, seed: int
                    ) -> RunConfig:
@@ -81,6 +82,7 @@ class Sizes:
             search=PolicySearchConfig(max_iterations=self.policy_iterations),
             dynamics=self.dynamics_config(), figures=True,
             policy_cost_width=self.policy_cost_width,
+            policy_cost_pole_length=self.policy_cost_pole_length,
         )
 
     def dynamics_config(self) -> DynamicsConfig:
@@ -195,7 +197,8 @@ def _common_dataset_jobs(spec: ExperimentSpec) -> list[Job]:
              "policy": asdict(PolicyConfig(num_basis=sizes.num_basis)),
              "search": asdict(PolicySearchConfig(max_iterations=sizes.policy_iterations)),
              "evaluation_executions": sizes.evaluation_executions,
-             "policy_cost_width": sizes.policy_cost_width},
+             "policy_cost_width": sizes.policy_cost_width,
+             "policy_cost_pole_length": sizes.policy_cost_pole_length},
             depends_on=("dynamics",))
         for method in PAPER_METHODS
     ]
@@ -302,7 +305,7 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
     from algorithms.policy import PolicyConfig, initial_policy_params
     from algorithms.policy_search import optimise_policy, predict
     from harness.records.files import write_npz_atomically
-    from harness.runs.learn import evaluation_summary, finite_or_none, stream
+    from harness.runs.learn import evaluation_summary, finite_or_none, learner_problem, stream
     from harness.simulation.env import TaskConfig
     from harness.simulation.episodes import run_executions
 
@@ -310,9 +313,8 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
     shared = load_checkpoint(job_dir(experiment_dir, p["dynamics"]) / "dynamics.npz")
     method = get_method(p["method"])
     task = TaskConfig(noise_factor=p["noise_factor"], episode_steps=p["episode_steps"])
-    problem = task.problem()  # the learner's: with the policy cost width
-    if p.get("policy_cost_width") is not None:
-        problem = replace(problem, cost_width=float(p["policy_cost_width"]))
+    problem = learner_problem(task.problem(), p.get("policy_cost_width"),
+                              p.get("policy_cost_pole_length"))
     policy_config = PolicyConfig(**p["policy"])
     start = initial_policy_params(problem, policy_config, np.random.SeedSequence(p["seed"]))
     search = optimise_policy(method, start, shared.dynamics, problem,

@@ -104,6 +104,9 @@ class RunConfig:
             search minimises; None (default): the task's (paper: 0.25). Executions and
             evaluations always score the task's cost, so runs with another width stay
             comparable.
+        policy_cost_pole_length: the pole length ``l`` (m) in that cost (None: the task's,
+            0.2); with ``policy_cost_width`` it sets the learner's cost geometry (the
+            authors' cartpole code: ``l = 0.5``, ``sigma_c = 0.25``).
     """
 
     algorithm: str
@@ -120,13 +123,15 @@ class RunConfig:
     figures: bool = True
     pole_mass: str = "tip"
     policy_cost_width: float | None = DEFAULT_POLICY_COST_WIDTH
+    policy_cost_pole_length: float | None = None
 
     def __post_init__(self) -> None:
-        width = self.policy_cost_width
-        if width is not None and (isinstance(width, bool) or not isinstance(width, (int, float))
-                                  or not math.isfinite(width) or width <= 0):
-            raise ValueError(f"policy_cost_width must be a positive number or None, got "
-                             f"{width!r}")
+        for name in ("policy_cost_width", "policy_cost_pole_length"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool)
+                                      or not isinstance(value, (int, float))
+                                      or not math.isfinite(value) or value <= 0):
+                raise ValueError(f"{name} must be a positive number or None, got {value!r}")
         if not isinstance(self.algorithm, str) or not self.algorithm:
             raise ValueError(f"algorithm must be a method name, got {self.algorithm!r}")
         for name, minimum in (("episodes", 1), ("seed", 0), ("random_episodes", 1),
@@ -162,12 +167,23 @@ class RunConfig:
         """Inverse of :meth:`to_record`."""
         values = {f.name: record[f.name] for f in fields(cls) if f.name in record
                   and f.name not in ("policy", "search", "dynamics", "plugins")}
-        values.setdefault("policy_cost_width", None)  # records from before it: the task's cost
+        for name in ("policy_cost_width", "policy_cost_pole_length"):
+            values.setdefault(name, None)  # records from before them: the task's cost
         return cls(**values, episodes=episodes, figures=figures,
                    policy=PolicyConfig(**record["policy"]),
                    search=PolicySearchConfig(**record["search"]),
                    dynamics=DynamicsConfig(**record["dynamics"]),
                    plugins=tuple(record.get("plugins", ())))
+
+
+def learner_problem(task_problem: ControlProblem, cost_width: float | None = None,
+                    cost_pole_length: float | None = None) -> ControlProblem:
+    """The task's problem with the learner's cost geometry (None keeps the task's value)."""
+    if cost_width is not None:
+        task_problem = replace(task_problem, cost_width=float(cost_width))
+    if cost_pole_length is not None:
+        task_problem = replace(task_problem, pole_length=float(cost_pole_length))
+    return task_problem
 
 
 def _with_defaults(found: dict[str, Any], episodes: int) -> dict[str, Any]:
@@ -208,9 +224,8 @@ class LearningRun:
         self.config = config
         self.out_dir = Path(out_dir)
         self.task = config.task
-        self.problem: ControlProblem = self.task.problem()
-        if config.policy_cost_width is not None:
-            self.problem = replace(self.problem, cost_width=float(config.policy_cost_width))
+        self.problem: ControlProblem = learner_problem(
+            self.task.problem(), config.policy_cost_width, config.policy_cost_pole_length)
         self.progress = progress
         self._default_log = log is None
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
