@@ -15,6 +15,11 @@ x_{t+1}``, the camera noise ``Sigma_eps`` the filters assume and the process noi
   random episodes the first fit put the cart-velocity camera noise at 0.002 (true 0.9), and a
   warm start from it on six episodes began at a loss of +24000 and ended at -75 after 75
   iterations, against -314 (and the noise within 12 %) from a fresh start.
+  Fresh fits have local optima too: which one a fit reaches depends on the autoregressive
+  GP's seed (its inducing inputs). On the first eight episodes of a filtered-pilco run at
+  k = 3 the run's fit put the cart-velocity camera noise at 0.002 (loss -216), a fresh fit
+  with another seed at 0.84 (true 0.9, loss -275). ``restarts`` runs that many more fresh
+  fits and keeps the lowest loss, which the warm start also competes for.
 * ``"fitc"``: a FITC GP on the noisy observations ``(z_t, u_t) -> z_{t+1}`` (what PILCO did);
   its effective noise is split equally into camera and process noise, as the Direct method's
   initialisation does.
@@ -88,6 +93,9 @@ class DynamicsConfig:
             place, as the authors' code's ``gpa`` and pilco-matlab do; the learnt dynamics are
             then periodic in the angle, so data of one turn inform the next). The linear prior
             mean stays on the raw state either way.
+        restarts: extra Direct fits per episode, each afresh from an autoregressive GP with
+            another seed; the fit with the lowest final loss is kept (0: one fit, the
+            authors'). See the module docstring for why.
     """
 
     method: Literal["direct", "fitc"] = "direct"
@@ -101,6 +109,7 @@ class DynamicsConfig:
     pad_multiple: int = 4
     prior_mean: Literal["euler", "identity"] = "euler"
     angle_inputs: Literal["raw", "trig"] = "raw"
+    restarts: int = 0
 
     def __post_init__(self) -> None:
         if self.angle_inputs not in ("raw", "trig"):
@@ -113,9 +122,9 @@ class DynamicsConfig:
             raise ValueError(f"warm_start must be 'refresh', 'continue' or 'none', got "
                              f"{self.warm_start!r}")
         for name in ("num_inducing", "iterations", "warm_iterations", "ar_iterations", "workers",
-                     "pad_multiple", "fresh_fits"):
+                     "pad_multiple", "fresh_fits", "restarts"):
             value = getattr(self, name)
-            minimum = 0 if name.endswith("iterations") or name == "fresh_fits" else 1
+            minimum = 0 if name.endswith("iterations") or name in ("fresh_fits", "restarts") else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
@@ -182,13 +191,24 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         direct_config = DirectConfig(max_iterations=config.warm_iterations,
                                      ar_config=config.ar_config(), workers=config.workers,
                                      angle_inputs=config.kernel_angles)
-    result = train_direct(Z, U, direct_config, m0=problem.mu0, S0=problem.V0, seed=seed,
-                          warm_start=warm, pad_to=capacity,
-                          prior_mean=_prior_mean(problem, config))
+    fresh_config = direct_config if warm is None else DirectConfig(
+        max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers,
+        angle_inputs=config.kernel_angles)
+    fit_seeds = [seed] + [int(child.generate_state(1)[0])
+                          for child in np.random.SeedSequence(seed).spawn(config.restarts)]
+    results = []
+    for attempt, fit_seed in enumerate(fit_seeds):
+        results.append(train_direct(
+            Z, U, direct_config if attempt == 0 else fresh_config, m0=problem.mu0,
+            S0=problem.V0, seed=fit_seed, warm_start=warm if attempt == 0 else None,
+            pad_to=capacity, prior_mean=_prior_mean(problem, config)))
+    losses = [r.final_loss if np.isfinite(r.final_loss) else np.inf for r in results]
+    chosen = int(np.argmin(losses))
+    result = results[chosen]
     dynamics = Dynamics(result.model, jnp.asarray(result.Seps), jnp.asarray(result.Sw))
     report = {
         "method": "direct",
-        "warm_start": "none" if warm is None else config.warm_start,
+        "warm_start": "none" if warm is None or chosen > 0 else config.warm_start,
         "wall_time_s": time.perf_counter() - start,
         "init_time_s": result.init_time_s,
         "iterations": result.iterations,
@@ -201,6 +221,9 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         "trajectories": int(Z.shape[0]),
         "padded_trajectories": capacity,
     }
+    if config.restarts:
+        report["fit_losses"] = [float(r.final_loss) for r in results]
+        report["chosen_fit"] = chosen
     return DynamicsFit(dynamics, result.params, report)
 
 

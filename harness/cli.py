@@ -99,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--angle-inputs", choices=("raw", "trig"), default="raw",
                      help="the dynamics GP's kernel sees the pole angle itself (raw, default) "
                           "or its sine and cosine (trig, as the authors' code)")
+    run.add_argument("--dynamics-restarts", type=_non_negative_int, default=0,
+                     help="extra fresh Direct fits per episode; the lowest loss is kept (0)")
     run.add_argument("--evaluations", type=_non_negative_int, default=100,
                      help="executions evaluating each episode's controller (100)")
     run.add_argument("--exploration", type=float, default=0.0,
@@ -196,7 +198,8 @@ def _run_run(args: argparse.Namespace) -> None:
         dynamics=DynamicsConfig(method=args.dynamics, num_inducing=args.inducing,
                                 iterations=args.dynamics_iterations,
                                 warm_iterations=args.warm_dynamics_iterations,
-                                workers=args.workers, angle_inputs=args.angle_inputs),
+                                workers=args.workers, angle_inputs=args.angle_inputs,
+                                restarts=args.dynamics_restarts),
         plugins=tuple(args.plugin), figures=not args.no_figures,
         policy_cost_width=args.policy_cost_width,
         policy_cost_pole_length=args.policy_cost_pole_length,

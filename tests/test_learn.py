@@ -227,8 +227,8 @@ def test_a_method_registered_from_outside_the_package_runs_a_learning_run(tmp_pa
 
 def test_a_run_folder_written_before_the_newer_options_resumes(tmp_path, filtered_run):
     """A ``config.json`` without the options added later (``angle_inputs``, ``exploration``,
-    ``policy_cost_width``, ``policy_cost_pole_length``) is the same configuration at their
-    defaults; a changed option is still refused."""
+    ``policy_cost_width``, ``policy_cost_pole_length``, the dynamics' ``restarts``) is the same
+    configuration at their defaults; a changed option is still refused."""
     import shutil
 
     copy = tmp_path / "old"
@@ -236,6 +236,7 @@ def test_a_run_folder_written_before_the_newer_options_resumes(tmp_path, filtere
     config_path = copy / "config.json"
     record = json.loads(config_path.read_text())
     del record["dynamics"]["angle_inputs"], record["search"]["exploration"]
+    del record["dynamics"]["restarts"]
     del record["policy_cost_width"], record["policy_cost_pole_length"]
     config_path.write_text(json.dumps(record))
     summaries = _quiet_run(SMALL, copy, resume=True)  # nothing to do: both episodes are done
@@ -266,3 +267,17 @@ def test_the_policy_cost_width_changes_the_learner_not_the_score(tmp_path):
         RunConfig(algorithm="pilco", policy_cost_width=-0.1)
     with pytest.raises(ValueError, match="policy_cost_pole_length"):
         RunConfig(algorithm="pilco", policy_cost_pole_length=float("inf"))
+
+
+def test_dynamics_restarts_from_the_command_line(tmp_path):
+    """``--dynamics-restarts 1``: every episode's summary lists both fits' losses and the run
+    keeps the lower; the option is part of the run's configuration."""
+    from harness.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "--algorithm", "pilco", "--out", str(out), *SMALL_FLAGS[:2],
+                 "--episodes", "1", *SMALL_FLAGS[4:], "--dynamics-restarts", "1"]) == 0
+    assert json.loads((out / "config.json").read_text())["dynamics"]["restarts"] == 1
+    learning = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()][1]
+    losses = learning["dynamics"]["fit_losses"]
+    assert len(losses) == 2 and learning["dynamics"]["final_loss"] == min(losses)

@@ -1,0 +1,56 @@
+"""``DynamicsConfig.restarts``: extra fresh Direct fits per episode, the lowest loss kept."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from algorithms.dynamics import DynamicsConfig, learn_dynamics
+from algorithms.problem import ControlProblem
+
+SMALL = DynamicsConfig(num_inducing=8, iterations=4, warm_iterations=2, ar_iterations=10,
+                       fresh_fits=1)
+
+
+@pytest.fixture(scope="module")
+def data():
+    from harness.runs.simulate import random_policy_trajectories
+
+    Z, U, _ = random_policy_trajectories(3, steps=12, noise_factor=3.0, seed=7)
+    return Z, U
+
+
+def test_restarts_keep_the_fit_with_the_lowest_loss_and_the_first_is_the_plain_fit(data):
+    Z, U = data
+    problem = ControlProblem(horizon=12)
+    plain = learn_dynamics(Z, U, problem, SMALL, seed=3)
+    fit = learn_dynamics(Z, U, problem, replace(SMALL, restarts=2), seed=3)
+    losses = fit.report["fit_losses"]
+    assert len(losses) == 3
+    assert losses[0] == plain.report["final_loss"]  # the first candidate is the plain fit
+    assert len(set(losses)) == 3  # the restarts start elsewhere (other AR seeds)
+    assert fit.report["chosen_fit"] == int(np.argmin(losses))
+    assert fit.report["final_loss"] == min(losses)
+    assert "fit_losses" not in plain.report
+
+
+def test_a_warm_started_fit_competes_with_fresh_ones(data):
+    Z, U = data
+    problem = ControlProblem(horizon=12)
+    first = learn_dynamics(Z[:2], U[:2], problem, SMALL, seed=3)
+    warm_only = learn_dynamics(Z, U, problem, SMALL, first, seed=4, fit_index=1)
+    assert warm_only.report["warm_start"] == "continue"
+    fit = learn_dynamics(Z, U, problem, replace(SMALL, restarts=1), first, seed=4, fit_index=1)
+    warm_loss, fresh_loss = fit.report["fit_losses"]
+    assert warm_loss == warm_only.report["final_loss"]
+    fresh = learn_dynamics(Z, U, problem, SMALL, None, seed=4, fit_index=0)
+    assert fresh_loss != fresh.report["final_loss"]  # another seed than the plain fresh fit
+    chosen = fit.report["chosen_fit"]
+    assert chosen == int(np.argmin([warm_loss, fresh_loss]))
+    assert fit.report["warm_start"] == ("continue" if chosen == 0 else "none")
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True])
+def test_restarts_must_be_a_non_negative_integer(bad):
+    with pytest.raises(ValueError, match="restarts"):
+        DynamicsConfig(restarts=bad)
