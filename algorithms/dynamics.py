@@ -96,6 +96,11 @@ class DynamicsConfig:
         restarts: extra Direct fits per episode, each afresh from an autoregressive GP with
             another seed; the fit with the lowest final loss is kept (0: one fit, the
             authors'). See the module docstring for why.
+        snr_limit: the Direct objective's soft cap on each output's signal-to-noise ratios
+            (``DirectConfig.snr_limit``; 2000 as the authors' code). A lower cap keeps the
+            pseudo-noise from vanishing, which bounds the condition number of the model's
+            pseudo-input kernel (about ``Nbar * snr_limit^2``) and so the round-off of its
+            predictions (``docs/methods.md``); fresh fits then start at a third of it.
     """
 
     method: Literal["direct", "fitc"] = "direct"
@@ -110,8 +115,14 @@ class DynamicsConfig:
     prior_mean: Literal["euler", "identity"] = "euler"
     angle_inputs: Literal["raw", "trig"] = "raw"
     restarts: int = 0
+    snr_limit: float = 2000.0
 
     def __post_init__(self) -> None:
+        limit = self.snr_limit
+        if isinstance(limit, bool) or not isinstance(limit, int | float) \
+                or not math.isfinite(limit) or limit <= 1:
+            raise ValueError(f"snr_limit must be a finite number > 1, got {limit!r}")
+        object.__setattr__(self, "snr_limit", float(limit))
         if self.angle_inputs not in ("raw", "trig"):
             raise ValueError(f"angle_inputs must be 'raw' or 'trig', got {self.angle_inputs!r}")
         if self.method not in ("direct", "fitc"):
@@ -127,6 +138,14 @@ class DynamicsConfig:
             minimum = 0 if name.endswith("iterations") or name in ("fresh_fits", "restarts") else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+    def direct_barrier(self) -> dict:
+        """The :class:`DirectConfig` fields that follow ``snr_limit`` (the defaults at 2000)."""
+        default = DirectConfig()
+        if self.snr_limit == default.snr_limit:
+            return {}
+        return {"snr_limit": self.snr_limit,
+                "pseudo_noise_ratio": min(default.pseudo_noise_ratio, self.snr_limit / 3)}
 
     @property
     def kernel_angles(self) -> tuple[int, ...]:
@@ -182,7 +201,7 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         return _learn_fitc(Z, U, _prior_mean(problem, config), config, capacity, seed, start)
     direct_config = DirectConfig(
         max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers,
-        angle_inputs=config.kernel_angles)
+        angle_inputs=config.kernel_angles, **config.direct_barrier())
     warm = None
     if (previous is not None and previous.direct_params is not None
             and config.warm_start != "none" and fit_index >= config.fresh_fits):
@@ -190,10 +209,11 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
                                refresh_pseudo_inputs=config.warm_start == "refresh")
         direct_config = DirectConfig(max_iterations=config.warm_iterations,
                                      ar_config=config.ar_config(), workers=config.workers,
-                                     angle_inputs=config.kernel_angles)
+                                     angle_inputs=config.kernel_angles,
+                                     **config.direct_barrier())
     fresh_config = direct_config if warm is None else DirectConfig(
         max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers,
-        angle_inputs=config.kernel_angles)
+        angle_inputs=config.kernel_angles, **config.direct_barrier())
     fit_seeds = [seed] + [int(child.generate_state(1)[0])
                           for child in np.random.SeedSequence(seed).spawn(config.restarts)]
     results = []

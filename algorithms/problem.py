@@ -36,16 +36,32 @@ FORCE_LIMIT = 10.0  # N
 EPISODE_STEPS = 60  # 2 s
 
 
-def saturating_cost(x: Any, l: float = POLE_LENGTH, sigma_c: float = COST_WIDTH, xp: Any = np):
+CostWidth = float | tuple[float, ...]  # one sigma_c, or several for a scale mixture
+
+
+def cost_widths(sigma_c: CostWidth) -> tuple[float, ...] | None:
+    """The widths of a scale mixture (a tuple or list of them), or None for one width."""
+    return tuple(sigma_c) if isinstance(sigma_c, tuple | list) else None
+
+
+def saturating_cost(x: Any, l: float = POLE_LENGTH, sigma_c: CostWidth = COST_WIDTH,
+                    xp: Any = np):
     """The paper's cost ``1 - exp(-d^2 / (2 sigma_c^2))`` of states ``x (..., 4)``, in [0, 1].
 
     ``d^2 = (x_c - l sin theta)^2 + (l - l cos theta)^2`` is the squared distance from the
     pole's tip to the upright goal ``(0, l)``. ``xp`` is the array namespace (numpy for the
-    simulator's reward, ``jax.numpy`` in the core), so both use this one definition.
+    simulator's reward, ``jax.numpy`` in the core), so both use this one definition. Several
+    widths ``(sigma_1, .., sigma_n)`` give their scale mixture
+    ``1 - (1/n) sum_i exp(-d^2 / (2 sigma_i^2))`` (pilco-matlab's ``loss_cp``): the wide
+    widths give a gradient far from the goal, the narrow ones reward precision near it.
     """
     dx = x[..., 0] - l * xp.sin(x[..., 1])
     dy = l - l * xp.cos(x[..., 1])
-    return 1.0 - xp.exp(-0.5 * (dx * dx + dy * dy) / sigma_c**2)
+    widths = cost_widths(sigma_c)
+    if widths is None:
+        return 1.0 - xp.exp(-0.5 * (dx * dx + dy * dy) / sigma_c**2)
+    d2 = dx * dx + dy * dy
+    return 1.0 - sum(xp.exp(-0.5 * d2 / w**2) for w in widths) / len(widths)
 
 
 @dataclass(frozen=True)
@@ -58,7 +74,8 @@ class ControlProblem:
         horizon: control steps ``T`` per episode (predictions have ``T + 1`` rows).
         action_limit: ``(F,)`` bounds ``u_max`` of the actions (the policy squashes into them).
         pole_length: ``l`` (m), in the cost.
-        cost_width: ``sigma_c`` (m), in the cost.
+        cost_width: ``sigma_c`` (m), in the cost; a tuple of widths makes the cost their
+            scale mixture (:func:`saturating_cost`).
         dt: control period (s).
     """
 
@@ -69,7 +86,7 @@ class ControlProblem:
     horizon: int = EPISODE_STEPS
     action_limit: tuple[float, ...] = (FORCE_LIMIT,)
     pole_length: float = POLE_LENGTH
-    cost_width: float = COST_WIDTH
+    cost_width: CostWidth = COST_WIDTH
     dt: float = CONTROL_TIMESTEP
 
     def __post_init__(self) -> None:
@@ -89,10 +106,18 @@ class ControlProblem:
             raise ValueError(
                 f"action_limit must be positive finite numbers, got {self.action_limit}"
             )
+        widths = cost_widths(self.cost_width)
+        if widths is not None:
+            if not widths or not all(_positive_finite(w) for w in widths):
+                raise ValueError(f"cost_width must be a positive finite number or a non-empty "
+                                 f"tuple of them, got {self.cost_width!r}")
+            object.__setattr__(self, "cost_width", tuple(float(w) for w in widths))
         for name in ("pole_length", "cost_width", "dt"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value}")
+            if name == "cost_width" and widths is not None:
+                continue
+            if not _positive_finite(value):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
         object.__setattr__(self, "initial_mean", tuple(float(v) for v in mean))
         object.__setattr__(self, "initial_cov", tuple(tuple(float(v) for v in row) for row in cov))
         object.__setattr__(self, "action_limit", tuple(float(v) for v in limit))
@@ -137,7 +162,8 @@ class ControlProblem:
             "horizon": self.horizon,
             "action_limit": list(self.action_limit),
             "pole_length": self.pole_length,
-            "cost_width": self.cost_width,
+            "cost_width": (list(self.cost_width) if isinstance(self.cost_width, tuple)
+                           else self.cost_width),
             "dt": self.dt,
         }
 
@@ -150,6 +176,12 @@ class ControlProblem:
             horizon=int(record["horizon"]),
             action_limit=tuple(record["action_limit"]),
             pole_length=float(record["pole_length"]),
-            cost_width=float(record["cost_width"]),
+            cost_width=(tuple(float(w) for w in record["cost_width"])
+                        if isinstance(record["cost_width"], list) else float(record["cost_width"])),
             dt=float(record["dt"]),
         )
+
+
+def _positive_finite(value: Any) -> bool:
+    return (not isinstance(value, bool) and isinstance(value, int | float)
+            and math.isfinite(value) and value > 0)

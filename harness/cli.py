@@ -101,17 +101,25 @@ def build_parser() -> argparse.ArgumentParser:
                           "or its sine and cosine (trig, as the authors' code)")
     run.add_argument("--dynamics-restarts", type=_non_negative_int, default=0,
                      help="extra fresh Direct fits per episode; the lowest loss is kept (0)")
+    run.add_argument("--dynamics-snr-limit", type=_positive_float, default=2000.0,
+                     help="the Direct fit's soft cap on signal-to-noise ratios (2000, as the "
+                          "authors' code); lower keeps the model's kernel better conditioned")
     run.add_argument("--evaluations", type=_non_negative_int, default=100,
                      help="executions evaluating each episode's controller (100)")
     run.add_argument("--exploration", type=float, default=0.0,
                      help="weight b of the predicted cost's standard deviation in the policy "
                           "objective sum_t E[c_t] + b sd[c_t] (0: the paper's; < 0 explores)")
-    run.add_argument("--policy-cost-width", type=_positive_float, default=None,
+    run.add_argument("--policy-cost-width", type=_positive_float, nargs="+", default=None,
+                     metavar="S",
                      help="sigma_c (m) of the cost the policy search minimises (default: the "
-                          "task's 0.25); executions are always scored with the task's cost")
+                          "task's 0.25); several widths: their scale mixture; executions are "
+                          "always scored with the task's cost")
     run.add_argument("--policy-cost-pole-length", type=_positive_float, default=None,
                      help="pole length l (m) in the cost the policy search minimises (default: "
                           "the task's 0.2)")
+    run.add_argument("--policy-horizon", type=_positive_int, default=None,
+                     help="control steps the policy search predicts, at least --steps "
+                          "(default: --steps)")
     run.add_argument("--restarts", type=_non_negative_int, default=0,
                      help="extra random starts of each policy optimisation (0)")
     run.add_argument("--steps", type=_positive_int, default=60,
@@ -199,10 +207,13 @@ def _run_run(args: argparse.Namespace) -> None:
                                 iterations=args.dynamics_iterations,
                                 warm_iterations=args.warm_dynamics_iterations,
                                 workers=args.workers, angle_inputs=args.angle_inputs,
-                                restarts=args.dynamics_restarts),
+                                restarts=args.dynamics_restarts,
+                                snr_limit=args.dynamics_snr_limit),
         plugins=tuple(args.plugin), figures=not args.no_figures,
-        policy_cost_width=args.policy_cost_width,
+        policy_cost_width=(None if args.policy_cost_width is None
+                           else tuple(args.policy_cost_width)),
         policy_cost_pole_length=args.policy_cost_pole_length,
+        policy_horizon=args.policy_horizon,
     )
     summaries = run_learning(config, args.out, resume=args.resume,
                              progress=not args.no_progress)

@@ -245,6 +245,39 @@ def test_cost_moments_exact_for_gaussian_features(kind):
         assert_mc_agrees(f"WRONG cost Var {kind} (no Cov[x_c, trig])", Var_wrong, est_V, se_V)
 
 
+MIXTURE = (0.25, 0.1, 0.6)  # a scale mixture of widths (m)
+
+
+@pytest.mark.parametrize("kind", ["near goal", "mid swing"])
+def test_cost_mixture_moments_exact_for_gaussian_features(kind):
+    """The scale mixture ``1 - (1/n) sum_i exp(-d^2 / (2 sigma_i^2))`` (a tuple ``sigma_c``):
+    its closed-form mean and variance against the mixture evaluated from its definition at a
+    Gaussian ``y = [x_c, sin th, cos th]``, as above. Negative control: a variance summed
+    from the widths' own variances, leaving out the cross terms ``Cov[e_i, e_j]``, is rejected.
+    The point cost of the mixture is the mean of the widths' point costs."""
+    m, S = cost_state(kind)
+    E, Var = core.cartpole_cost_moments(m, S, POLE, MIXTURE)
+    mean_y, cov_y = trig_feature_moments(m, S)
+    y = sample_gaussian(np.random.default_rng(12), mean_y, cov_y, COST_SAMPLES)
+    d2 = (y[:, 0] - POLE * y[:, 1]) ** 2 + (POLE - POLE * y[:, 2]) ** 2
+    samples = {"c": 1.0 - np.mean([np.exp(-d2 / (2 * w**2)) for w in MIXTURE], axis=0)}
+    est_E, se_E = batch_statistics(samples, lambda s: s["c"].mean())
+    est_V, se_V = batch_statistics(samples, lambda s: s["c"].var(ddof=1))
+    assert_mc_agrees(f"mixture cost E {kind}", E, est_E, se_E)
+    assert_mc_agrees(f"mixture cost Var {kind}", Var, est_V, se_V)
+    singles = [core.cartpole_cost_moments(m, S, POLE, w) for w in MIXTURE]
+    var_without_cross_terms = sum(v for _, v in singles) / len(MIXTURE) ** 2
+    with pytest.raises(AssertionError):
+        assert_mc_agrees(f"WRONG mixture Var {kind} (no cross terms)", var_without_cross_terms,
+                         est_V, se_V)
+    x = np.array([[0.05, 0.2, 0.1, -0.1], [0.3, 2.5, 0.0, 1.0]])
+    np.testing.assert_allclose(core.cartpole_cost(x, POLE, MIXTURE),
+                               np.mean([core.cartpole_cost(x, POLE, w) for w in MIXTURE], axis=0),
+                               rtol=1e-12, atol=1e-15)  # 1 - mean(e) against mean(1 - e)
+    one = core.cartpole_cost_moments(m, S, POLE, (WIDTH,))
+    np.testing.assert_allclose(one, core.cartpole_cost_moments(m, S, POLE, WIDTH), rtol=1e-12)
+
+
 def true_expected_cost(m: np.ndarray, S: np.ndarray, nodes: int = 100) -> float:
     """``E_x[c(x)]`` at ``x ~ N(m, S)`` to rounding error, from the cost's definition.
 

@@ -227,7 +227,8 @@ def test_a_method_registered_from_outside_the_package_runs_a_learning_run(tmp_pa
 
 def test_a_run_folder_written_before_the_newer_options_resumes(tmp_path, filtered_run):
     """A ``config.json`` without the options added later (``angle_inputs``, ``exploration``,
-    ``policy_cost_width``, ``policy_cost_pole_length``, the dynamics' ``restarts``) is the same
+    ``policy_cost_width``, ``policy_cost_pole_length``, ``policy_horizon``, the dynamics'
+    ``restarts`` and ``snr_limit``) is the same
     configuration at their defaults; a changed option is still refused."""
     import shutil
 
@@ -236,8 +237,9 @@ def test_a_run_folder_written_before_the_newer_options_resumes(tmp_path, filtere
     config_path = copy / "config.json"
     record = json.loads(config_path.read_text())
     del record["dynamics"]["angle_inputs"], record["search"]["exploration"]
-    del record["dynamics"]["restarts"]
+    del record["dynamics"]["restarts"], record["dynamics"]["snr_limit"]
     del record["policy_cost_width"], record["policy_cost_pole_length"]
+    del record["policy_horizon"]
     config_path.write_text(json.dumps(record))
     summaries = _quiet_run(SMALL, copy, resume=True)  # nothing to do: both episodes are done
     assert len(summaries) == 3
@@ -267,6 +269,84 @@ def test_the_policy_cost_width_changes_the_learner_not_the_score(tmp_path):
         RunConfig(algorithm="pilco", policy_cost_width=-0.1)
     with pytest.raises(ValueError, match="policy_cost_pole_length"):
         RunConfig(algorithm="pilco", policy_cost_pole_length=float("inf"))
+
+
+def test_a_longer_policy_horizon_is_the_learners_and_records_keep_the_episodes_rows(tmp_path):
+    """``--policy-horizon``: the policy search predicts that many steps (the checkpoint's
+    problem says so and the predicted total covers them), while the recorded prediction is the
+    first ``T + 1`` rows of that same prediction, row for row beside the executions."""
+    from algorithms.methods import get_method
+    from algorithms.policy_search import predict
+
+    horizon = STEPS + 7
+    out = tmp_path / "run"
+    assert main(["run", "--algorithm", "filtered-pilco", "--out", str(out), *SMALL_FLAGS[:2],
+                 "--episodes", "1", *SMALL_FLAGS[4:], "--policy-horizon", str(horizon)]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["policy_horizon"] == horizon and config["problem"]["horizon"] == horizon
+    checkpoint = load_checkpoint(out / "checkpoints" / "episode_0001.npz")
+    assert checkpoint.problem.horizon == horizon
+    learner = predict(get_method("filtered-pilco"), checkpoint.policy_params,
+                      checkpoint.dynamics, checkpoint.problem, checkpoint.pseudo_noise_std)
+    assert learner.cost_mean.shape == (horizon + 1,)
+    recorded = np.load(out / "evaluations" / "episode_0001.npz")
+    assert recorded["predicted_cost_mean"].shape == (STEPS + 1,)
+    assert recorded["predicted_state_cov"].shape == (STEPS + 1, 4, 4)
+    np.testing.assert_allclose(recorded["predicted_cost_mean"], learner.cost_mean[:STEPS + 1],
+                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(recorded["predicted_state_mean"],
+                               learner.state_mean[:STEPS + 1], rtol=1e-9, atol=1e-12)
+    summary = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()][1]
+    assert summary["policy"]["predicted_total_cost"] == pytest.approx(
+        float(np.sum(learner.cost_mean)), rel=1e-9)
+    assert summary["predicted_cost"]["total"] == pytest.approx(
+        float(np.sum(recorded["predicted_cost_mean"])), rel=1e-12)
+    episode = read_episode(out / "episodes" / "episode_0001.mcap")
+    assert episode.num_steps == STEPS  # the execution keeps the episode's length
+    for bad in (STEPS - 1, 0, True, 20.5):
+        with pytest.raises(ValueError, match="policy_horizon"):
+            RunConfig(algorithm="pilco", episode_steps=STEPS, policy_horizon=bad)
+
+
+def test_a_scale_mixture_of_widths_is_the_learners_cost(tmp_path):
+    """``--policy-cost-width 0.25 0.1``: the learner's problem holds the mixture (config,
+    checkpoint), its predicted total is the mixture's, and the recorded prediction is rescored
+    to the task's cost like any learner cost; a bad mixture is refused."""
+    from algorithms.core import cartpole_cost_moments
+    from algorithms.methods import get_method
+    from algorithms.policy_search import predict
+    from algorithms.problem import ControlProblem
+
+    out = tmp_path / "run"
+    assert main(["run", "--algorithm", "pilco", "--out", str(out), *SMALL_FLAGS[:2],
+                 "--episodes", "1", *SMALL_FLAGS[4:], "--policy-cost-width", "0.25", "0.1"]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["policy_cost_width"] == [0.25, 0.1]
+    assert config["problem"]["cost_width"] == [0.25, 0.1]
+    checkpoint = load_checkpoint(out / "checkpoints" / "episode_0001.npz")
+    assert checkpoint.problem.cost_width == (0.25, 0.1)
+    learner = predict(get_method("pilco"), checkpoint.policy_params, checkpoint.dynamics,
+                      checkpoint.problem, checkpoint.pseudo_noise_std)
+    mixture = [cartpole_cost_moments(m, S, 0.2, (0.25, 0.1))[0]
+               for m, S in zip(learner.state_mean, learner.state_cov, strict=True)]
+    np.testing.assert_allclose(learner.cost_mean, mixture, rtol=1e-10, atol=1e-13)
+    summary = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()][1]
+    assert summary["policy"]["predicted_total_cost"] == pytest.approx(float(np.sum(mixture)))
+    recorded = np.load(out / "evaluations" / "episode_0001.npz")["predicted_cost_mean"]
+    paper = [cartpole_cost_moments(m, S, 0.2, 0.25)[0]
+             for m, S in zip(learner.state_mean, learner.state_cov, strict=True)]
+    np.testing.assert_allclose(recorded, paper, rtol=1e-9, atol=1e-12)
+    assert not np.allclose(recorded, mixture)
+    resumed = RunConfig.from_record(config, episodes=1)
+    assert resumed.policy_cost_width == (0.25, 0.1)
+    assert ControlProblem.from_record(config["problem"]) == checkpoint.problem
+    for bad in ((), (0.25, -0.1), (0.25, float("nan")), (0.25, True)):
+        with pytest.raises(ValueError, match="policy_cost_width"):
+            RunConfig(algorithm="pilco", policy_cost_width=bad)
+        if bad:
+            with pytest.raises(ValueError, match="cost_width"):
+                ControlProblem(cost_width=bad)
+    assert RunConfig(algorithm="pilco", policy_cost_width=(0.1,)).policy_cost_width == 0.1
 
 
 def test_dynamics_restarts_from_the_command_line(tmp_path):

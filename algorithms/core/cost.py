@@ -11,11 +11,13 @@ import jax.numpy as jnp
 
 from algorithms.core.linalg import cho_solve, cholesky, logdet_from_cholesky
 from algorithms.core.policy import trig_moments
-from algorithms.problem import COST_WIDTH, POLE_LENGTH, saturating_cost
+from algorithms.problem import COST_WIDTH, POLE_LENGTH, CostWidth, cost_widths, saturating_cost
 
 
-def cartpole_cost(x: jax.Array, l: float = POLE_LENGTH, sigma_c: float = COST_WIDTH) -> jax.Array:
-    """Point cost of states ``x (..., 4)`` (paper order), in ``[0, 1]``, shape ``(...)``."""
+def cartpole_cost(x: jax.Array, l: float = POLE_LENGTH, sigma_c: CostWidth = COST_WIDTH
+                  ) -> jax.Array:
+    """Point cost of states ``x (..., 4)`` (paper order), in ``[0, 1]``, shape ``(...)``; a tuple
+    ``sigma_c`` gives the scale mixture of those widths."""
     return saturating_cost(jnp.asarray(x, dtype=jnp.float64), l, sigma_c, xp=jnp)
 
 
@@ -43,14 +45,26 @@ def _gaussian_exp_moment(mean: jax.Array, cov: jax.Array, scale: float) -> jax.A
 
 
 def cartpole_cost_moments(
-    m: jax.Array, S: jax.Array, l: float = POLE_LENGTH, sigma_c: float = COST_WIDTH
+    m: jax.Array, S: jax.Array, l: float = POLE_LENGTH, sigma_c: CostWidth = COST_WIDTH
 ):
     """Mean and variance of the cost at ``x ~ N(m, S)`` via trig moment matching: PILCO's closed
     form, exact for a Gaussian ``[x_c, sin th, cos th]`` and so approximate for a Gaussian ``x``
-    (``docs/verification.md``).
+    (``docs/verification.md``). A tuple ``sigma_c = (sigma_1, .., sigma_n)`` gives the moments
+    of the scale mixture ``1 - (1/n) sum_i e_i``, ``e_i = exp(-d^2 / (2 sigma_i^2))``: its mean
+    from the ``E[e_i]``, its variance from every ``E[e_i e_j]``, itself the Gaussian integral
+    with precision ``1/sigma_i^2 + 1/sigma_j^2``.
 
     Returns: ``E`` and ``Var`` (scalars).
     """
+    widths = cost_widths(sigma_c)
+    if widths is not None:
+        mean_d, cov_d = _scaled_offset_moments(m, S, l, 1.0)  # the offset itself, in m
+        precisions = [1.0 / w**2 for w in widths]
+        n = len(widths)
+        first = sum(_gaussian_exp_moment(mean_d, cov_d, p) for p in precisions) / n
+        second = sum(_gaussian_exp_moment(mean_d, cov_d, p + q)
+                     for p in precisions for q in precisions) / n**2
+        return 1.0 - first, second - first**2
     mean_z, cov_z = _scaled_offset_moments(m, S, l, sigma_c)
     first = _gaussian_exp_moment(mean_z, cov_z, 1.0)
     second = _gaussian_exp_moment(mean_z, cov_z, 2.0)

@@ -73,7 +73,7 @@ def rollout_unfiltered(
     Sw: jax.Array,
     horizon: int,
     l: float = POLE_LENGTH,
-    sigma_c: float = COST_WIDTH,
+    sigma_c: float | tuple[float, ...] = COST_WIDTH,
 ) -> UnfilteredRollout:
     """Unfiltered (PILCO, Deisenroth-Peters) prediction from ``X_0 ~ N(mu0, V0)``.
 
@@ -103,7 +103,7 @@ def rollout_filtered(
     Sw: jax.Array,
     horizon: int,
     l: float = POLE_LENGTH,
-    sigma_c: float = COST_WIDTH,
+    sigma_c: float | tuple[float, ...] = COST_WIDTH,
 ) -> FilteredRollout:
     """Filtered PILCO prediction: a distribution over beliefs (paper eqs. 5-10).
 
@@ -137,7 +137,7 @@ def rollout_map(
     Sw: jax.Array,
     horizon: int,
     l: float = POLE_LENGTH,
-    sigma_c: float = COST_WIDTH,
+    sigma_c: float | tuple[float, ...] = COST_WIDTH,
 ) -> MapRollout:
     """Dallaire's MAP prediction: ``m_{t+1} = E_f f([m_t; pi(m_t)])`` with point costs ``c(m_t)``.
 

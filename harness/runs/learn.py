@@ -50,7 +50,7 @@ from algorithms.checkpoint import (
 from algorithms.core.direct_coordinates import compile_count as direct_compile_count
 from algorithms.dynamics import DynamicsConfig, DynamicsFit, learn_dynamics
 from algorithms.methods import get_method, load_plugin
-from algorithms.methods.predictions import scored
+from algorithms.methods.predictions import Prediction, scored
 from algorithms.policy import PolicyConfig, PolicyParams, initial_policy_params
 from algorithms.policy_search import (
     PolicySearchConfig,
@@ -101,12 +101,17 @@ class RunConfig:
         figures: draw the per-episode figure.
         pole_mass: the simulated pole (``harness.simulation.env.TaskConfig.pole_mass``).
         policy_cost_width: ``sigma_c`` (m) of the cost the learner predicts and the policy
-            search minimises; None (default): the task's (paper: 0.25). Executions and
+            search minimises, or a tuple of widths for their scale mixture (pilco-matlab's
+            ``loss_cp``); None (default): the task's (paper: 0.25). Executions and
             evaluations always score the task's cost, so runs with another width stay
             comparable.
         policy_cost_pole_length: the pole length ``l`` (m) in that cost (None: the task's,
             0.2); with ``policy_cost_width`` it sets the learner's cost geometry (the
             authors' cartpole code: ``l = 0.5``, ``sigma_c = 0.25``).
+        policy_horizon: control steps the learner predicts and the policy search sums the
+            cost over (None: the episode's ``episode_steps``; at least that many). A longer
+            horizon makes the search value a pole still balanced after the episode's end
+            (PILCO's cartpole predicts 4 s); the recorded predictions keep the episode's rows.
     """
 
     algorithm: str
@@ -122,15 +127,24 @@ class RunConfig:
     plugins: tuple[str, ...] = ()
     figures: bool = True
     pole_mass: str = "tip"
-    policy_cost_width: float | None = DEFAULT_POLICY_COST_WIDTH
+    policy_cost_width: float | tuple[float, ...] | None = DEFAULT_POLICY_COST_WIDTH
     policy_cost_pole_length: float | None = None
+    policy_horizon: int | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.policy_cost_width, tuple | list):
+            widths = tuple(self.policy_cost_width)
+            if not widths or not all(_positive_number(w) for w in widths):
+                raise ValueError(f"policy_cost_width must be a positive number, a non-empty "
+                                 f"tuple of them or None, got {self.policy_cost_width!r}")
+            object.__setattr__(self, "policy_cost_width",
+                               float(widths[0]) if len(widths) == 1
+                               else tuple(float(w) for w in widths))
         for name in ("policy_cost_width", "policy_cost_pole_length"):
             value = getattr(self, name)
-            if value is not None and (isinstance(value, bool)
-                                      or not isinstance(value, (int, float))
-                                      or not math.isfinite(value) or value <= 0):
+            if isinstance(value, tuple):
+                continue
+            if value is not None and not _positive_number(value):
                 raise ValueError(f"{name} must be a positive number or None, got {value!r}")
         if not isinstance(self.algorithm, str) or not self.algorithm:
             raise ValueError(f"algorithm must be a method name, got {self.algorithm!r}")
@@ -139,6 +153,11 @@ class RunConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        horizon = self.policy_horizon
+        if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int)
+                                    or horizon < self.episode_steps):
+            raise ValueError(f"policy_horizon must be None or an integer >= episode_steps "
+                             f"({self.episode_steps}), got {horizon!r}")
         noise = self.noise_factor
         if isinstance(noise, bool) or not isinstance(noise, int | float) \
                 or not math.isfinite(noise) or noise < 0:
@@ -167,8 +186,10 @@ class RunConfig:
         """Inverse of :meth:`to_record`."""
         values = {f.name: record[f.name] for f in fields(cls) if f.name in record
                   and f.name not in ("policy", "search", "dynamics", "plugins")}
-        for name in ("policy_cost_width", "policy_cost_pole_length"):
-            values.setdefault(name, None)  # records from before them: the task's cost
+        for name in ("policy_cost_width", "policy_cost_pole_length", "policy_horizon"):
+            values.setdefault(name, None)  # records from before them: the task's problem
+        if isinstance(values["policy_cost_width"], list):  # a scale mixture, from JSON
+            values["policy_cost_width"] = tuple(values["policy_cost_width"])
         return cls(**values, episodes=episodes, figures=figures,
                    policy=PolicyConfig(**record["policy"]),
                    search=PolicySearchConfig(**record["search"]),
@@ -176,14 +197,31 @@ class RunConfig:
                    plugins=tuple(record.get("plugins", ())))
 
 
-def learner_problem(task_problem: ControlProblem, cost_width: float | None = None,
-                    cost_pole_length: float | None = None) -> ControlProblem:
-    """The task's problem with the learner's cost geometry (None keeps the task's value)."""
+def learner_problem(task_problem: ControlProblem,
+                    cost_width: float | tuple[float, ...] | None = None,
+                    cost_pole_length: float | None = None,
+                    horizon: int | None = None) -> ControlProblem:
+    """The task's problem with the learner's cost geometry and prediction horizon (None keeps
+    the task's value)."""
+    if horizon is not None:
+        task_problem = replace(task_problem, horizon=int(horizon))
     if cost_width is not None:
-        task_problem = replace(task_problem, cost_width=float(cost_width))
+        task_problem = replace(task_problem, cost_width=(
+            tuple(float(w) for w in cost_width) if isinstance(cost_width, tuple | list)
+            else float(cost_width)))
     if cost_pole_length is not None:
         task_problem = replace(task_problem, pole_length=float(cost_pole_length))
     return task_problem
+
+
+def _positive_number(value: Any) -> bool:
+    return (not isinstance(value, bool) and isinstance(value, int | float)
+            and math.isfinite(value) and value > 0)
+
+
+def _first_rows(prediction: Prediction, rows: int) -> Prediction:
+    """The prediction's rows ``t = 0 .. rows - 1`` (a longer learner horizon's first part)."""
+    return Prediction(*(part[:rows] for part in prediction))
 
 
 def _with_defaults(found: dict[str, Any], episodes: int) -> dict[str, Any]:
@@ -225,7 +263,8 @@ class LearningRun:
         self.out_dir = Path(out_dir)
         self.task = config.task
         self.problem: ControlProblem = learner_problem(
-            self.task.problem(), config.policy_cost_width, config.policy_cost_pole_length)
+            self.task.problem(), config.policy_cost_width, config.policy_cost_pole_length,
+            config.policy_horizon)
         self.progress = progress
         self._default_log = log is None
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -359,8 +398,9 @@ class LearningRun:
                                  stream(seed, "policy_restarts", index))
         prediction = predict(self.method, search.params, fit.dynamics, self.problem,
                              config.policy.pseudo_noise_std)
-        if self.problem != self.task.problem():  # record it under the cost that scores runs
-            prediction = scored(prediction, self.task.problem())
+        if self.problem != self.task.problem():  # recorded as the executions are scored:
+            prediction = scored(_first_rows(prediction, self.task.episode_steps + 1),
+                                self.task.problem())
         save_checkpoint(self.out_dir / CHECKPOINT_FOLDER / checkpoint_name(index),
                         episode=index, method=self.method.name,
                         controller=self.method.controller.name, problem=self.problem,

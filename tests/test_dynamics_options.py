@@ -1,10 +1,12 @@
-"""``DynamicsConfig.restarts``: extra fresh Direct fits per episode, the lowest loss kept."""
+"""Options of the Direct fit: ``DynamicsConfig.restarts`` (extra fresh fits per episode, the
+lowest loss kept) and ``DynamicsConfig.snr_limit`` (the cap on signal-to-noise ratios)."""
 
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from algorithms.core.direct_config import DirectConfig
 from algorithms.dynamics import DynamicsConfig, learn_dynamics
 from algorithms.problem import ControlProblem
 
@@ -54,3 +56,32 @@ def test_a_warm_started_fit_competes_with_fresh_ones(data):
 def test_restarts_must_be_a_non_negative_integer(bad):
     with pytest.raises(ValueError, match="restarts"):
         DynamicsConfig(restarts=bad)
+
+
+def _pseudo_snr(fit) -> np.ndarray:
+    model = fit.dynamics.model
+    return np.sqrt(np.asarray(model.signal_var) / np.asarray(model.noise_var))
+
+
+def test_the_default_is_the_authors_barrier_and_a_lower_cap_holds(data):
+    """At the default (2000) the Direct fit runs with the unchanged DirectConfig; with a cap
+    of 20 it starts at a third of it and every pseudo signal-to-noise ratio stays near or
+    below it, where the default fit goes far above."""
+    assert SMALL.direct_barrier() == {}
+    assert DynamicsConfig(snr_limit=20).direct_barrier() == {
+        "snr_limit": 20.0, "pseudo_noise_ratio": pytest.approx(20 / 3)}
+    Z, U = data
+    problem = ControlProblem(horizon=12)
+    longer = replace(SMALL, iterations=30)
+    default = learn_dynamics(Z, U, problem, longer, seed=3)
+    capped = learn_dynamics(Z, U, problem, replace(longer, snr_limit=20), seed=3)
+    assert np.max(_pseudo_snr(default)) > 2 * 20  # starts at 300 and stays high
+    assert np.max(_pseudo_snr(capped)) < 20 * 1.1  # the barrier (power 30) is soft
+    assert np.isfinite(capped.report["final_loss"])
+    assert DirectConfig().snr_limit == 2000.0
+
+
+@pytest.mark.parametrize("bad", [0, 1, -5, float("nan"), float("inf"), True, "100"])
+def test_snr_limit_must_be_a_finite_number_above_one(bad):
+    with pytest.raises(ValueError, match="snr_limit"):
+        DynamicsConfig(snr_limit=bad)
