@@ -91,8 +91,11 @@ class DynamicsConfig:
         angle_inputs: how the GP's kernel sees the pole angle: ``"raw"`` (the angle itself,
             as the paper's equations write the GP) or ``"trig"`` (its sine and cosine in its
             place, as the authors' code's ``gpa`` and pilco-matlab do; the learnt dynamics are
-            then periodic in the angle, so data of one turn inform the next). The linear prior
-            mean stays on the raw state either way.
+            kernel's part of the dynamics is then periodic in the angle, so data of one turn
+            inform the next) or ``"periodic"`` (as ``"trig"``, and the linear mean's angle
+            column is held at the prior's, so no output but the angle itself depends linearly
+            on the angle: the whole model is periodic, and a learnt slope in the raw angle
+            cannot bias the prediction of an upright pole reached one turn on).
         restarts: extra Direct fits per episode, each afresh from an autoregressive GP with
             another seed; the fit with the lowest final loss is kept (0: one fit, the
             authors'). See the module docstring for why.
@@ -101,6 +104,9 @@ class DynamicsConfig:
             pseudo-noise from vanishing, which bounds the condition number of the model's
             pseudo-input kernel (about ``Nbar * snr_limit^2``) and so the round-off of its
             predictions (``docs/methods.md``); fresh fits then start at a third of it.
+        obs_noise: ``"learnt"`` (default, the paper: the Direct method learns the camera
+            noise) or ``"known"`` (the camera's noise is given to :func:`learn_dynamics`
+            and held, as for a calibrated sensor; ``DirectConfig.obs_noise_std``).
     """
 
     method: Literal["direct", "fitc"] = "direct"
@@ -113,18 +119,25 @@ class DynamicsConfig:
     workers: int = 1
     pad_multiple: int = 4
     prior_mean: Literal["euler", "identity"] = "euler"
-    angle_inputs: Literal["raw", "trig"] = "raw"
+    angle_inputs: Literal["raw", "trig", "periodic"] = "raw"
     restarts: int = 0
     snr_limit: float = 2000.0
+    obs_noise: Literal["learnt", "known"] = "learnt"
 
     def __post_init__(self) -> None:
+        if self.obs_noise not in ("learnt", "known"):
+            raise ValueError(f"obs_noise must be 'learnt' or 'known', got {self.obs_noise!r}")
+        if self.obs_noise == "known" and self.method != "direct":
+            raise ValueError("obs_noise='known' holds the Direct method's camera noise; "
+                             f"the {self.method!r} dynamics do not learn one")
         limit = self.snr_limit
         if isinstance(limit, bool) or not isinstance(limit, int | float) \
                 or not math.isfinite(limit) or limit <= 1:
             raise ValueError(f"snr_limit must be a finite number > 1, got {limit!r}")
         object.__setattr__(self, "snr_limit", float(limit))
-        if self.angle_inputs not in ("raw", "trig"):
-            raise ValueError(f"angle_inputs must be 'raw' or 'trig', got {self.angle_inputs!r}")
+        if self.angle_inputs not in ("raw", "trig", "periodic"):
+            raise ValueError(f"angle_inputs must be 'raw', 'trig' or 'periodic', got "
+                             f"{self.angle_inputs!r}")
         if self.method not in ("direct", "fitc"):
             raise ValueError(f"dynamics method must be 'direct' or 'fitc', got {self.method!r}")
         if self.prior_mean not in ("euler", "identity"):
@@ -139,6 +152,18 @@ class DynamicsConfig:
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
+    def direct_config(self, iterations: int, obs_noise_std=None) -> DirectConfig:
+        """The :class:`DirectConfig` of one Direct fit of ``iterations`` L-BFGS iterations
+        (``obs_noise_std``: the camera's noise, held with ``obs_noise="known"``)."""
+        if self.obs_noise == "known" and obs_noise_std is None:
+            raise ValueError("obs_noise='known' needs the camera's noise: pass obs_noise_std")
+        return DirectConfig(max_iterations=iterations, ar_config=self.ar_config(),
+                            workers=self.workers, angle_inputs=self.kernel_angles,
+                            held_mean_columns=self.held_mean_columns,
+                            obs_noise_std=(None if self.obs_noise == "learnt"
+                                           else tuple(np.asarray(obs_noise_std, float))),
+                            **self.direct_barrier())
+
     def direct_barrier(self) -> dict:
         """The :class:`DirectConfig` fields that follow ``snr_limit`` (the defaults at 2000)."""
         default = DirectConfig()
@@ -150,7 +175,13 @@ class DynamicsConfig:
     @property
     def kernel_angles(self) -> tuple[int, ...]:
         """The state indices the kernel sees as sine and cosine (``GPModel.angle_inputs``)."""
-        return ANGLE_INDICES if self.angle_inputs == "trig" else ()
+        return ANGLE_INDICES if self.angle_inputs in ("trig", "periodic") else ()
+
+    @property
+    def held_mean_columns(self) -> tuple[int, ...]:
+        """The input columns of the linear mean held at the prior's
+        (``DirectConfig.held_mean_columns``): the angle's with ``"periodic"``."""
+        return ANGLE_INDICES if self.angle_inputs == "periodic" else ()
 
     def ar_config(self) -> GPTrainConfig:
         return GPTrainConfig(kind="fitc", num_inducing=self.num_inducing, restarts=1,
@@ -179,7 +210,7 @@ def capacity_for(num_trajectories: int, pad_multiple: int) -> int:
 
 def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config: DynamicsConfig,
                    previous: DynamicsFit | None = None, seed: int = 0,
-                   fit_index: int = 0) -> DynamicsFit:
+                   fit_index: int = 0, obs_noise_std=None) -> DynamicsFit:
     """Learn the dynamics of the trajectories ``Z (R, T+1, D)``, ``U (R, T, F)``.
 
     Args:
@@ -190,6 +221,8 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         previous: the previous episode's fit, for the warm start (None: the first fit).
         seed: seed of the autoregressive GP's inducing-input start.
         fit_index: how many fits came before this one in the run (``fresh_fits`` schedule).
+        obs_noise_std: ``(D,)`` the camera's noise, needed with ``config.obs_noise="known"``
+            (ignored otherwise).
     """
     start = time.perf_counter()
     Z = np.asarray(Z, dtype=np.float64)
@@ -199,21 +232,13 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     capacity = capacity_for(Z.shape[0], config.pad_multiple)
     if config.method == "fitc":
         return _learn_fitc(Z, U, _prior_mean(problem, config), config, capacity, seed, start)
-    direct_config = DirectConfig(
-        max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers,
-        angle_inputs=config.kernel_angles, **config.direct_barrier())
-    warm = None
+    fresh_config = config.direct_config(config.iterations, obs_noise_std)
+    direct_config, warm = fresh_config, None
     if (previous is not None and previous.direct_params is not None
             and config.warm_start != "none" and fit_index >= config.fresh_fits):
         warm = DirectWarmStart(previous.direct_params, previous.dynamics.model,
                                refresh_pseudo_inputs=config.warm_start == "refresh")
-        direct_config = DirectConfig(max_iterations=config.warm_iterations,
-                                     ar_config=config.ar_config(), workers=config.workers,
-                                     angle_inputs=config.kernel_angles,
-                                     **config.direct_barrier())
-    fresh_config = direct_config if warm is None else DirectConfig(
-        max_iterations=config.iterations, ar_config=config.ar_config(), workers=config.workers,
-        angle_inputs=config.kernel_angles, **config.direct_barrier())
+        direct_config = config.direct_config(config.warm_iterations, obs_noise_std)
     fit_seeds = [seed] + [int(child.generate_state(1)[0])
                           for child in np.random.SeedSequence(seed).spawn(config.restarts)]
     results = []

@@ -96,11 +96,15 @@ def build_parser() -> argparse.ArgumentParser:
                      help="L-BFGS iterations of the later, warm-started Direct fits (75)")
     run.add_argument("--dynamics", choices=("direct", "fitc"), default="direct",
                      help="learn the dynamics by the Direct method (default) or FITC on z")
-    run.add_argument("--angle-inputs", choices=("raw", "trig"), default="raw",
+    run.add_argument("--angle-inputs", choices=("raw", "trig", "periodic"), default="raw",
                      help="the dynamics GP's kernel sees the pole angle itself (raw, default) "
-                          "or its sine and cosine (trig, as the authors' code)")
+                          "or its sine and cosine (trig, as the authors' code); periodic: "
+                          "trig, and no linear-mean term in the raw angle")
     run.add_argument("--dynamics-restarts", type=_non_negative_int, default=0,
                      help="extra fresh Direct fits per episode; the lowest loss is kept (0)")
+    run.add_argument("--dynamics-obs-noise", choices=("learnt", "known"), default="learnt",
+                     help="the Direct method learns the camera noise (learnt, default, the "
+                          "paper) or is given the task's and holds it (known)")
     run.add_argument("--dynamics-snr-limit", type=_positive_float, default=2000.0,
                      help="the Direct fit's soft cap on signal-to-noise ratios (2000, as the "
                           "authors' code); lower keeps the model's kernel better conditioned")
@@ -208,7 +212,8 @@ def _run_run(args: argparse.Namespace) -> None:
                                 warm_iterations=args.warm_dynamics_iterations,
                                 workers=args.workers, angle_inputs=args.angle_inputs,
                                 restarts=args.dynamics_restarts,
-                                snr_limit=args.dynamics_snr_limit),
+                                snr_limit=args.dynamics_snr_limit,
+                                obs_noise=args.dynamics_obs_noise),
         plugins=tuple(args.plugin), figures=not args.no_figures,
         policy_cost_width=(None if args.policy_cost_width is None
                            else tuple(args.policy_cost_width)),

@@ -308,3 +308,63 @@ def test_learnt_dynamics_with_trig_angle_inputs_round_trip_a_checkpoint(tmp_path
                                   np.asarray(core.gp_predict(fit.dynamics.model, v)[0]))
     with pytest.raises(ValueError, match="angle_inputs"):
         DynamicsConfig(angle_inputs="sine")
+
+
+def _turned(v: np.ndarray, turns: int) -> np.ndarray:
+    out = np.array(v)
+    out[:, ANGLES[0]] += 2 * np.pi * turns
+    return out
+
+
+def test_periodic_angle_inputs_learn_a_model_periodic_in_the_angle():
+    """``angle_inputs="periodic"``: the Direct fit (fresh, then warm-continued) keeps the linear
+    mean's angle column at the prior's while the other columns are learnt, so the model's
+    prediction one turn on is its prediction plus the turn in the angle alone. With ``"trig"``
+    (the negative control) the angle column is learnt and the prediction is not periodic."""
+    from algorithms.dynamics import DynamicsConfig, learn_dynamics
+    from algorithms.problem import ControlProblem
+
+    Z, U = _small_cartpole_data()
+    problem = ControlProblem(horizon=12)
+    prior_column = problem.euler_mean()[:, ANGLES[0]]
+    v = np.concatenate([Z[0, :6], U[0, :6]], axis=1)
+    shift = np.zeros(D)
+    shift[ANGLES[0]] = 2 * np.pi
+    deviations = {}
+    for angle_inputs in ("periodic", "trig"):
+        config = DynamicsConfig(num_inducing=8, iterations=15, warm_iterations=5,
+                                ar_iterations=10, fresh_fits=1, angle_inputs=angle_inputs)
+        first = learn_dynamics(Z[:2], U[:2], problem, config, seed=1)
+        fit = learn_dynamics(Z, U, problem, config, first, seed=2, fit_index=1)
+        assert fit.report["warm_start"] == "continue"
+        for model in (first.dynamics.model, fit.dynamics.model):
+            phi = np.asarray(model.phi)
+            others = np.delete(phi, ANGLES[0], axis=1)
+            assert np.max(np.abs(others - np.delete(problem.euler_mean(), ANGLES[0], axis=1))
+                          ) > 1e-4  # the rest of the linear mean is learnt
+            deviation = np.max(np.abs(phi[:, ANGLES[0]] - prior_column))
+            mean, var = (np.asarray(a) for a in core.gp_predict(model, jnp.asarray(v)))
+            for turns in (1, -2):
+                mean_t, var_t = (np.asarray(a) for a in
+                                 core.gp_predict(model, jnp.asarray(_turned(v, turns))))
+                gap = np.max(np.abs(mean_t - (mean + turns * shift)))
+                deviations.setdefault(angle_inputs, []).append((deviation, gap))
+                if angle_inputs == "periodic":
+                    assert deviation == 0.0
+                    np.testing.assert_allclose(mean_t, mean + turns * shift, rtol=0, atol=1e-9)
+                    np.testing.assert_allclose(var_t, var, rtol=1e-9, atol=1e-12)
+    assert all(deviation > 1e-4 and gap > 1e-3 for deviation, gap in deviations["trig"])
+
+
+def test_held_mean_columns_must_lie_inside_the_inputs():
+    from algorithms.core.direct_config import DirectConfig
+    from algorithms.core.direct_train import train_direct
+    from algorithms.core.train import GPTrainConfig
+
+    Z, U = _small_cartpole_data(episodes=2, steps=8)
+    ar = GPTrainConfig(kind="fitc", num_inducing=6, max_iterations=5)
+    with pytest.raises(ValueError, match="held_mean_columns"):
+        DirectConfig(held_mean_columns=(-1,))
+    with pytest.raises(ValueError, match="held_mean_columns"):
+        train_direct(Z, U, DirectConfig(max_iterations=1, ar_config=ar, held_mean_columns=(9,)),
+                     m0=np.zeros(D), S0=np.eye(D))

@@ -1,5 +1,6 @@
 """Options of the Direct fit: ``DynamicsConfig.restarts`` (extra fresh fits per episode, the
-lowest loss kept) and ``DynamicsConfig.snr_limit`` (the cap on signal-to-noise ratios)."""
+lowest loss kept), ``DynamicsConfig.snr_limit`` (the cap on signal-to-noise ratios) and
+``DynamicsConfig.obs_noise`` (a known camera noise, held)."""
 
 from dataclasses import replace
 
@@ -85,3 +86,48 @@ def test_the_default_is_the_authors_barrier_and_a_lower_cap_holds(data):
 def test_snr_limit_must_be_a_finite_number_above_one(bad):
     with pytest.raises(ValueError, match="snr_limit"):
         DynamicsConfig(snr_limit=bad)
+
+
+def test_a_known_camera_noise_is_held_through_fresh_and_warm_fits(data):
+    """``obs_noise="known"``: fresh and warm-continued fits keep the given camera noise exactly
+    and learn the rest; the learnt default moves it (the negative control)."""
+    from harness.simulation.env import observation_noise_std
+
+    Z, U = data
+    problem = ControlProblem(horizon=12)
+    known = observation_noise_std(3.0)
+    config = replace(SMALL, iterations=10, obs_noise="known")
+    first = learn_dynamics(Z[:2], U[:2], problem, config, seed=3, obs_noise_std=known)
+    fit = learn_dynamics(Z, U, problem, config, first, seed=4, fit_index=1, obs_noise_std=known)
+    assert fit.report["warm_start"] == "continue"
+    for one in (first, fit):
+        np.testing.assert_allclose(one.report["obs_noise_std"], known, rtol=1e-12)
+        np.testing.assert_allclose(np.diag(np.asarray(one.dynamics.obs_noise_cov)), known**2,
+                                   rtol=1e-12)
+        assert np.isfinite(one.report["final_loss"])
+    assert not np.allclose(fit.report["process_noise_std"], first.report["process_noise_std"])
+    learnt = learn_dynamics(Z, U, problem, replace(config, obs_noise="learnt"), seed=3,
+                            obs_noise_std=known)  # ignored when learnt
+    assert np.max(np.abs(np.log(np.asarray(learnt.report["obs_noise_std"]) / known))) > 0.05
+
+
+def test_a_known_camera_noise_needs_its_values_and_the_direct_method(data):
+    from algorithms.core.direct_config import DirectConfig
+    from harness.runs.learn import RunConfig
+
+    Z, U = data
+    problem = ControlProblem(horizon=12)
+    known_config = replace(SMALL, obs_noise="known")
+    with pytest.raises(ValueError, match="obs_noise_std"):
+        learn_dynamics(Z, U, problem, known_config, seed=3)
+    with pytest.raises(ValueError, match="observed states"):
+        learn_dynamics(Z, U, problem, known_config, seed=3, obs_noise_std=[0.1, 0.1])
+    with pytest.raises(ValueError, match="obs_noise"):
+        DynamicsConfig(method="fitc", obs_noise="known")
+    with pytest.raises(ValueError, match="obs_noise"):
+        DynamicsConfig(obs_noise="given")
+    for bad in ([0.1, 0.0, 0.1, 0.1], [0.1, float("nan")], []):
+        with pytest.raises(ValueError, match="obs_noise_std"):
+            DirectConfig(obs_noise_std=bad)
+    with pytest.raises(ValueError, match="noise_factor > 0"):
+        RunConfig(algorithm="pilco", noise_factor=0.0, dynamics=known_config)

@@ -228,7 +228,7 @@ def test_a_method_registered_from_outside_the_package_runs_a_learning_run(tmp_pa
 def test_a_run_folder_written_before_the_newer_options_resumes(tmp_path, filtered_run):
     """A ``config.json`` without the options added later (``angle_inputs``, ``exploration``,
     ``policy_cost_width``, ``policy_cost_pole_length``, ``policy_horizon``, the dynamics'
-    ``restarts`` and ``snr_limit``) is the same
+    ``restarts``, ``snr_limit`` and ``obs_noise``) is the same
     configuration at their defaults; a changed option is still refused."""
     import shutil
 
@@ -238,6 +238,7 @@ def test_a_run_folder_written_before_the_newer_options_resumes(tmp_path, filtere
     record = json.loads(config_path.read_text())
     del record["dynamics"]["angle_inputs"], record["search"]["exploration"]
     del record["dynamics"]["restarts"], record["dynamics"]["snr_limit"]
+    del record["dynamics"]["obs_noise"]
     del record["policy_cost_width"], record["policy_cost_pole_length"]
     del record["policy_horizon"]
     config_path.write_text(json.dumps(record))

@@ -40,6 +40,14 @@ class DirectConfig:
             free cores to train one model faster.
         angle_inputs: state indices whose sine and cosine the GP's kernel sees in place of the
             angle (:class:`~algorithms.core.gp.GPModel`); empty: the kernel sees ``[x; u]``.
+        held_mean_columns: input indices whose column of the linear mean ``phi`` stays at its
+            initial value while the rest is learnt. Holding an angle's column at the prior's
+            (``x_{t+1}`` keeps the angle, nothing else depends on it linearly) together with
+            ``angle_inputs`` makes the learnt dynamics periodic in that angle.
+        obs_noise_std: ``(D,)`` the camera noise ``sigma_eps`` when it is known (a calibrated
+            sensor): held at these values, not learnt; a fresh fit then starts the process
+            noise at half the AR GP's noise variance, as the authors' split. None (default):
+            learnt, as the paper.
     """
 
     max_iterations: int = 150
@@ -55,9 +63,22 @@ class DirectConfig:
     history_size: int = 200
     workers: int = 1
     angle_inputs: tuple[int, ...] = ()
+    held_mean_columns: tuple[int, ...] = ()
+    obs_noise_std: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.obs_noise_std is not None:
+            std = tuple(float(v) for v in np.atleast_1d(np.asarray(self.obs_noise_std, float)))
+            if not std or not all(np.isfinite(v) and v > 0 for v in std):
+                raise ValueError(f"obs_noise_std must be positive finite numbers, got "
+                                 f"{self.obs_noise_std!r}")
+            object.__setattr__(self, "obs_noise_std", std)
         object.__setattr__(self, "angle_inputs", tuple(int(i) for i in self.angle_inputs))
+        object.__setattr__(self, "held_mean_columns",
+                           tuple(sorted({int(i) for i in self.held_mean_columns})))
+        if any(i < 0 for i in self.held_mean_columns):
+            raise ValueError(f"held_mean_columns must be input indices >= 0, got "
+                             f"{self.held_mean_columns}")
         if self.max_iterations < 0:
             raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations}")
         for name in ("history_size", "workers"):

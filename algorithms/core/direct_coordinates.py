@@ -63,6 +63,8 @@ def coordinate_scales(params: DirectParams, Z, U, config: DirectConfig) -> dict:
         del scales["b"], scales["phi"]
     if not config.learn_pseudo_inputs:
         del scales["pseudo_inputs"]
+    if config.obs_noise_std is not None:
+        del scales["log_obs_noise_std"]
     return scales
 
 
@@ -73,7 +75,8 @@ def _training_coordinates(
     """The optimiser's coordinates ``free`` and the ``fixed`` values of ``params``.
 
     ``beta`` is replaced by the pseudo-residuals ``r_a`` (module docstring); ``phi, b`` are free
-    with ``config.learn_linear_mean``, the pseudo-inputs with ``config.learn_pseudo_inputs``.
+    with ``config.learn_linear_mean``, the pseudo-inputs with ``config.learn_pseudo_inputs``,
+    the observation noise unless ``config.obs_noise_std`` holds it.
     Free values are divided by their ``scales`` (:func:`coordinate_scales`; None: units of 1),
     which ``fixed["coordinate_scales"]`` keeps.
     """
@@ -81,6 +84,7 @@ def _training_coordinates(
         f.name
         for f in fields(DirectParams)
         if f.name != "beta" and (config.learn_linear_mean or f.name not in _LINEAR_MEAN_FIELDS)
+        and not (f.name == "log_obs_noise_std" and config.obs_noise_std is not None)
     ]
     free = {name: getattr(params, name) for name in free_names}
     free["pseudo_residuals"] = pseudo_residuals(params, pseudo_inputs)
@@ -95,6 +99,14 @@ def _training_coordinates(
     if set(scales) != set(free):
         raise ValueError(f"scales for {sorted(scales)}, coordinates {sorted(free)}")
     fixed["coordinate_scales"] = {name: jnp.asarray(scales[name]) for name in free}
+    if "phi" in free and config.held_mean_columns:
+        columns = np.asarray(config.held_mean_columns)
+        if columns.max() >= params.phi.shape[1]:
+            raise ValueError(f"held_mean_columns {config.held_mean_columns} outside the "
+                             f"{params.phi.shape[1]} inputs of the linear mean")
+        held = np.zeros(np.shape(params.phi))
+        held[:, columns] = 1.0
+        fixed["held_phi"] = {"mask": jnp.asarray(held), "values": jnp.asarray(params.phi)}
     free = {name: value / fixed["coordinate_scales"][name] for name, value in free.items()}
     return free, fixed
 
@@ -105,7 +117,10 @@ def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array
     the ``fixed`` values."""
     values = dict(fixed)
     scales = values.pop("coordinate_scales")
+    held = values.pop("held_phi", None)
     values.update({name: value * scales[name] for name, value in free.items()})
+    if held is not None:  # DirectConfig.held_mean_columns: those entries keep their start
+        values["phi"] = held["mask"] * held["values"] + (1.0 - held["mask"]) * values["phi"]
     inputs = values.pop("pseudo_inputs")
     residuals = values.pop("pseudo_residuals")
     params = DirectParams(beta=jnp.zeros_like(residuals), **values)

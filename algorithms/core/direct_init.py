@@ -132,7 +132,7 @@ def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel |
         inputs = jnp.asarray(ar_model.inputs if ar_model is not None
                              else warm_start.model.inputs)
         params = _warm_started(warm_start, inputs, config)
-        return params, inputs, ar_model
+        return _with_known_obs_noise(params, config), inputs, ar_model
     model = ar_model if init_model is None else init_model
     if model.input_dim != d or model.beta.shape[0] != D:
         raise ValueError(
@@ -145,7 +145,18 @@ def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel |
         noise_var = fitc_effective_noise_var(ar_model, autoregressive_data(Z, U)[0])
     half_noise = 0.5 * noise_var  # sigma_AR^2 / 2 each (the authors' initialisation)
     params = params_from_model(model, half_noise, half_noise, config.pseudo_noise_ratio)
-    return params, jnp.asarray(model.inputs), ar_model
+    return _with_known_obs_noise(params, config), jnp.asarray(model.inputs), ar_model
+
+
+def _with_known_obs_noise(params: DirectParams, config: DirectConfig) -> DirectParams:
+    """``params`` with the observation noise ``config.obs_noise_std`` where it is known."""
+    if config.obs_noise_std is None:
+        return params
+    known = np.asarray(config.obs_noise_std, dtype=np.float64)
+    if known.shape != np.shape(params.log_obs_noise_std):
+        raise ValueError(f"obs_noise_std has {known.size} entries for "
+                         f"{np.size(params.log_obs_noise_std)} observed states")
+    return replace(params, log_obs_noise_std=jnp.log(jnp.asarray(known)))
 
 
 def _warm_started(warm: DirectWarmStart, inputs: jax.Array, config: DirectConfig

@@ -163,6 +163,9 @@ class RunConfig:
                 or not math.isfinite(noise) or noise < 0:
             raise ValueError(f"noise_factor must be a finite number >= 0, got {noise!r}")
         object.__setattr__(self, "noise_factor", float(noise))
+        if self.dynamics.obs_noise == "known" and noise == 0:
+            raise ValueError("dynamics obs_noise='known' holds the camera noise: it needs "
+                             "noise_factor > 0")
         object.__setattr__(self, "plugins", tuple(str(p) for p in self.plugins))
 
     @property
@@ -391,7 +394,8 @@ class LearningRun:
         config, seed = self.config, self.config.seed
         dynamics_seed = int(stream(seed, "dynamics", index).generate_state(1)[0])
         fit = learn_dynamics(Z, U, self.problem, config.dynamics, previous_fit, dynamics_seed,
-                             fit_index=index - config.random_episodes)
+                             fit_index=index - config.random_episodes,
+                             obs_noise_std=np.sqrt(np.diag(self.task.observation_noise_cov)))
         start_params, start_from = self._policy_start(index, fit, previous_policies)
         search = optimise_policy(self.method, start_params, fit.dynamics, self.problem,
                                  config.search, config.policy,

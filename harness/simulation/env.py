@@ -129,7 +129,8 @@ class TaskConfig:
 
     @property
     def observation_noise_cov(self) -> np.ndarray:
-        """``(4, 4)`` true camera-noise covariance ``Sigma_eps`` (the learners do not see it)."""
+        """``(4, 4)`` true camera-noise covariance ``Sigma_eps`` (the learners do not see it,
+        unless a run's dynamics take it as known: ``DynamicsConfig.obs_noise``)."""
         return np.diag(observation_noise_std(self.noise_factor) ** 2)
 
     def problem(self) -> ControlProblem:
