@@ -32,7 +32,10 @@ def smoke_experiment(tmp_path_factory):
     """``smoke_experiment(name) -> Path``: the folder of ``fpilco experiment NAME --preset
     smoke``, computed once per test session and shared by the xdist workers (a lock in their
     common temporary folder). Tests must not modify it: copy it first."""
-    shared = tmp_path_factory.getbasetemp().parent / "smoke-experiments"
+    # xdist workers' temporary folders share a parent of this session's; without xdist the
+    # parent is pytest's root, shared by every session, so the session's own folder is used
+    base = tmp_path_factory.getbasetemp()
+    shared = (base.parent if "PYTEST_XDIST_WORKER" in os.environ else base) / "smoke-experiments"
     shared.mkdir(exist_ok=True)
 
     def get(name: str) -> Path:

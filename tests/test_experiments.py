@@ -126,3 +126,31 @@ def test_bad_experiment_arguments_are_refused(tmp_path, smoke_experiment, capsys
     (tmp_path / "run" / "experiment.json").write_text("{broken")
     with pytest.raises(ValueError, match="not a readable"):
         run_experiment("full-rl", tmp_path / "run", preset="smoke")
+
+
+def test_jobs_finished_before_newer_options_still_count_as_done(tmp_path, smoke_experiment):
+    """A ``job.json`` written before options were added (its parameters lack them) is the same
+    job at their defaults, so an older experiment folder resumes without recomputing; a job
+    with a changed option is still refused."""
+    import shutil
+
+    from harness.runs.experiments import is_done
+
+    copy = tmp_path / "old"
+    shutil.copytree(smoke_experiment("common-dataset"), copy)
+    jobs = {job.job_id: job for job in jobs_of(experiment_spec("common-dataset", "smoke"))}
+    dropped = {"learning-run": lambda p: p["run"]["dynamics"].pop("obs_noise"),
+               "shared-dynamics": lambda p: p["dynamics"].pop("snr_limit"),
+               "policy": lambda p: p.pop("policy_cost_pole_length")}
+    for job in jobs.values():
+        path = copy / "jobs" / job.job_id / "job.json"
+        record = json.loads(path.read_text())
+        dropped[job.kind](record["params"])
+        path.write_text(json.dumps(record))
+        assert is_done(copy, job)
+    dynamics = copy / "jobs" / "dynamics" / "job.json"
+    record = json.loads(dynamics.read_text())
+    record["params"]["dynamics"]["angle_inputs"] = "periodic"
+    dynamics.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="belongs to another job"):
+        is_done(copy, jobs["dynamics"])

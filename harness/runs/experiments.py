@@ -221,11 +221,36 @@ def is_done(experiment_dir: Path | str, job: Job) -> bool:
     except (OSError, ValueError) as error:
         raise ValueError(f"{path} is not readable ({error}); the experiment folder is "
                          "corrupt") from error
-    if record.get("kind") != job.kind or record.get("params") != json.loads(
-            json.dumps(job.params)):
+    if record.get("kind") != job.kind or _with_defaults(job.kind, record.get("params")) != \
+            _with_defaults(job.kind, json.loads(json.dumps(job.params))):
         raise ValueError(f"{path} belongs to another job than {job.job_id!r} of this "
                          "experiment; use a new folder")
     return True
+
+
+def _with_defaults(kind: str, params: Any) -> Any:
+    """A job's parameters with the options added since they were written at their defaults
+    (which reproduce what that version did), so that a finished job of an older version
+    still counts as done; unreadable parameters are compared as they are."""
+    if not isinstance(params, dict):
+        return params
+    try:
+        if kind == "learning-run":
+            run = RunConfig.from_record(params["run"], params["episodes"]).to_record()
+            return {**params, "run": run}
+        if kind == "shared-dynamics":
+            return {**params, "dynamics": asdict(DynamicsConfig(**params["dynamics"]))}
+        if kind == "policy":
+            return {"policy_cost_width": None, "policy_cost_pole_length": None, **params,
+                    "search": asdict(PolicySearchConfig(**params["search"]))}
+        if kind == "timing":
+            sizes = {"policy_cost_width": None, "policy_cost_pole_length": None,
+                     **params["sizes"]}
+            sizes["noise_levels"] = tuple(sizes.get("noise_levels", Sizes().noise_levels))
+            return {**params, "sizes": asdict(Sizes(**sizes))}
+    except (KeyError, TypeError, ValueError):
+        return params
+    return params
 
 
 def run_job(job: Job, experiment_dir: str, plugins: tuple[str, ...] = ()) -> dict[str, Any]:
