@@ -140,8 +140,10 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("name", choices=("common-dataset", "full-rl", "noise-sweep",
                                              "timing"))
     experiment.add_argument("--out", type=Path, required=True, help="the experiment folder")
-    experiment.add_argument("--preset", choices=("paper", "smoke"), default="paper",
-                            help="paper scale (default) or a smoke test of about a minute")
+    experiment.add_argument("--preset", choices=("paper", "tuned", "smoke"), default="paper",
+                            help="paper scale (default); tuned: paper scale with the learner "
+                                 "options under which filtered-pilco learns at k = 3 "
+                                 "(docs/methods.md); smoke: a test of about a minute")
     experiment.add_argument("--seeds", type=_seed_list, default=None,
                             help="seeds, e.g. 0-9 or 0,3,5 (default: full-rl 0-9, others 0)")
     experiment.add_argument("--workers", type=_positive_int, default=None,

@@ -138,6 +138,11 @@ def test_jobs_finished_before_newer_options_still_count_as_done(tmp_path, smoke_
 
     copy = tmp_path / "old"
     shutil.copytree(smoke_experiment("common-dataset"), copy)
+    spec_path = copy / "experiment.json"
+    spec = json.loads(spec_path.read_text())
+    for name in ("dynamics_restarts", "dynamics_snr_limit", "angle_inputs", "obs_noise"):
+        del spec["sizes"][name]
+    spec_path.write_text(json.dumps(spec))
     jobs = {job.job_id: job for job in jobs_of(experiment_spec("common-dataset", "smoke"))}
     dropped = {"learning-run": lambda p: p["run"]["dynamics"].pop("obs_noise"),
                "shared-dynamics": lambda p: p["dynamics"].pop("snr_limit"),
@@ -148,9 +153,45 @@ def test_jobs_finished_before_newer_options_still_count_as_done(tmp_path, smoke_
         dropped[job.kind](record["params"])
         path.write_text(json.dumps(record))
         assert is_done(copy, job)
+    messages = []
+    run_experiment("common-dataset", copy, preset="smoke", progress=False, log=messages.append)
+    assert messages == [f"common-dataset: all 6 jobs already done in {copy}"]
     dynamics = copy / "jobs" / "dynamics" / "job.json"
     record = json.loads(dynamics.read_text())
     record["params"]["dynamics"]["angle_inputs"] = "periodic"
     dynamics.write_text(json.dumps(record))
     with pytest.raises(ValueError, match="belongs to another job"):
         is_done(copy, jobs["dynamics"])
+
+
+def test_the_tuned_preset_runs_the_learner_options_and_holds_the_known_camera_noise(tmp_path):
+    """``--preset tuned`` is the paper's sizes with the learning benchmark's learner options;
+    at smoke sizes with the same options the common-dataset jobs run, and the shared model
+    holds the task's camera noise."""
+    from dataclasses import asdict, replace
+
+    from algorithms.checkpoint import load_checkpoint
+    from harness.runs.experiments import PRESET_SIZES, ExperimentSpec, run_job
+    from harness.simulation.env import observation_noise_std
+
+    tuned, paper = PRESET_SIZES["tuned"], PRESET_SIZES["paper"]
+    options = {"policy_cost_width": 0.25, "policy_cost_pole_length": 0.5,
+               "dynamics_restarts": 1, "dynamics_snr_limit": 100.0,
+               "angle_inputs": "periodic", "obs_noise": "known"}
+    assert asdict(tuned) == {**asdict(paper), **options}
+    job = jobs_of(experiment_spec("full-rl", "tuned", seeds=(1,)))[3]
+    run = job.params["run"]
+    assert (run["algorithm"], run["seed"], run["policy_cost_pole_length"]) == (
+        "filtered-pilco", 1, 0.5)
+    assert {k: run["dynamics"][k] for k in ("restarts", "snr_limit", "angle_inputs",
+                                            "obs_noise")} == {
+        "restarts": 1, "snr_limit": 100.0, "angle_inputs": "periodic", "obs_noise": "known"}
+    sizes = replace(PRESET_SIZES["smoke"], **options)
+    jobs = jobs_of(ExperimentSpec("common-dataset", "smoke", (0,), sizes))
+    for one in jobs[:3]:  # the data set, the shared model and one policy
+        run_job(one, str(tmp_path))
+    shared = load_checkpoint(tmp_path / "jobs" / "dynamics" / "dynamics.npz")
+    np.testing.assert_allclose(np.sqrt(np.diag(np.asarray(shared.dynamics.obs_noise_cov))),
+                               observation_noise_std(3.0), rtol=1e-12)
+    record = json.loads((tmp_path / "jobs" / jobs[2].job_id / "job.json").read_text())
+    assert np.isfinite(record["result"]["predicted_total_cost"])

@@ -21,6 +21,7 @@ from harness.runs.experiments import (
     Sizes,
     job_dir,
     jobs_of,
+    sizes_with_defaults,
 )
 from harness.runs.learn import EVALUATION_FOLDER, RUN_KIND, SUMMARY_FILE, episode_file, second_half
 
@@ -140,13 +141,9 @@ def _sizes(record: dict[str, Any], path: Path) -> Sizes:
         raise ValueError(f"{path} has no sizes; the experiment folder is corrupt")
     known = {f.name for f in fields(Sizes)}
     values = {key: value for key, value in raw.items() if key in known}
-    for name in ("policy_cost_width", "policy_cost_pole_length"):
-        values.setdefault(name, None)  # folders written before them: the task's cost
-    if "noise_levels" in values:
-        values["noise_levels"] = tuple(float(k) for k in values["noise_levels"])
     try:
-        return Sizes(**values)
-    except TypeError as error:
+        return sizes_with_defaults(values)  # folders written before newer fields: defaults
+    except (TypeError, ValueError) as error:
         raise ValueError(f"{path} has unreadable sizes ({error})") from error
 
 

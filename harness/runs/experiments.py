@@ -40,7 +40,7 @@ EXPERIMENT_FILE = "experiment.json"
 JOB_FILE = "job.json"
 JOBS_FOLDER = "jobs"
 PAPER_METHODS = ("pilco", "dallaire", "deisenroth-peters", "filtered-pilco")
-PRESETS = ("paper", "smoke")
+PRESETS = ("paper", "tuned", "smoke")
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,10 @@ class Sizes:
     ``full-rl``, ``sweep_episodes`` those of ``noise-sweep``; ``dataset_dynamics_workers``
     processes fit the dynamics of ``common-dataset``'s data set (the only job then running,
     so it may use every core); ``policy_cost_width`` and ``policy_cost_pole_length`` are the
-    learner's cost geometry (:class:`~harness.runs.learn.RunConfig`).
+    learner's cost geometry (:class:`~harness.runs.learn.RunConfig`); ``dynamics_restarts``,
+    ``dynamics_snr_limit``, ``angle_inputs`` and ``obs_noise`` are the dynamics options of
+    :class:`~algorithms.dynamics.DynamicsConfig` (``restarts``, ``snr_limit``, the others by
+    name).
     """
 
     episode_steps: int = 60
@@ -72,6 +75,10 @@ class Sizes:
     dataset_dynamics_workers: int = 2
     policy_cost_width: float | None = DEFAULT_POLICY_COST_WIDTH
     policy_cost_pole_length: float | None = None
+    dynamics_restarts: int = 0
+    dynamics_snr_limit: float = 2000.0
+    angle_inputs: str = "raw"
+    obs_noise: str = "learnt"
 
     def run_config(self, algorithm: str, noise_factor: float, episodes: int, seed: int
                    ) -> RunConfig:
@@ -89,11 +96,19 @@ class Sizes:
         return DynamicsConfig(num_inducing=self.num_inducing,
                               iterations=self.dynamics_iterations,
                               warm_iterations=self.warm_dynamics_iterations,
-                              ar_iterations=self.ar_iterations, fresh_fits=self.fresh_fits)
+                              ar_iterations=self.ar_iterations, fresh_fits=self.fresh_fits,
+                              restarts=self.dynamics_restarts, snr_limit=self.dynamics_snr_limit,
+                              angle_inputs=self.angle_inputs, obs_noise=self.obs_noise)
 
 
 PRESET_SIZES = {
     "paper": Sizes(),
+    # The paper's sizes with the learner options under which filtered-pilco at k = 3 learnt
+    # within ten episodes in the learning benchmark (docs/methods.md): the authors' cost
+    # geometry, one Direct-fit restart, the SNR cap of 100, a model periodic in the angle and
+    # the camera noise known.
+    "tuned": Sizes(policy_cost_width=0.25, policy_cost_pole_length=0.5, dynamics_restarts=1,
+                   dynamics_snr_limit=100.0, angle_inputs="periodic", obs_noise="known"),
     "smoke": Sizes(episode_steps=20, num_basis=10, num_inducing=12, policy_iterations=10,
                    dynamics_iterations=10, warm_dynamics_iterations=5, ar_iterations=20,
                    fresh_fits=1, evaluation_executions=10, dataset_episodes=2, rl_episodes=2,
@@ -172,6 +187,25 @@ def jobs_of(spec: ExperimentSpec) -> list[Job]:
                                      "sizes": asdict(sizes)})]
 
 
+def sizes_with_defaults(record: dict[str, Any]) -> Sizes:
+    """The :class:`Sizes` of a stored record, with the fields added since it was written at
+    the values that reproduce what that version did (the task's cost, the paper's dynamics)."""
+    values = {"policy_cost_width": None, "policy_cost_pole_length": None, **record}
+    values["noise_levels"] = tuple(float(k) for k in values.get("noise_levels",
+                                                                 Sizes().noise_levels))
+    return Sizes(**values)
+
+
+def spec_record_with_defaults(found: dict[str, Any]) -> dict[str, Any]:
+    """A stored ``experiment.json`` with its sizes completed (:func:`sizes_with_defaults`),
+    so that an experiment folder of an older version resumes; unreadable records unchanged."""
+    try:
+        sizes = json.loads(json.dumps(asdict(sizes_with_defaults(found["sizes"]))))
+    except (KeyError, TypeError, ValueError):
+        return found
+    return {**found, "sizes": sizes}
+
+
 def _noise_label(k: float) -> str:
     return f"{k:g}"
 
@@ -244,10 +278,7 @@ def _with_defaults(kind: str, params: Any) -> Any:
             return {"policy_cost_width": None, "policy_cost_pole_length": None, **params,
                     "search": asdict(PolicySearchConfig(**params["search"]))}
         if kind == "timing":
-            sizes = {"policy_cost_width": None, "policy_cost_pole_length": None,
-                     **params["sizes"]}
-            sizes["noise_levels"] = tuple(sizes.get("noise_levels", Sizes().noise_levels))
-            return {**params, "sizes": asdict(Sizes(**sizes))}
+            return {**params, "sizes": asdict(sizes_with_defaults(params["sizes"]))}
     except (KeyError, TypeError, ValueError):
         return params
     return params
@@ -312,7 +343,8 @@ def _run_shared_dynamics(job: Job, folder: Path, experiment_dir: Path) -> dict[s
     config = RunConfig.from_record(run, episodes=1)
     Z, U = _episode_data(dataset)
     fit = learn_dynamics(Z, U, config.task.problem(), DynamicsConfig(**job.params["dynamics"]),
-                         seed=int(job.params["seed"]))
+                         seed=int(job.params["seed"]),
+                         obs_noise_std=np.sqrt(np.diag(config.task.observation_noise_cov)))
     # the checkpoint format needs a policy: the shared random start of the policy jobs
     start = initial_policy_params(config.task.problem(), config.policy,
                                   np.random.SeedSequence(job.params["seed"]))

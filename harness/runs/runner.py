@@ -36,6 +36,7 @@ from harness.runs.experiments import (
     job_dir,
     jobs_of,
     run_job,
+    spec_record_with_defaults,
 )
 
 EXECUTORS = ("local", "ray")
@@ -57,7 +58,8 @@ def run_experiment(name: str, out_dir: Path | str, *, preset: str = "paper",
     spec = experiment_spec(name, preset, seeds)
     out_dir = Path(out_dir)
     record = {**spec.to_record(), "plugins": list(plugins), "versions": software_versions()}
-    load_or_create_config(out_dir, record, EXPERIMENT_KIND, file_name="experiment.json")
+    load_or_create_config(out_dir, record, EXPERIMENT_KIND, file_name="experiment.json",
+                          normalise=spec_record_with_defaults)
     jobs = jobs_of(spec)
     workers = max(1, workers or len(_allowed_cpus()) or 1)
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
