@@ -50,8 +50,9 @@ from algorithms.core.direct_init import (
 from algorithms.core.direct_params import DirectParams, direct_model
 from algorithms.core.direct_train import train_direct
 from algorithms.core.gp import GPModel
+from algorithms.core.noise_estimate import kinematic_noise_std
 from algorithms.core.train import GPTrainConfig
-from algorithms.problem import ANGLE_INDICES, ControlProblem
+from algorithms.problem import ANGLE_INDICES, POSITION_VELOCITY_PAIRS, ControlProblem
 
 
 @jax.tree_util.register_dataclass
@@ -68,6 +69,9 @@ class Dynamics:
     model: GPModel
     obs_noise_cov: jax.Array
     process_noise_cov: jax.Array
+
+
+OBS_NOISE_MODES = ("learnt", "estimated", "known")
 
 
 @dataclass(frozen=True)
@@ -104,9 +108,12 @@ class DynamicsConfig:
             pseudo-noise from vanishing, which bounds the condition number of the model's
             pseudo-input kernel (about ``Nbar * snr_limit^2``) and so the round-off of its
             predictions (``docs/methods.md``); fresh fits then start at a third of it.
-        obs_noise: ``"learnt"`` (default, the paper: the Direct method learns the camera
-            noise) or ``"known"`` (the camera's noise is given to :func:`learn_dynamics`
-            and held, as for a calibrated sensor; ``DirectConfig.obs_noise_std``).
+        obs_noise: ``"learnt"`` (the paper: the Direct method learns the camera noise with
+            the dynamics), ``"estimated"`` (estimated before each fit from all observations
+            so far by :func:`~algorithms.core.noise_estimate.kinematic_noise_std`, which
+            needs no dynamics model, and held in the fit) or ``"known"`` (the camera's noise
+            is given to :func:`learn_dynamics` and held, as for a calibrated sensor). The
+            held noise goes to ``DirectConfig.obs_noise_std``.
     """
 
     method: Literal["direct", "fitc"] = "direct"
@@ -122,14 +129,15 @@ class DynamicsConfig:
     angle_inputs: Literal["raw", "trig", "periodic"] = "raw"
     restarts: int = 0
     snr_limit: float = 2000.0
-    obs_noise: Literal["learnt", "known"] = "learnt"
+    obs_noise: Literal["learnt", "estimated", "known"] = "learnt"
 
     def __post_init__(self) -> None:
-        if self.obs_noise not in ("learnt", "known"):
-            raise ValueError(f"obs_noise must be 'learnt' or 'known', got {self.obs_noise!r}")
-        if self.obs_noise == "known" and self.method != "direct":
-            raise ValueError("obs_noise='known' holds the Direct method's camera noise; "
-                             f"the {self.method!r} dynamics do not learn one")
+        if self.obs_noise not in OBS_NOISE_MODES:
+            raise ValueError(f"obs_noise must be one of {', '.join(map(repr, OBS_NOISE_MODES))}, "
+                             f"got {self.obs_noise!r}")
+        if self.obs_noise != "learnt" and self.method != "direct":
+            raise ValueError(f"obs_noise={self.obs_noise!r} holds the Direct method's camera "
+                             f"noise; the {self.method!r} dynamics do not learn one")
         limit = self.snr_limit
         if isinstance(limit, bool) or not isinstance(limit, int | float) \
                 or not math.isfinite(limit) or limit <= 1:
@@ -154,9 +162,10 @@ class DynamicsConfig:
 
     def direct_config(self, iterations: int, obs_noise_std=None) -> DirectConfig:
         """The :class:`DirectConfig` of one Direct fit of ``iterations`` L-BFGS iterations
-        (``obs_noise_std``: the camera's noise, held with ``obs_noise="known"``)."""
-        if self.obs_noise == "known" and obs_noise_std is None:
-            raise ValueError("obs_noise='known' needs the camera's noise: pass obs_noise_std")
+        (``obs_noise_std``: the camera noise held unless ``obs_noise="learnt"``)."""
+        if self.obs_noise != "learnt" and obs_noise_std is None:
+            raise ValueError(f"obs_noise={self.obs_noise!r} needs the camera noise to hold: "
+                             "pass obs_noise_std")
         return DirectConfig(max_iterations=iterations, ar_config=self.ar_config(),
                             workers=self.workers, angle_inputs=self.kernel_angles,
                             held_mean_columns=self.held_mean_columns,
@@ -222,7 +231,7 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         seed: seed of the autoregressive GP's inducing-input start.
         fit_index: how many fits came before this one in the run (``fresh_fits`` schedule).
         obs_noise_std: ``(D,)`` the camera's noise, needed with ``config.obs_noise="known"``
-            (ignored otherwise).
+            (ignored otherwise; with ``"estimated"`` it is estimated from ``Z``).
     """
     start = time.perf_counter()
     Z = np.asarray(Z, dtype=np.float64)
@@ -232,6 +241,8 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     capacity = capacity_for(Z.shape[0], config.pad_multiple)
     if config.method == "fitc":
         return _learn_fitc(Z, U, _prior_mean(problem, config), config, capacity, seed, start)
+    if config.obs_noise == "estimated":
+        obs_noise_std = kinematic_noise_std(Z, problem.dt, POSITION_VELOCITY_PAIRS)
     fresh_config = config.direct_config(config.iterations, obs_noise_std)
     direct_config, warm = fresh_config, None
     if (previous is not None and previous.direct_params is not None
@@ -266,6 +277,8 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         "trajectories": int(Z.shape[0]),
         "padded_trajectories": capacity,
     }
+    if config.obs_noise != "learnt":
+        report["obs_noise"] = config.obs_noise
     if config.restarts:
         report["fit_losses"] = [float(r.final_loss) for r in results]
         report["chosen_fit"] = chosen

@@ -24,8 +24,10 @@ hangs inside a Cholesky or a solve, call ``configure()`` first (see the README).
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,9 +75,10 @@ def configure(
 
     Args:
         cpu: ``"auto"`` pins every thread to one allowed core, chosen by ``FPILCO_CPU=<n>``
-            (an index into the allowed cores) or else by the process id (which spreads
-            concurrent processes); an int pins to that index of the allowed cores; None leaves
-            affinity alone. ``FPILCO_CPU_AFFINITY=all`` in the environment overrides to None.
+            (an index into the allowed cores) or else the first core no other fpilco process
+            holds (:func:`_claim_free_core`; two runs started side by side get one core each);
+            an int pins to that index of the allowed cores; None leaves affinity alone.
+            ``FPILCO_CPU_AFFINITY=all`` in the environment overrides to None.
         blas_threads: BLAS threads (``OPENBLAS_NUM_THREADS`` for libraries loaded later,
             ``threadpoolctl`` for those already loaded); None leaves BLAS alone.
         compilation_cache: ``"default"`` (``$FPILCO_JAX_CACHE``, else
@@ -109,16 +112,55 @@ def _pin_every_thread(cpu: int | str | None) -> int | None:
         return None
     if cpu == "auto":
         choice = os.environ.get("FPILCO_CPU")
-        index = int(choice) if choice else os.getpid()
+        core = allowed[int(choice) % len(allowed)] if choice else _claim_free_core(allowed)
     elif isinstance(cpu, int) and not isinstance(cpu, bool):
-        index = cpu
+        core = allowed[cpu % len(allowed)]
     else:
         raise ValueError(f"cpu must be 'auto', an integer or None, got {cpu!r}")
-    core = allowed[index % len(allowed)]
     for thread in _thread_ids():
         with contextlib.suppress(OSError):  # the thread ended meanwhile
             os.sched_setaffinity(thread, {core})
     return core
+
+
+_core_claim: tuple[int, object] | None = None  # (core, its open locked file) this process holds
+
+
+def core_lock_dir() -> Path:
+    """Where processes claim cores: ``$FPILCO_CORE_LOCKS``, else ``<tmp>/fpilco-cores``."""
+    return Path(os.environ.get("FPILCO_CORE_LOCKS") or Path(tempfile.gettempdir(),
+                                                             "fpilco-cores"))
+
+
+def _claim_free_core(allowed: tuple[int, ...]) -> int:
+    """A core of ``allowed`` that no other fpilco process holds, claimed for this process's
+    life by an exclusive ``flock`` on ``core_lock_dir()/cpu<N>.lock`` (the operating system
+    releases it when the process ends, however it ends). The search starts at the process id,
+    so concurrent processes spread; when every core is held, the process id picks one."""
+    global _core_claim
+    if _core_claim is not None and _core_claim[0] in allowed:
+        return _core_claim[0]  # configured before: keep the core this process holds
+    start = os.getpid() % len(allowed)
+    try:
+        core_lock_dir().mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return allowed[start]
+    for offset in range(len(allowed)):
+        core = allowed[(start + offset) % len(allowed)]
+        try:
+            handle = open(core_lock_dir() / f"cpu{core}.lock", "a")  # noqa: SIM115 (held)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        if _core_claim is not None:
+            _core_claim[1].close()
+        _core_claim = (core, handle)
+        return core
+    return allowed[start]
 
 
 def _thread_ids() -> list[int]:

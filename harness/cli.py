@@ -52,6 +52,116 @@ def _positive_float(text: str) -> float:
     return value
 
 
+# Options of `fpilco run` that set a configuration field: (group, flag, record path, argparse
+# keywords). Their defaults are None: only options given on the command line override the
+# preset and the configuration file.
+_RUN_OPTIONS: tuple[tuple[str, str, str, dict], ...] = (
+    ("task", "--noise", "noise_factor",
+     {"type": _non_negative_float, "help": "camera noise factor k (paper: 3)"}),
+    ("task", "--steps", "episode_steps",
+     {"type": _positive_int, "help": "control steps per episode (paper: 60)"}),
+    ("run", "--seed", "seed", {"type": _non_negative_int, "help": "the run's seed (0)"}),
+    ("run", "--evaluations", "evaluation_executions",
+     {"type": _non_negative_int, "help": "executions evaluating each episode's controller "
+                                         "(100)"}),
+    ("run", "--plugin", "plugins",
+     {"action": "append", "metavar": "MODULE_OR_FILE",
+      "help": "import a module or .py file that registers methods (repeatable)"}),
+    ("dynamics", "--dynamics", "dynamics.method",
+     {"choices": ("direct", "fitc"),
+      "help": "learn the dynamics by the Direct method (default) or FITC on z"}),
+    ("dynamics", "--inducing", "dynamics.num_inducing",
+     {"type": _positive_int, "help": "pseudo-inputs of the dynamics GP (50)"}),
+    ("dynamics", "--dynamics-iterations", "dynamics.iterations",
+     {"type": _non_negative_int, "help": "L-BFGS iterations of a fresh Direct fit (150)"}),
+    ("dynamics", "--warm-dynamics-iterations", "dynamics.warm_iterations",
+     {"type": _non_negative_int,
+      "help": "L-BFGS iterations of the later, warm-started Direct fits (75)"}),
+    ("dynamics", "--angle-inputs", "dynamics.angle_inputs",
+     {"choices": ("raw", "trig", "periodic"),
+      "help": "the dynamics GP's kernel sees the pole angle itself (raw, the paper) or its "
+              "sine and cosine (trig, as the authors' code); periodic: trig, and no "
+              "linear-mean term in the raw angle"}),
+    ("dynamics", "--dynamics-restarts", "dynamics.restarts",
+     {"type": _non_negative_int,
+      "help": "extra fresh Direct fits per episode; the lowest loss is kept (0)"}),
+    ("dynamics", "--dynamics-obs-noise", "dynamics.obs_noise",
+     {"choices": ("learnt", "estimated", "known"),
+      "help": "the camera noise: learnt with the dynamics (the paper), estimated from the "
+              "observations' kinematics and held, or the task's given and held (known)"}),
+    ("dynamics", "--dynamics-snr-limit", "dynamics.snr_limit",
+     {"type": _positive_float,
+      "help": "the Direct fit's soft cap on signal-to-noise ratios (2000, as the authors' "
+              "code); lower keeps the model's kernel better conditioned"}),
+    ("dynamics", "--workers", "dynamics.workers",
+     {"type": _positive_int, "help": "processes for the Direct fit, one core each (1)"}),
+    ("policy", "--rbf", "policy.num_basis",
+     {"type": _positive_int, "help": "policy RBF centres (100)"}),
+    ("policy", "--policy-iterations", "search.max_iterations",
+     {"type": _non_negative_int, "help": "L-BFGS iterations of each policy optimisation (300)"}),
+    ("policy", "--restarts", "search.restarts",
+     {"type": _non_negative_int, "help": "extra random starts of each policy optimisation (0)"}),
+    ("policy", "--exploration", "search.exploration",
+     {"type": float, "help": "weight b of the predicted cost's standard deviation in the "
+                             "policy objective sum_t E[c_t] + b sd[c_t] (0; < 0 explores)"}),
+    ("policy", "--policy-horizon", "policy_horizon",
+     {"type": _positive_int,
+      "help": "control steps the policy search predicts, at least --steps (default: --steps)"}),
+    ("learner cost", "--policy-cost-width", "policy_cost_width",
+     {"type": _positive_float, "nargs": "+", "metavar": "S",
+      "help": "sigma_c (m) of the cost the policy search minimises (paper: the task's 0.25); "
+              "several widths: their scale mixture; executions are always scored with the "
+              "task's cost"}),
+    ("learner cost", "--policy-cost-pole-length", "policy_cost_pole_length",
+     {"type": _positive_float,
+      "help": "pole length l (m) in the cost the policy search minimises (paper: 0.2)"}),
+)
+
+
+def _add_run_arguments(run: argparse.ArgumentParser) -> None:
+    from harness.runs.presets import DEFAULT_PRESET, PRESETS
+
+    what = run.add_argument_group("what to run")
+    what.add_argument("--algorithm", default=None,
+                      help="pilco, dallaire, deisenroth-peters, filtered-pilco (or a plugin's); "
+                           "may come from --config")
+    what.add_argument("--preset", choices=tuple(PRESETS), default=DEFAULT_PRESET,
+                      help=f"the learner configuration to start from ({DEFAULT_PRESET}); "
+                           "harness/runs/presets.py says what each holds")
+    what.add_argument("--config", type=Path, default=None, metavar="FILE",
+                      help="a .toml or .json configuration (a run folder's config.json loads "
+                           "back to its run's configuration)")
+    what.add_argument("--episodes", type=_positive_int, default=10,
+                      help="learning episodes after the random one")
+    groups = {}
+    for group, flag, _, keywords in _RUN_OPTIONS:
+        if group not in groups:
+            groups[group] = run.add_argument_group(f"{group} options")
+        groups[group].add_argument(flag, default=None, **keywords)
+    output = run.add_argument_group("output options")
+    output.add_argument("--out", type=Path, required=True, help="the run folder")
+    output.add_argument("--resume", action="store_true",
+                        help="continue the run in --out after its last finished episode")
+    output.add_argument("--no-figures", action="store_true", help="skip the per-episode figure")
+    output.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def run_overrides(args: argparse.Namespace) -> dict:
+    """The partial run record of the options given on the command line."""
+    overrides: dict = {}
+    for _, flag, path, _ in _RUN_OPTIONS:
+        value = getattr(args, flag.lstrip("-").replace("-", "_"))
+        if value is None:
+            continue
+        *tables, key = path.split(".")
+        target = overrides
+        for table in tables:
+            target = target.setdefault(table, {})
+        target[key] = value
+    return overrides
+
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fpilco",
@@ -74,76 +184,22 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     run = commands.add_parser(
-        "run", help="one method learning the noisy cartpole: MCAP logs, checkpoints, evaluations")
-    run.add_argument("--algorithm", required=True,
-                     help="pilco, dallaire, deisenroth-peters, filtered-pilco (or a plugin's)")
-    run.add_argument("--noise", type=_non_negative_float, default=3.0,
-                     help="camera noise factor k (paper: 3)")
-    run.add_argument("--episodes", type=_positive_int, default=10,
-                     help="learning episodes after the random one")
-    run.add_argument("--seed", type=_non_negative_int, default=0)
-    run.add_argument("--out", type=Path, required=True, help="the run folder")
-    run.add_argument("--resume", action="store_true",
-                     help="continue the run in --out after its last finished episode")
-    run.add_argument("--rbf", type=_positive_int, default=100, help="policy RBF centres (100)")
-    run.add_argument("--inducing", type=_positive_int, default=50,
-                     help="pseudo-inputs of the dynamics GP (50)")
-    run.add_argument("--policy-iterations", type=_non_negative_int, default=300,
-                     help="L-BFGS iterations of each policy optimisation (300)")
-    run.add_argument("--dynamics-iterations", type=_non_negative_int, default=150,
-                     help="L-BFGS iterations of the first Direct fit (150)")
-    run.add_argument("--warm-dynamics-iterations", type=_non_negative_int, default=75,
-                     help="L-BFGS iterations of the later, warm-started Direct fits (75)")
-    run.add_argument("--dynamics", choices=("direct", "fitc"), default="direct",
-                     help="learn the dynamics by the Direct method (default) or FITC on z")
-    run.add_argument("--angle-inputs", choices=("raw", "trig", "periodic"), default="raw",
-                     help="the dynamics GP's kernel sees the pole angle itself (raw, default) "
-                          "or its sine and cosine (trig, as the authors' code); periodic: "
-                          "trig, and no linear-mean term in the raw angle")
-    run.add_argument("--dynamics-restarts", type=_non_negative_int, default=0,
-                     help="extra fresh Direct fits per episode; the lowest loss is kept (0)")
-    run.add_argument("--dynamics-obs-noise", choices=("learnt", "known"), default="learnt",
-                     help="the Direct method learns the camera noise (learnt, default, the "
-                          "paper) or is given the task's and holds it (known)")
-    run.add_argument("--dynamics-snr-limit", type=_positive_float, default=2000.0,
-                     help="the Direct fit's soft cap on signal-to-noise ratios (2000, as the "
-                          "authors' code); lower keeps the model's kernel better conditioned")
-    run.add_argument("--evaluations", type=_non_negative_int, default=100,
-                     help="executions evaluating each episode's controller (100)")
-    run.add_argument("--exploration", type=float, default=0.0,
-                     help="weight b of the predicted cost's standard deviation in the policy "
-                          "objective sum_t E[c_t] + b sd[c_t] (0: the paper's; < 0 explores)")
-    run.add_argument("--policy-cost-width", type=_positive_float, nargs="+", default=None,
-                     metavar="S",
-                     help="sigma_c (m) of the cost the policy search minimises (default: the "
-                          "task's 0.25); several widths: their scale mixture; executions are "
-                          "always scored with the task's cost")
-    run.add_argument("--policy-cost-pole-length", type=_positive_float, default=None,
-                     help="pole length l (m) in the cost the policy search minimises (default: "
-                          "the task's 0.2)")
-    run.add_argument("--policy-horizon", type=_positive_int, default=None,
-                     help="control steps the policy search predicts, at least --steps "
-                          "(default: --steps)")
-    run.add_argument("--restarts", type=_non_negative_int, default=0,
-                     help="extra random starts of each policy optimisation (0)")
-    run.add_argument("--steps", type=_positive_int, default=60,
-                     help="control steps per episode (paper: 60)")
-    run.add_argument("--workers", type=_positive_int, default=1,
-                     help="processes for the Direct fit, one core each (1)")
-    run.add_argument("--plugin", action="append", default=[], metavar="MODULE_OR_FILE",
-                     help="import a module or .py file that registers methods (repeatable)")
-    run.add_argument("--no-figures", action="store_true", help="skip the per-episode figure")
-    run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+        "run", help="one method learning the noisy cartpole: MCAP logs, checkpoints, evaluations",
+        description="One method learning the noisy cartpole. The configuration is the preset, "
+                    "then --config FILE, then the options given here (harness.runs.presets).")
+    _add_run_arguments(run)
 
     experiment = commands.add_parser(
         "experiment", help="one of the paper's experiments, its jobs in parallel (resumable)")
     experiment.add_argument("name", choices=("common-dataset", "full-rl", "noise-sweep",
                                              "timing"))
     experiment.add_argument("--out", type=Path, required=True, help="the experiment folder")
-    experiment.add_argument("--preset", choices=("paper", "tuned", "smoke"), default="paper",
-                            help="paper scale (default); tuned: paper scale with the learner "
-                                 "options under which filtered-pilco learns at k = 3 "
-                                 "(docs/methods.md); smoke: a test of about a minute")
+    experiment.add_argument("--preset", choices=("paper", "learning", "tuned", "smoke"),
+                            default="paper",
+                            help="paper scale and formulation (default); learning: paper scale "
+                                 "with the learner options of fpilco run --preset learning; "
+                                 "tuned: as learning with the camera noise given and a second "
+                                 "Direct fit; smoke: a test of about a minute")
     experiment.add_argument("--seeds", type=_seed_list, default=None,
                             help="seeds, e.g. 0-9 or 0,3,5 (default: full-rl 0-9, others 0)")
     experiment.add_argument("--workers", type=_positive_int, default=None,
@@ -198,30 +254,12 @@ def _run_simulate(args: argparse.Namespace) -> None:
 
 
 def _run_run(args: argparse.Namespace) -> None:
-    from algorithms.dynamics import DynamicsConfig
-    from algorithms.policy import PolicyConfig
-    from algorithms.policy_search import PolicySearchConfig
-    from harness.runs.learn import RunConfig, run_learning
+    from harness.runs.learn import run_learning
+    from harness.runs.presets import build_run_config
 
-    config = RunConfig(
-        algorithm=args.algorithm, noise_factor=args.noise, episodes=args.episodes,
-        seed=args.seed, evaluation_executions=args.evaluations, episode_steps=args.steps,
-        policy=PolicyConfig(num_basis=args.rbf),
-        search=PolicySearchConfig(max_iterations=args.policy_iterations, restarts=args.restarts,
-                                  exploration=args.exploration),
-        dynamics=DynamicsConfig(method=args.dynamics, num_inducing=args.inducing,
-                                iterations=args.dynamics_iterations,
-                                warm_iterations=args.warm_dynamics_iterations,
-                                workers=args.workers, angle_inputs=args.angle_inputs,
-                                restarts=args.dynamics_restarts,
-                                snr_limit=args.dynamics_snr_limit,
-                                obs_noise=args.dynamics_obs_noise),
-        plugins=tuple(args.plugin), figures=not args.no_figures,
-        policy_cost_width=(None if args.policy_cost_width is None
-                           else tuple(args.policy_cost_width)),
-        policy_cost_pole_length=args.policy_cost_pole_length,
-        policy_horizon=args.policy_horizon,
-    )
+    config = build_run_config(args.algorithm, preset=args.preset, config_file=args.config,
+                              overrides=run_overrides(args), episodes=args.episodes,
+                              figures=not args.no_figures)
     summaries = run_learning(config, args.out, resume=args.resume,
                              progress=not args.no_progress)
     print(f"wrote {len(summaries)} episode(s) to {args.out}")

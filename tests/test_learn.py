@@ -362,3 +362,19 @@ def test_dynamics_restarts_from_the_command_line(tmp_path):
     learning = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()][1]
     losses = learning["dynamics"]["fit_losses"]
     assert len(losses) == 2 and learning["dynamics"]["final_loss"] == min(losses)
+
+
+def test_a_run_folders_config_json_loads_back_to_its_configuration(tmp_path, filtered_run):
+    """``--config run/config.json`` gives the run's configuration again: resuming a copy of
+    the finished run with it and nothing else redoes nothing."""
+    import shutil
+
+    from harness.runs.presets import build_run_config
+
+    assert build_run_config(config_file=filtered_run / "config.json", episodes=2) == SMALL
+    copy = tmp_path / "copy"
+    shutil.copytree(filtered_run, copy)
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    assert main(["run", "--config", str(copy / "config.json"), "--episodes", "2",
+                 "--out", str(copy), "--resume", "--no-progress"]) == 0
+    assert {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()} == before

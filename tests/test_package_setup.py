@@ -105,3 +105,34 @@ def test_wide_vectors_are_asked_for_only_on_avx512_and_never_over_the_users_flag
     monkeypatch.setattr(runtime, "cpu_flags", lambda: {"avx2", "fma"})
     assert not runtime._prefer_wide_vectors()
     assert "XLA_FLAGS" not in os.environ
+
+
+@pytest.mark.skipif(not MULTICORE, reason="needs two allowed cores")
+def test_processes_started_side_by_side_pin_themselves_to_different_cores(tmp_path):
+    """Two processes that pin themselves ("auto", no ``FPILCO_CPU``) never share a core while
+    a free one exists, whatever their process ids; a core is free again when its holder ends."""
+    code = ("import sys\nfrom algorithms import runtime\n"
+            "print(runtime.configure(compilation_cache=None).cpu, flush=True)\n"
+            "sys.stdin.readline()\n")
+    environment = {key: value for key, value in os.environ.items()
+                   if key not in ("FPILCO_CPU", "FPILCO_CPU_AFFINITY")}
+    environment["FPILCO_CORE_LOCKS"] = str(tmp_path)
+    prologue = "import os\nos.sched_setaffinity(0, range(os.cpu_count()))\n"
+
+    def start():
+        return subprocess.Popen([sys.executable, "-c", prologue + code], env=environment,
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+    first = start()
+    first_core = int(first.stdout.readline())
+    second = start()
+    second_core = int(second.stdout.readline())
+    assert first_core != second_core
+    first.communicate("\n", timeout=60)
+    third = start()  # the first ended, the second still holds its core
+    third_core = int(third.stdout.readline())
+    assert third_core != second_core
+    if len(runtime.allowed_cpus()) == 2:
+        assert third_core == first_core  # the only free one: released when the first ended
+    for process in (second, third):
+        process.communicate("\n", timeout=60)

@@ -40,7 +40,7 @@ EXPERIMENT_FILE = "experiment.json"
 JOB_FILE = "job.json"
 JOBS_FOLDER = "jobs"
 PAPER_METHODS = ("pilco", "dallaire", "deisenroth-peters", "filtered-pilco")
-PRESETS = ("paper", "tuned", "smoke")
+PRESETS = ("paper", "learning", "tuned", "smoke")
 
 
 @dataclass(frozen=True)
@@ -103,6 +103,11 @@ class Sizes:
 
 PRESET_SIZES = {
     "paper": Sizes(),
+    # The paper's sizes with the learner options of ``fpilco run --preset learning``
+    # (harness.runs.presets): the authors' cost geometry, the SNR cap of 100, a model periodic
+    # in the angle and the camera noise estimated from the observations' kinematics.
+    "learning": Sizes(policy_cost_width=0.25, policy_cost_pole_length=0.5,
+                      dynamics_snr_limit=100.0, angle_inputs="periodic", obs_noise="estimated"),
     # The paper's sizes with the learner options under which filtered-pilco at k = 3 learnt
     # within ten episodes in the learning benchmark (docs/methods.md): the authors' cost
     # geometry, one Direct-fit restart, the SNR cap of 100, a model periodic in the angle and

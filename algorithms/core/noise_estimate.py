@@ -1,0 +1,102 @@
+"""The camera noise of a mechanical system, estimated from its observations' kinematics alone.
+
+For a position ``p`` and its velocity ``v``, both observed with independent white noise
+(``z^p_t = p_t + e^p_t``, ``z^v_t = v_t + e^v_t``, standard deviations ``s_p``, ``s_v``), the
+*trapezoid residual* of one control step of length ``dt``
+
+    r_t = z^p_{t+1} - z^p_t - (dt / 2) (z^v_t + z^v_{t+1})
+
+carries almost no dynamics: for the latent state it is the trapezoid rule's error, zero when the
+acceleration is constant over the step (a force held over the step nearly makes it so) and of
+order ``dt^3 / 12`` times the jerk otherwise. Its noise part is a moving average of the four
+noise terms: the residuals of one trajectory are jointly Gaussian with a tridiagonal Toeplitz
+covariance,
+
+    E[r_t^2]       = g0 = 2 s_p^2 + (dt^2 / 2) s_v^2
+    E[r_t r_{t+1}] = g1 =  -s_p^2 + (dt^2 / 4) s_v^2,
+
+so the two lags identify both variances (``s_v^2 = (g0 + 2 g1) / dt^2``,
+``s_p^2 = (g0 - 2 g1) / 4``). :func:`kinematic_noise_std` starts from these moment estimates
+and maximises the exact Gaussian likelihood of the residuals over ``(log s_p, log s_v)``,
+which on the cartpole at ``k = 3`` has about a third less spread than the moments for the
+velocities (``tests/test_noise_estimate.py``).
+
+No model of the dynamics is needed, so the estimate does not depend on the GP it informs:
+that is what it adds to the Direct method, whose objective on one or two episodes prefers to
+explain the camera noise as dynamics (``docs/direct-method.md``). Residuals never span two
+trajectories. Written here because no library fits this two-parameter MA(1) structure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+# The smallest variance a moment estimate starts from, as a fraction of E[r_t^2]: with very
+# little data a sample moment can make an estimate zero or negative.
+_FLOOR_FRACTION = 1e-3
+
+
+def trapezoid_residuals(Z: np.ndarray, dt: float, position: int, velocity: int) -> np.ndarray:
+    """``(R, T)`` residuals ``r_t`` (module docstring) of the pair ``(position, velocity)``."""
+    zp, zv = Z[..., position], Z[..., velocity]
+    return np.diff(zp, axis=1) - 0.5 * dt * (zv[:, 1:] + zv[:, :-1])
+
+
+def residual_moments_variances(r: np.ndarray, dt: float) -> tuple[float, float]:
+    """Moment estimates ``(s_p^2, s_v^2)`` from residuals ``r (R, T)``, floored above 0."""
+    g0 = float(np.mean(r * r))
+    g1 = float(np.mean(r[:, 1:] * r[:, :-1]))
+    floor = _FLOOR_FRACTION * g0
+    return max(g0 - 2.0 * g1, floor) / 4.0, max(g0 + 2.0 * g1, floor) / dt**2
+
+
+def residual_nll(log_std: np.ndarray, r: np.ndarray, dt: float) -> float:
+    """Negative log-likelihood (less a constant) of residuals ``r (R, T)`` under
+    ``(log s_p, log s_v)``: each row ``N(0, C)``, ``C`` tridiagonal Toeplitz (``g0``, ``g1``),
+    positive definite for any positive variances (``|g1| < g0 / 2``)."""
+    sp2, sv2 = np.exp(2.0 * np.asarray(log_std, dtype=np.float64))
+    g0, g1 = 2.0 * sp2 + 0.5 * dt**2 * sv2, -sp2 + 0.25 * dt**2 * sv2
+    T = r.shape[1]
+    banded = np.zeros((2, T))  # upper banded form: superdiagonal, then diagonal
+    banded[0, 1:], banded[1] = g1, g0
+    factor = scipy.linalg.cholesky_banded(banded)
+    solved = scipy.linalg.cho_solve_banded((factor, False), r.T)  # C^-1 r, (T, R)
+    return 0.5 * float(np.sum(r.T * solved)) + r.shape[0] * float(np.sum(np.log(factor[1])))
+
+
+def kinematic_noise_std(Z: np.ndarray, dt: float,
+                        pairs: Sequence[tuple[int, int]]) -> np.ndarray:
+    """``(D,)`` maximum-likelihood standard deviations of the white observation noise of
+    ``Z (R, T+1, D)`` from its trapezoid residuals (module docstring).
+
+    Args:
+        Z: observations of ``R`` trajectories of ``T + 1`` steps (``T >= 2``).
+        dt: the time between two observations.
+        pairs: ``(position index, velocity index)`` pairs naming every state variable once
+            (the cartpole: ``((0, 2), (1, 3))``).
+    """
+    Z = np.asarray(Z, dtype=np.float64)
+    if Z.ndim != 3 or Z.shape[1] < 3:
+        raise ValueError(f"Z must be (R, T+1, D) with T >= 2, got shape {Z.shape}")
+    if not np.all(np.isfinite(Z)):
+        raise ValueError("Z holds non-finite observations")
+    if isinstance(dt, bool) or not isinstance(dt, int | float) or not (np.isfinite(dt)
+                                                                        and dt > 0):
+        raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+    D = Z.shape[2]
+    if sorted(i for pair in pairs for i in pair) != list(range(D)):
+        raise ValueError(f"pairs must name each of the {D} state variables once, got {pairs}")
+    std = np.empty(D)
+    for position, velocity in pairs:
+        r = trapezoid_residuals(Z, dt, position, velocity)
+        start = 0.5 * np.log(residual_moments_variances(r, dt))
+        result = scipy.optimize.minimize(residual_nll, start, args=(r, dt),
+                                         method="Nelder-Mead",
+                                         options={"xatol": 1e-6, "fatol": 1e-9})
+        best = result.x if result.fun <= residual_nll(start, r, dt) else start
+        std[position], std[velocity] = np.exp(best)
+    return std

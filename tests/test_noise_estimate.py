@@ -1,0 +1,129 @@
+"""The kinematic camera-noise estimate (``algorithms.core.noise_estimate``) and the Direct fit
+that holds it (``DynamicsConfig(obs_noise="estimated")``).
+
+Checked against its definition on fresh random inputs: the likelihood against scipy's dense
+multivariate normal, the estimate against known noise levels on exact kinematics and on the
+simulated cartpole, with a naive estimator as the negative control.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from algorithms.core.noise_estimate import (
+    kinematic_noise_std,
+    residual_nll,
+    trapezoid_residuals,
+)
+from algorithms.dynamics import DynamicsConfig, learn_dynamics
+from algorithms.problem import CONTROL_TIMESTEP, POSITION_VELOCITY_PAIRS, ControlProblem
+from harness.simulation.env import observation_noise_std
+
+DT = CONTROL_TIMESTEP
+
+
+def _constant_acceleration_paths(rng, R, T, dt):
+    """``(R, T+1, 2)`` exact position/velocity paths with a new acceleration each step (the
+    trapezoid residual of the latent path is then exactly zero)."""
+    a = rng.uniform(-15, 15, size=(R, T))
+    v0 = rng.normal(size=(R, 1))
+    v = np.concatenate([v0, v0 + np.cumsum(a * dt, axis=1)], axis=1)
+    p = np.concatenate([np.zeros((R, 1)),
+                        np.cumsum(0.5 * dt * (v[:, 1:] + v[:, :-1]), axis=1)], axis=1)
+    return np.stack([p, v], axis=2)
+
+
+def test_residual_likelihood_equals_the_dense_gaussian_up_to_a_constant():
+    rng = np.random.default_rng()
+    T, R = 9, 3
+    r = rng.normal(size=(R, T)) * 0.05
+    for _ in range(3):
+        log_std = np.log(rng.uniform([0.005, 0.1], [0.1, 2.0]))
+        sp2, sv2 = np.exp(2 * log_std)
+        g0, g1 = 2 * sp2 + 0.5 * DT**2 * sv2, -sp2 + 0.25 * DT**2 * sv2
+        C = np.diag(np.full(T, g0)) + np.diag(np.full(T - 1, g1), 1) \
+            + np.diag(np.full(T - 1, g1), -1)
+        dense = -scipy.stats.multivariate_normal(np.zeros(T), C).logpdf(r).sum()
+        constant = 0.5 * R * T * np.log(2 * np.pi)
+        assert residual_nll(log_std, r, DT) + constant == pytest.approx(dense, rel=1e-10)
+
+
+def test_recovers_known_noise_on_exact_kinematics_and_a_naive_estimate_does_not():
+    """Fresh noise levels on paths whose latent trapezoid residual is zero: the estimate is
+    within 4 standard errors; a variance estimate that ignores the residuals' correlation in
+    time is not."""
+    rng = np.random.default_rng()
+    R, T = 40, 60
+    for _ in range(2):
+        position_std = rng.uniform(0.01, 0.05)  # a camera's ratio: velocity ~ position / dt
+        truth = np.array([position_std, position_std / DT * rng.uniform(0.7, 1.4)])
+        X = _constant_acceleration_paths(rng, R, T, DT)
+        Z = X + truth * rng.normal(size=X.shape)
+        est = kinematic_noise_std(Z, DT, [(0, 1)])
+        # Spread of the ML estimate at n = 2400 residuals over these levels (30 draws each):
+        # at most 2.2 % (position) and 3.5 % (velocity); the tolerances are 4 of them.
+        assert abs(est[0] / truth[0] - 1) < 0.09 and abs(est[1] / truth[1] - 1) < 0.14, \
+            (est, truth)
+        # Negative control: without the lag-one moment, E[r^2] put on the velocity alone.
+        r = trapezoid_residuals(Z, DT, 0, 1)
+        naive = np.sqrt(np.mean(r * r) / (0.5 * DT**2))
+        assert abs(naive / truth[1] - 1) > 0.3
+
+
+@pytest.mark.parametrize("noise_factor", [1.0, 3.0])
+def test_recovers_the_cartpole_camera_noise_from_random_episodes(noise_factor):
+    from harness.runs.simulate import random_policy_trajectories
+
+    seed = int(np.random.default_rng().integers(2**31))
+    Z, _, X = random_policy_trajectories(12, steps=60, noise_factor=noise_factor, seed=seed)
+    truth = observation_noise_std(noise_factor)
+    est = kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS)
+    # Spread of est / truth over 12 episodes (12 seeds, k = 1 and 3 alike): 3.4, 2.2, 4.2 and
+    # 5.4 %; the tolerances are 4 of them.
+    error = np.abs(est / truth - 1)
+    assert np.all(error < [0.14, 0.09, 0.17, 0.22]), (seed, est, truth)
+    latent = kinematic_noise_std(X, DT, POSITION_VELOCITY_PAIRS)
+    assert np.all(latent < 0.1 * observation_noise_std(3.0))  # the dynamics alone: near zero
+
+
+def test_residuals_do_not_span_two_trajectories():
+    Z = np.zeros((2, 4, 2))
+    Z[1, :, 0] += 100.0  # a jump of position between the trajectories, none within one
+    assert np.all(trapezoid_residuals(Z, DT, 0, 1) == 0.0)
+
+
+def test_bad_input_gets_a_clear_error():
+    Z = np.zeros((2, 5, 4))
+    with pytest.raises(ValueError, match="each of the 4 state variables once"):
+        kinematic_noise_std(Z, DT, [(0, 2)])
+    with pytest.raises(ValueError, match="T >= 2"):
+        kinematic_noise_std(np.zeros((2, 2, 4)), DT, POSITION_VELOCITY_PAIRS)
+    with pytest.raises(ValueError, match="dt"):
+        kinematic_noise_std(Z, 0.0, POSITION_VELOCITY_PAIRS)
+    Z[0, 1, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS)
+
+
+def test_the_direct_fit_holds_the_estimate_of_all_data_so_far():
+    from harness.runs.simulate import random_policy_trajectories
+
+    Z, U, _ = random_policy_trajectories(3, steps=12, noise_factor=3.0, seed=7)
+    problem = ControlProblem(horizon=12)
+    config = DynamicsConfig(num_inducing=8, iterations=10, warm_iterations=2, ar_iterations=10,
+                            fresh_fits=1, obs_noise="estimated")
+    first = learn_dynamics(Z[:2], U[:2], problem, config, seed=3)
+    fit = learn_dynamics(Z, U, problem, config, first, seed=4, fit_index=1)
+    for one, data in ((first, Z[:2]), (fit, Z)):
+        expected = kinematic_noise_std(data, problem.dt, POSITION_VELOCITY_PAIRS)
+        np.testing.assert_allclose(one.report["obs_noise_std"], expected, rtol=1e-12)
+        assert one.report["obs_noise"] == "estimated"
+    learnt = learn_dynamics(Z, U, problem, replace(config, obs_noise="learnt"), seed=3)
+    assert not np.allclose(learnt.report["obs_noise_std"], fit.report["obs_noise_std"],
+                           rtol=0.05)  # negative control: the learnt fit moves it
+    with pytest.raises(ValueError, match="obs_noise must be one of"):
+        DynamicsConfig(obs_noise="guessed")
+    with pytest.raises(ValueError, match="do not learn one"):
+        DynamicsConfig(method="fitc", obs_noise="estimated")
