@@ -107,7 +107,7 @@ class DynamicsConfig:
             (``DirectConfig.snr_limit``; 2000 as the authors' code). A lower cap keeps the
             pseudo-noise from vanishing, which bounds the condition number of the model's
             pseudo-input kernel (about ``Nbar * snr_limit^2``) and so the round-off of its
-            predictions (``docs/methods.md``); fresh fits then start at a third of it.
+            predictions (``docs/findings.md``); fresh fits then start at a third of it.
         obs_noise: ``"learnt"`` (the paper: the Direct method learns the camera noise with
             the dynamics), ``"estimated"`` (estimated before each fit from all observations
             so far by :func:`~algorithms.core.noise_estimate.kinematic_noise_std`, which

@@ -12,7 +12,7 @@ The start (:func:`initial_policy_params`) follows the authors' cartpole script (
 ``doitSwingup.m``): centres drawn from ``N(m_in, I)`` around the policy input ``m_in`` of the
 initial state mean, pseudo-targets ``0.1 N(0, 1)``, length-scales ``[1, 1, 1, 0.7, 0.7]``.
 Centres drawn from the initial-state distribution instead (pilco-matlab) all sit where the
-pole hangs, and learning then plateaus at a partial swing-up (``docs/methods.md``).
+pole hangs, and learning then plateaus at a partial swing-up (``docs/findings.md``).
 """
 
 from __future__ import annotations

@@ -192,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiment = commands.add_parser(
         "experiment", help="one of the paper's experiments, its jobs in parallel (resumable)")
     experiment.add_argument("name", choices=("common-dataset", "full-rl", "noise-sweep",
-                                             "timing"))
+                                             "timing", "learning-benchmark"))
     experiment.add_argument("--out", type=Path, required=True, help="the experiment folder")
     experiment.add_argument("--preset", choices=("paper", "learning", "tuned", "smoke"),
                             default="paper",

@@ -95,6 +95,33 @@ def test_an_interrupted_experiment_resumes_to_the_same_results(tmp_path, smoke_e
         np.testing.assert_array_equal(ours[name], value, err_msg=name)
 
 
+def test_sigterm_to_the_controller_stops_its_workers_and_keeps_finished_jobs(tmp_path):
+    """SIGTERM to the controlling process alone (as ``kill PID`` or a scheduler sends it)
+    ends its pool workers too, instead of leaving them to run their jobs to the end."""
+    out = tmp_path / "terminated"
+    command = [sys.executable, "-m", "harness", "experiment", "full-rl", "--preset", "smoke",
+               "--out", str(out), "--workers", "1", "--no-progress"]
+    process = subprocess.Popen(command, cwd=ROOT, start_new_session=True,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not list(out.glob("jobs/*/config.json")):
+        time.sleep(0.1)  # a worker has started its first job
+    assert process.poll() is None, process.stderr.read().decode()[-2000:]
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=120) != 0
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(process.pid, 0)  # is any process of the experiment's group left?
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        os.killpg(process.pid, signal.SIGKILL)
+        raise AssertionError("a worker process outlived the SIGTERM of its controller")
+    assert not list(out.glob("jobs/*/job.json"))  # the running job was not finished
+
+
 def test_the_ray_executor_gives_the_local_executors_numbers(tmp_path, smoke_experiment):
     pytest.importorskip("ray")
     reference = smoke_experiment("noise-sweep")
@@ -195,3 +222,28 @@ def test_the_tuned_preset_runs_the_learner_options_and_holds_the_known_camera_no
                                observation_noise_std(3.0), rtol=1e-12)
     record = json.loads((tmp_path / "jobs" / jobs[2].job_id / "job.json").read_text())
     assert np.isfinite(record["result"]["predicted_total_cost"])
+
+
+def test_growing_an_experiment_by_seeds_recomputes_no_finished_job(tmp_path, smoke_experiment):
+    """``--seeds 0,1`` on a folder of seed 0 keeps every seed-0 job untouched and adds the
+    seed-1 jobs, equal to those of a fresh experiment of seed 1; a folder of another
+    configuration is still refused."""
+    import shutil
+
+    folder = tmp_path / "grown"
+    shutil.copytree(smoke_experiment("full-rl"), folder)
+    before = {p: p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file()
+              and p.name != "experiment.json"}
+    run_experiment("full-rl", folder, preset="smoke", seeds=(0, 1), workers=2, progress=False,
+                   log=lambda _: None)
+    assert json.loads((folder / "experiment.json").read_text())["seeds"] == [0, 1]
+    assert {p: p.stat().st_mtime_ns for p in before} == before  # seed 0: nothing redone
+    fresh = tmp_path / "fresh"
+    run_experiment("full-rl", fresh, preset="smoke", seeds=(1,), workers=2, progress=False,
+                   log=lambda _: None)
+    grown = _job_records(folder)
+    assert {k: v for k, v in grown.items() if k.endswith("seed1")} == _job_records(fresh)
+    assert {k: v for k, v in grown.items() if k.endswith("seed0")} == \
+        _job_records(smoke_experiment("full-rl"))
+    with pytest.raises(ValueError, match="another configuration"):  # not a subset: refused
+        run_experiment("full-rl", fresh, preset="smoke", seeds=(2,), progress=False)

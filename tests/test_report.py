@@ -333,3 +333,47 @@ def test_markdown_and_html_hold_the_same_content(tmp_path):
     page = to_html(document, tmp_path)
     assert "<code>b&lt;c&gt;</code>" in page and "<strong>d</strong>" in page
     assert "<td>&lt;2&gt;</td>" in page and "data:image/png;base64," in page
+
+
+# -- the learning benchmark -------------------------------------------------------------------
+
+def test_learning_benchmark_report_gives_each_row_its_success_rate_and_unfinished_jobs(
+        smoke_experiment, tmp_path):
+    """Every row of the benchmark with its success count and Clopper-Pearson interval
+    (scipy), its first-learnt episode per seed from the summaries, its time split; a job
+    without job.json is listed as unfinished instead of refusing the report."""
+    import shutil
+
+    import scipy.stats
+
+    from harness.report.sections import PHASES
+    from harness.runs.experiments import BENCHMARK_ROWS
+
+    folder = tmp_path / "benchmark"
+    shutil.copytree(smoke_experiment("learning-benchmark"), folder)
+    (folder / "jobs" / "tuned-seed1" / "job.json").unlink()
+    out = build_report([folder], tmp_path / "report")
+    rows = {row[0]: row for row in _table((out / "report.md").read_text(), "row | method")}
+    assert list(rows) == [row.name for row in BENCHMARK_ROWS]
+    for row in BENCHMARK_ROWS:
+        cells = rows[row.name]
+        if row.name == "tuned":
+            assert cells[2] == "not run"
+            continue
+        summaries = [json.loads(line) for line in
+                     (folder / "jobs" / f"{row.name}-seed1" / "summary.jsonl").open()]
+        learning = [s for s in summaries if s["kind"] == "learning"]
+        window = [s["evaluation"]["mean_second_half"] for s in learning]
+        learnt = first_below(np.array([s["episode"] for s in learning]), np.array(window))
+        assert cells[2] == f"{int(learnt is not None)}/1"
+        interval = scipy.stats.binomtest(int(learnt is not None), 1).proportion_ci(
+            method="exact")
+        assert cells[3] == f"{interval.low:.2f}-{interval.high:.2f}"
+        assert cells[5] == f"1: {'never' if learnt is None else learnt}"
+        with np.load(out / "data" / "learning-benchmark.npz") as data:
+            np.testing.assert_array_equal(data[f"{row.name}_window_mean"][0], window)
+            np.testing.assert_array_equal(
+                data[f"{row.name}_phase_s"],
+                [[s["timing"][phase] for phase in PHASES] for s in learning])
+    assert "Not finished yet (1 jobs" in (out / "report.md").read_text()
+    assert "tuned-seed1" in (out / "report.md").read_text()

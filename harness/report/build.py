@@ -28,6 +28,8 @@ SECTIONS: dict[str, tuple[Callable[[Experiment], Any], Callable[..., dict[str, n
     "full-rl": (sections.collect_full_rl, sections.render_full_rl),
     "noise-sweep": (sections.collect_noise_sweep, sections.render_noise_sweep),
     "timing": (sections.collect_timing, sections.render_timing),
+    "learning-benchmark": (sections.collect_learning_benchmark,
+                           sections.render_learning_benchmark),
 }
 
 

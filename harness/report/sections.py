@@ -475,3 +475,114 @@ def render_timing(data: Timing, out: Path, document: Document, measured: Measure
     document.add(Image(relative, "seconds per objective evaluation against size (log-log)"))
     measured.exponents = exponents
     return arrays
+
+
+@dataclass(frozen=True)
+class BenchmarkRun:
+    """One finished learning-benchmark job, from its ``summary.jsonl`` alone (so a committed
+    job folder may keep just ``config.json``, ``summary.jsonl`` and ``job.json``).
+
+    Attributes: seed; episodes ``(E,)`` the learning episodes' numbers; window_mean ``(E,)``
+    the evaluation's mean cost over t = T/2..T per
+    learning episode; balanced ``(E,)`` its fraction of executions below the threshold;
+    phase_s ``(E, 3)`` seconds of dynamics fit, policy search and execution with evaluation.
+    """
+
+    seed: int
+    episodes: np.ndarray
+    window_mean: np.ndarray
+    balanced: np.ndarray
+    phase_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class LearningBenchmark:
+    """learning-benchmark: row name -> (its row, its finished runs); the unfinished job ids."""
+
+    experiment: Experiment
+    rows: dict[str, tuple[Any, list[BenchmarkRun]]]
+    unfinished: tuple[str, ...]
+
+
+PHASES = ("dynamics_s", "policy_s", "execution_and_evaluation_s")
+
+
+def collect_learning_benchmark(experiment: Experiment) -> LearningBenchmark:
+    from harness.runs.experiments import BENCHMARK_ROWS
+
+    rows: dict[str, tuple[Any, list[BenchmarkRun]]] = {}
+    unfinished = []
+    for row in BENCHMARK_ROWS:
+        runs = []
+        for seed in experiment.spec.seeds[:row.seed_count]:
+            job_id = f"{row.name}-seed{seed}"
+            if job_id not in experiment.jobs:
+                unfinished.append(job_id)
+                continue
+            learning = [s for s in read_summaries(experiment, job_id)
+                        if s.get("kind") == "learning"]
+            try:
+                runs.append(BenchmarkRun(
+                    seed, np.array([int(s["episode"]) for s in learning]),
+                    np.array([s["evaluation"]["mean_second_half"] for s in learning]),
+                    np.array([s["evaluation"]["balanced_fraction"] for s in learning]),
+                    np.array([[s["timing"][p] for p in PHASES] for s in learning])))
+            except (KeyError, TypeError) as error:
+                raise ValueError(f"learning run {job_id} of {experiment.folder}: a summary "
+                                 f"line lacks {error}") from error
+        rows[row.name] = (row, runs)
+    return LearningBenchmark(experiment, rows, tuple(unfinished))
+
+
+def success_interval(successes: int, trials: int) -> tuple[float, float]:
+    """95 % Clopper-Pearson interval of a success rate (scipy.stats.binomtest)."""
+    import scipy.stats
+
+    if trials == 0:
+        return (math.nan, math.nan)
+    interval = scipy.stats.binomtest(successes, trials).proportion_ci(0.95, method="exact")
+    return (float(interval.low), float(interval.high))
+
+
+def render_learning_benchmark(data: LearningBenchmark, out: Path, document: Document,
+                              measured: Measured) -> Arrays:
+    sizes = data.experiment.sizes
+    document.add(Heading(1, "Learning benchmark"), Paragraph(
+        f"Which learner configurations learn the swing-up: each row runs one method from a "
+        f"random episode through {sizes.sweep_episodes} learning episode(s) per seed; a seed "
+        f"*learnt* at the first episode whose evaluation ({sizes.evaluation_executions} "
+        f"executions) has a mean cost over t = T/2..T "
+        f"below {BALANCED_COST:g}. Rows from `paper` down add one learner option each "
+        f"(harness/runs/experiments.py, BENCHMARK_ROWS). Success intervals: 95 % "
+        f"Clopper-Pearson. Times: median seconds per learning episode on one core."))
+    table, arrays = [], {}
+    for name, (row, runs) in data.rows.items():
+        first = [first_below(r.episodes, r.window_mean) for r in runs]
+        learnt = [e for e in first if e is not None]
+        low, high = success_interval(len(learnt), len(runs))
+        phases = np.concatenate([r.phase_s for r in runs]) if runs else np.zeros((0, 3))
+        median = np.median(phases, axis=0) if len(phases) else np.full(3, np.nan)
+        table.append([
+            name, f"{row.algorithm} k = {row.noise_factor:g}",
+            f"{len(learnt)}/{len(runs)}" if runs else "not run",
+            f"{fmt(low)}-{fmt(high)}" if runs else "—",
+            fmt(float(np.median(learnt)), 1) if learnt else "—",
+            ", ".join(f"{r.seed}: {_episode_text(e)}" for r, e in zip(runs, first, strict=True)),
+            f"{seconds(float(median.sum()))} ({seconds(median[0])} / {seconds(median[1])} / "
+            f"{seconds(median[2])})" if runs else "—"])
+        if runs:
+            width = max(len(r.window_mean) for r in runs)
+            pad = [np.pad(r.window_mean, (0, width - len(r.window_mean)),
+                          constant_values=np.nan) for r in runs]
+            arrays[f"{name}_window_mean"] = np.stack(pad)
+            arrays[f"{name}_seeds"] = np.array([r.seed for r in runs])
+            arrays[f"{name}_phase_s"] = phases
+    document.add(Table(
+        ["row", "method", "learnt", "95 % interval", "median first episode",
+         "first episode per seed", "episode time (dynamics / policy / evaluation)"], table,
+        "Seeds that learnt within the run's episodes:"))
+    if data.unfinished:
+        document.add(Paragraph(
+            f"Not finished yet ({len(data.unfinished)} jobs; the experiment resumes with the "
+            f"same command): {', '.join(data.unfinished)}."))
+    return arrays

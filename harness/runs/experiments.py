@@ -15,6 +15,9 @@ Experiments (paper section 6):
 * ``full-rl`` (6.2): each method learns from its own data for 15 episodes, per seed.
 * ``noise-sweep`` (6.3): ``pilco`` and ``filtered-pilco`` learning runs at ``k`` in
   {1, 2, 4, 8, 16}.
+* ``learning-benchmark``: which learner configurations learn the swing-up within
+  ``sweep_episodes`` (10) episodes, per seed: :data:`BENCHMARK_ROWS`, seeds 1-10 by default
+  (the ablation rows on the first five).
 * ``timing`` (6.4): wall times of dynamics learning and policy optimisation, and their growth
   with N (data), M (pseudo-inputs), P (RBF centres) and T (horizon).
 """
@@ -109,7 +112,7 @@ PRESET_SIZES = {
     "learning": Sizes(policy_cost_width=0.25, policy_cost_pole_length=0.5,
                       dynamics_snr_limit=100.0, angle_inputs="periodic", obs_noise="estimated"),
     # The paper's sizes with the learner options under which filtered-pilco at k = 3 learnt
-    # within ten episodes in the learning benchmark (docs/methods.md): the authors' cost
+    # within ten episodes in the learning benchmark (docs/findings.md): the authors' cost
     # geometry, one Direct-fit restart, the SNR cap of 100, a model periodic in the angle and
     # the camera noise known.
     "tuned": Sizes(policy_cost_width=0.25, policy_cost_pole_length=0.5, dynamics_restarts=1,
@@ -154,9 +157,49 @@ class ExperimentSpec:
                                       "seeds": list(self.seeds), "sizes": asdict(self.sizes)}))
 
 
-EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing")
+@dataclass(frozen=True)
+class BenchmarkRow:
+    """One configuration of the learning benchmark: a method at a noise factor with learner
+    options (a partial run record, :mod:`harness.runs.presets`) over the paper's formulation.
+
+    Attributes: name (the row and its job ids), algorithm, noise_factor, options,
+    seed_count (how many of the experiment's seeds it runs; None: all of them).
+    """
+
+    name: str
+    algorithm: str
+    noise_factor: float
+    options: dict
+    seed_count: int | None = 5
+
+
+def _learner(**dynamics) -> dict:
+    """The ``learning`` preset's options with the dynamics' ``dynamics`` changed."""
+    from harness.runs.presets import PRESETS
+
+    options = PRESETS["learning"]
+    return {**options, "dynamics": {**options["dynamics"], **dynamics}}
+
+
+_AUTHORS_COST = {"policy_cost_pole_length": 0.5, "policy_cost_width": 0.25}
+# The learning benchmark (``fpilco experiment learning-benchmark``): the ablation from the
+# paper's formulation, each learner option added in turn, to the ``learning`` preset (all
+# seeds), and the variants with the camera noise given.
+BENCHMARK_ROWS = (
+    BenchmarkRow("paper", "filtered-pilco", 3.0, {}),
+    BenchmarkRow("authors-cost", "filtered-pilco", 3.0, _AUTHORS_COST),
+    BenchmarkRow("snr-100", "filtered-pilco", 3.0,
+                 {**_AUTHORS_COST, "dynamics": {"snr_limit": 100.0}}),
+    BenchmarkRow("periodic", "filtered-pilco", 3.0, _learner(obs_noise="learnt")),
+    BenchmarkRow("learning", "filtered-pilco", 3.0, _learner(), seed_count=None),
+    BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
+    BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
+    BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
+)
+
+EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark")
 DEFAULT_SEEDS = {"common-dataset": (0,), "full-rl": tuple(range(10)), "noise-sweep": (0,),
-                 "timing": (0,)}
+                 "timing": (0,), "learning-benchmark": tuple(range(1, 11))}
 
 
 def experiment_spec(name: str, preset: str = "paper", seeds: tuple[int, ...] | None = None
@@ -169,8 +212,12 @@ def experiment_spec(name: str, preset: str = "paper", seeds: tuple[int, ...] | N
     seeds = DEFAULT_SEEDS[name] if seeds is None else tuple(int(s) for s in seeds)
     if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct integers >= 0, got {seeds}")
-    if preset == "smoke" and seeds == DEFAULT_SEEDS[name] and name == "full-rl":
-        seeds = (0,)
+    if preset == "smoke" and seeds == DEFAULT_SEEDS[name] and name in ("full-rl",
+                                                                       "learning-benchmark"):
+        seeds = seeds[:1]  # a smoke test of the pipeline, not of the seeds
+    if name == "learning-benchmark" and preset not in ("paper", "smoke"):
+        raise ValueError("learning-benchmark sets the learner options of each of its rows "
+                         "itself: use --preset paper (the paper's sizes) or smoke")
     return ExperimentSpec(name, preset, seeds, PRESET_SIZES[preset])
 
 
@@ -183,6 +230,12 @@ def jobs_of(spec: ExperimentSpec) -> list[Job]:
         return [_learning_job(f"{method}-seed{seed}",
                               sizes.run_config(method, sizes.noise_factor, sizes.rl_episodes, seed))
                 for seed in spec.seeds for method in PAPER_METHODS]
+    if spec.name == "learning-benchmark":
+        # The rows on every seed (the default learner) first: they matter most when the
+        # experiment is resumed over several sessions.
+        rows = sorted(BENCHMARK_ROWS, key=lambda row: row.seed_count is not None)
+        return [_learning_job(f"{row.name}-seed{seed}", benchmark_config(row, sizes, seed))
+                for row in rows for seed in spec.seeds[:row.seed_count]]
     if spec.name == "noise-sweep":
         return [_learning_job(f"{method}-k{_noise_label(k)}-seed{seed}",
                               sizes.run_config(method, k, sizes.sweep_episodes, seed))
@@ -190,6 +243,16 @@ def jobs_of(spec: ExperimentSpec) -> list[Job]:
                 for method in ("pilco", "filtered-pilco")]
     return [Job("timing", "timing", {"preset": spec.preset, "seed": spec.seeds[0],
                                      "sizes": asdict(sizes)})]
+
+
+def benchmark_config(row: BenchmarkRow, sizes: Sizes, seed: int) -> RunConfig:
+    """The run of ``row`` at ``sizes``: the paper's formulation at those sizes with the row's
+    learner options merged in (:func:`harness.runs.presets.merge`)."""
+    from harness.runs.presets import merge
+
+    base = sizes.run_config(row.algorithm, row.noise_factor, sizes.sweep_episodes, seed)
+    record = merge(base.to_record(), row.options)
+    return RunConfig.from_record(record, episodes=base.episodes, figures=base.figures)
 
 
 def sizes_with_defaults(record: dict[str, Any]) -> Sizes:

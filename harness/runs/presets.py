@@ -19,7 +19,7 @@ The presets:
   policy search minimises is the task's (``l = 0.2 m``, ``sigma_c = 0.25 m``), the dynamics GP
   sees the raw angle, the Direct method learns the camera noise with the dynamics.
 * ``learning``: the options under which the learners learn the swing-up at ``k = 3``
-  (ablation in ``docs/methods.md``): the authors' cost geometry (``l = 0.5 m``, their
+  (ablation in ``docs/findings.md``): the authors' cost geometry (``l = 0.5 m``, their
   cartpole code), the Direct method's signal-to-noise cap at 100, a model periodic in the
   angle, and the camera noise estimated from the observations' kinematics
   (:mod:`algorithms.core.noise_estimate`) and held in the fit.

@@ -20,15 +20,24 @@ import concurrent.futures
 import json
 import multiprocessing
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
-from harness.records.files import load_or_create_config, software_versions
+from harness.records.files import (
+    differences,
+    identity,
+    load_or_create_config,
+    software_versions,
+    write_json_atomically,
+)
 from harness.runs.experiments import (
+    EXPERIMENT_FILE,
     EXPERIMENT_KIND,
     Job,
     experiment_spec,
@@ -58,6 +67,7 @@ def run_experiment(name: str, out_dir: Path | str, *, preset: str = "paper",
     spec = experiment_spec(name, preset, seeds)
     out_dir = Path(out_dir)
     record = {**spec.to_record(), "plugins": list(plugins), "versions": software_versions()}
+    _grow_seeds(out_dir, record)
     load_or_create_config(out_dir, record, EXPERIMENT_KIND, file_name="experiment.json",
                           normalise=spec_record_with_defaults)
     jobs = jobs_of(spec)
@@ -71,6 +81,8 @@ def run_experiment(name: str, out_dir: Path | str, *, preset: str = "paper",
     submit, close = (_local_pool(workers) if executor == "local"
                      else _ray_pool(workers, address))
     failures: list[str] = []
+    interrupted = True  # until the loop ends normally: stop the workers, do not wait for them
+    previous_handler = _stop_on_sigterm()
     try:
         with _progress(progress, jobs, done, out_dir) as (advance, show):
             running: dict[Any, Job] = {}
@@ -97,12 +109,49 @@ def run_experiment(name: str, out_dir: Path | str, *, preset: str = "paper",
                     done.add(job.job_id)
                     advance(job)
                     (show if progress else log)(f"job {job.job_id} done")
+        interrupted = False
     finally:
-        close()
+        close(interrupted)
+        if previous_handler is not None:
+            signal.signal(signal.SIGTERM, previous_handler)
     if failures:
         raise ValueError(f"{len(failures)} job(s) of {name} failed (finished jobs are kept; "
                          "run again to retry): " + "; ".join(failures))
     return _records(out_dir, jobs)
+
+
+def _grow_seeds(out_dir: Path, record: dict[str, Any]) -> None:
+    """Let ``--seeds`` grow an experiment folder: when its ``experiment.json`` differs from
+    ``record`` only in holding fewer seeds, all of them among the new ones, it is rewritten
+    with the new seeds (atomically). Job ids name their seed and every job depends on its
+    parameters alone, so the finished jobs stay done and only the new seeds' jobs run."""
+    path = out_dir / EXPERIMENT_FILE
+    try:
+        existing = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return  # no folder yet, or one that load_or_create_config refuses with its reason
+    if not isinstance(existing, dict) or not isinstance(existing.get("seeds"), list):
+        return
+    old, new = existing["seeds"], record["seeds"]
+    if old == new or not set(old) <= set(new):
+        return
+    grown = {**spec_record_with_defaults(existing), "seeds": new}
+    if differences(identity(grown), identity({**record, "kind": existing.get("kind")})):
+        return  # another configuration as well: refused below with every difference
+    write_json_atomically(path, {**existing, "seeds": new})
+
+
+def _stop_on_sigterm():
+    """Make SIGTERM to this process stop the experiment as Ctrl-C does (the pool's workers
+    are ended too, finished jobs kept); returns the previous handler (None off the main
+    thread, where handlers cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, interrupt)
 
 
 def _records(out_dir: Path, jobs: list[Job]) -> list[dict[str, Any]]:
@@ -142,8 +191,15 @@ def _local_pool(workers: int):
     def submit(job: Job, out: str, plugins: tuple[str, ...]):
         return pool.submit(run_job, job, out, plugins)
 
-    def close() -> None:
-        pool.shutdown(wait=True, cancel_futures=True)
+    def close(interrupted: bool = False) -> None:
+        if interrupted:
+            # concurrent.futures has no public way to stop running workers before Python
+            # 3.14's terminate_workers(): end each process; its unfinished job is redone on
+            # resume (every file of a job is written atomically).
+            for process in list(getattr(pool, "_processes", {}).values()):
+                with suppress(OSError):
+                    process.terminate()
+        pool.shutdown(wait=not interrupted, cancel_futures=True)
 
     return submit, close
 
@@ -178,7 +234,7 @@ def _ray_pool(workers: int, address: str | None):
     def submit(job: Job, out: str, plugins: tuple[str, ...]):
         return remote.remote(job, out, plugins).future()
 
-    def close() -> None:
+    def close(interrupted: bool = False) -> None:
         if started_here:
             ray.shutdown()
 
