@@ -192,10 +192,13 @@ BENCHMARK_ROWS = (
                  {**_AUTHORS_COST, "dynamics": {"snr_limit": 100.0}}),
     BenchmarkRow("periodic", "filtered-pilco", 3.0, _learner(obs_noise="learnt")),
     BenchmarkRow("learning", "filtered-pilco", 3.0, _learner(), seed_count=None),
+    BenchmarkRow("learning-restart", "filtered-pilco", 3.0, _learner(restarts=1)),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
 )
+
+BENCHMARK_FIRST = ("learning", "learning-restart", "pilco-k1-learning")
 
 EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark")
 DEFAULT_SEEDS = {"common-dataset": (0,), "full-rl": tuple(range(10)), "noise-sweep": (0,),
@@ -231,9 +234,11 @@ def jobs_of(spec: ExperimentSpec) -> list[Job]:
                               sizes.run_config(method, sizes.noise_factor, sizes.rl_episodes, seed))
                 for seed in spec.seeds for method in PAPER_METHODS]
     if spec.name == "learning-benchmark":
-        # The rows on every seed (the default learner) first: they matter most when the
-        # experiment is resumed over several sessions.
-        rows = sorted(BENCHMARK_ROWS, key=lambda row: row.seed_count is not None)
+        # The rows that decide the default first: they matter most when the experiment is
+        # resumed over several sessions.
+        rows = sorted(BENCHMARK_ROWS, key=lambda row: (row.name not in BENCHMARK_FIRST,
+                                                       BENCHMARK_FIRST.index(row.name)
+                                                       if row.name in BENCHMARK_FIRST else 0))
         return [_learning_job(f"{row.name}-seed{seed}", benchmark_config(row, sizes, seed))
                 for row in rows for seed in spec.seeds[:row.seed_count]]
     if spec.name == "noise-sweep":
