@@ -68,13 +68,18 @@ def test_common_dataset_smoke_runs_every_job_and_a_second_run_recomputes_nothing
     assert {p: p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file()} == before
 
 
+def _start_smoke_full_rl(out: Path) -> tuple[list[str], subprocess.Popen]:
+    """``fpilco experiment full-rl --preset smoke`` on one worker, in its own session."""
+    command = [sys.executable, "-m", "harness", "experiment", "full-rl", "--preset", "smoke",
+               "--out", str(out), "--workers", "1", "--no-progress"]
+    return command, subprocess.Popen(command, cwd=ROOT, start_new_session=True,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
 def test_an_interrupted_experiment_resumes_to_the_same_results(tmp_path, smoke_experiment):
     reference = smoke_experiment("full-rl")
     out = tmp_path / "interrupted"
-    command = [sys.executable, "-m", "harness", "experiment", "full-rl", "--preset", "smoke",
-               "--out", str(out), "--workers", "1", "--no-progress"]
-    process = subprocess.Popen(command, cwd=ROOT, start_new_session=True,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    command, process = _start_smoke_full_rl(out)
     deadline = time.monotonic() + 400
     while time.monotonic() < deadline and process.poll() is None:
         if len(list(out.glob("jobs/*/job.json"))) >= 1:
@@ -99,10 +104,7 @@ def test_sigterm_to_the_controller_stops_its_workers_and_keeps_finished_jobs(tmp
     """SIGTERM to the controlling process alone (as ``kill PID`` or a scheduler sends it)
     ends its pool workers too, instead of leaving them to run their jobs to the end."""
     out = tmp_path / "terminated"
-    command = [sys.executable, "-m", "harness", "experiment", "full-rl", "--preset", "smoke",
-               "--out", str(out), "--workers", "1", "--no-progress"]
-    process = subprocess.Popen(command, cwd=ROOT, start_new_session=True,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, process = _start_smoke_full_rl(out)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and not list(out.glob("jobs/*/config.json")):
         time.sleep(0.1)  # a worker has started its first job
