@@ -11,15 +11,12 @@ x_{t+1}``, the camera noise ``Sigma_eps`` the filters assume and the process noi
   predictions, at its pseudo-inputs (``"continue"``) or at new ones, the inducing inputs of an
   autoregressive FITC GP on all data (``"refresh"``). The default schedule follows the authors'
   code (``trainDirect`` in PILCOcart): afresh for the first ``fresh_fits`` learning episodes,
-  then ``"continue"``. A warm start from a fit on little data inherits its mistakes: on three
-  random episodes the first fit put the cart-velocity camera noise at 0.002 (true 0.9), and a
-  warm start from it on six episodes began at a loss of +24000 and ended at -75 after 75
-  iterations, against -314 (and the noise within 12 %) from a fresh start.
-  Fresh fits have local optima too: which one a fit reaches depends on the autoregressive
-  GP's seed (its inducing inputs). On the first eight episodes of a filtered-pilco run at
-  k = 3 the run's fit put the cart-velocity camera noise at 0.002 (loss -216), a fresh fit
-  with another seed at 0.84 (true 0.9, loss -275). ``restarts`` runs that many more fresh
-  fits and keeps the lowest loss, which the warm start also competes for.
+  then ``"continue"``. A warm start inherits the mistakes of a fit on little data (such as a
+  camera noise explained as dynamics), and fresh fits have local optima that depend on the
+  autoregressive GP's seed (its inducing inputs); ``restarts`` runs that many more fresh fits
+  and keeps the lowest loss, which the warm start also competes for. ``obs_noise`` can take
+  the camera noise out of the fit (estimated from the data, or given). Measurements behind
+  these choices: ``docs/findings.md``.
 * ``"fitc"``: a FITC GP on the noisy observations ``(z_t, u_t) -> z_{t+1}`` (what PILCO did);
   its effective noise is split equally into camera and process noise, as the Direct method's
   initialisation does.
@@ -93,13 +90,13 @@ class DynamicsConfig:
             ``dt`` times their velocities, as the authors' cartpole GP) or ``"identity"``
             (``x_{t+1} = x_t``, PILCO's difference targets).
         angle_inputs: how the GP's kernel sees the pole angle: ``"raw"`` (the angle itself,
-            as the paper's equations write the GP) or ``"trig"`` (its sine and cosine in its
-            place, as the authors' code's ``gpa`` and pilco-matlab do; the learnt dynamics are
-            kernel's part of the dynamics is then periodic in the angle, so data of one turn
-            inform the next) or ``"periodic"`` (as ``"trig"``, and the linear mean's angle
-            column is held at the prior's, so no output but the angle itself depends linearly
-            on the angle: the whole model is periodic, and a learnt slope in the raw angle
-            cannot bias the prediction of an upright pole reached one turn on).
+            as the paper's equations write the GP), ``"trig"`` (its sine and cosine in its
+            place, as the authors' code's ``gpa`` and pilco-matlab do: the kernel's part of
+            the dynamics is then periodic in the angle, so data of one turn inform the next)
+            or ``"periodic"`` (as ``"trig"``, and the linear mean's angle column is held at
+            the prior's, so no output but the angle itself depends linearly on the angle: the
+            whole model is periodic, and a learnt slope in the raw angle cannot bias the
+            prediction of an upright pole reached one turn on).
         restarts: extra Direct fits per episode, each afresh from an autoregressive GP with
             another seed; the fit with the lowest final loss is kept (0: one fit, the
             authors'). See the module docstring for why.

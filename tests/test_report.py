@@ -20,6 +20,7 @@ from harness.report.paper import (
     comparison_rows,
     judge_episode,
     judge_gain,
+    judge_sweep,
     judge_time,
     judge_z,
 )
@@ -28,6 +29,12 @@ from harness.runs.experiments import PAPER_METHODS
 
 EXPERIMENT_NAMES = ("common-dataset", "full-rl", "noise-sweep", "timing")
 PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def fig_label(method: str) -> str:
+    from harness.report.figures import method_label
+
+    return method_label(method)
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +94,16 @@ def test_report_of_every_experiment_is_complete(report):
     for name in EXPERIMENT_NAMES:
         with np.load(report / "data" / f"{name}.npz") as data:
             assert data.files
+    # each experiment's section opens with its finding, in numbers
+    sections = re.split(r"^## ", markdown, flags=re.MULTILINE)
+    for title in ("Common data set", "Full reinforcement learning", "Noise sweep"):
+        body = next(section for section in sections if section.startswith(title))
+        first_paragraphs = body.split("\n\n")[1:4]
+        assert any(p.startswith("**Finding.**") for p in first_paragraphs), title
+    rows = {row[0]: row for row in _table(markdown, "quantity")}
+    sweep = rows["noise sweep: alike at low noise, Filtered PILCO ahead as k grows (final "
+                 "empirical loss)"]
+    assert sweep[2].startswith("k = 1: ") and sweep[3] == "n/a (smoke preset)"
 
 
 def test_paper_vs_measured_table_lists_every_stated_number(report):
@@ -133,6 +150,50 @@ def test_wilcoxon_table_equals_ranksums_of_the_raw_arrays(report, experiments):
     vs_pilco = paper_rows["min rank-sum z over t = T/2..T, Filtered PILCO vs PILCO "
                           "(Deisenroth 2011)"]
     assert float(vs_pilco[2]) == pytest.approx(float(rows[labels["pilco"]][1]))
+
+
+def test_paired_test_equals_scipy_and_statsmodels_on_the_raw_arrays(report):
+    """The pre-specified test: signed-rank of the paired window means, Holm over the three
+    comparisons, recomputed here from the exported arrays with scipy and statsmodels."""
+    from statsmodels.stats.multitest import multipletests
+
+    markdown = (report / "report.md").read_text()
+    rows = {row[0]: row for row in _table(
+        markdown, "Filtered PILCO vs | median paired difference (other − Filtered PILCO)")}
+    with np.load(report / "data" / "common-dataset.npz") as data:
+        exported = {name: data[name] for name in data.files}
+    start = int(exported["window_start"])
+    filtered = exported["filtered-pilco/latent_cost"][:, start:].mean(axis=1)
+    methods = ("pilco", "dallaire", "deisenroth-peters")
+    results = {m: stats.wilcoxon(exported[f"{m}/latent_cost"][:, start:].mean(axis=1),
+                                 filtered) for m in methods}
+    holm = multipletests([results[m].pvalue for m in methods], method="holm")[1]
+    for m, adjusted in zip(methods, holm, strict=True):
+        other = exported[f"{m}/latent_cost"][:, start:].mean(axis=1)
+        median, statistic, pvalue, exported_holm = exported[f"paired_test/{m}"]
+        assert median == pytest.approx(np.median(other - filtered), abs=1e-12)
+        assert statistic == results[m].statistic and pvalue == results[m].pvalue
+        assert exported_holm == pytest.approx(adjusted, rel=1e-12)
+        row = rows[fig_label(m)]
+        assert row[3] == f"{results[m].pvalue:.2g}" and row[4] == f"{adjusted:.2g}"
+        assert row[5] == ("yes" if adjusted < 0.05 else "no")
+
+
+def test_full_rl_success_table_counts_the_seeds_below_the_threshold(report, experiments):
+    from harness.report.statistics import success_interval
+
+    markdown = (report / "report.md").read_text()
+    rows = {row[0]: row for row in _table(markdown, "method | seeds below 0.2 at each episode")}
+    for method in PAPER_METHODS:
+        summaries = [json.loads(line) for line in (
+            experiments["full-rl"] / "jobs" / f"{method}-seed0" / "summary.jsonl").open()]
+        window = [s["evaluation"]["mean_second_half"] for s in summaries
+                  if s["kind"] == "learning"]
+        counts = [str(int(w < 0.2)) for w in window]
+        row = rows[fig_label(method)]
+        assert row[1] == " ".join(counts)
+        low, high = success_interval(int(counts[-1]), 1)
+        assert row[2] == f"{counts[-1]}/1 ({low:.2f}-{high:.2f})"
 
 
 def test_method_table_matches_the_job_records(report, experiments):
@@ -320,6 +381,9 @@ def test_agreement_rules():
     assert verdicts == ["yes", "qualitatively", "no"]
     learnt = next(row for name, row in rows.items() if "learnt" in name)
     assert learnt.agrees == "n/a" and "needs a full-rl folder" in learnt.note
+    assert judge_sweep({1.0: (30.0, 29.0), 16.0: (50.0, 40.0)})[0] == "yes"
+    assert judge_sweep({1.0: (30.0, 20.0), 16.0: (50.0, 40.0)})[0] == "qualitatively"
+    assert judge_sweep({1.0: (30.0, 29.0), 16.0: (40.0, 50.0)})[0] == "no"
 
 
 def test_markdown_and_html_hold_the_same_content(tmp_path):

@@ -69,7 +69,6 @@ _SCIPY_MAXFUN = 15000
 # Half-width (in log units) of the safety box around the data scales; see the module docstring.
 _LOG_BOX_WIDE = math.log(1e4)
 _LOG_BOX_SMALL_SF = math.log(1e6)
-_LOG_2PI = math.log(2.0 * math.pi)
 
 
 @dataclass(frozen=True)
@@ -196,22 +195,6 @@ def _fitc_nlml_terms(log_ell, log_sf, log_sn, Xu, X, R, mask):
     return jax.vmap(lambda e, f, n, r: fitc_nlml_of_terms(fitc_terms(
         X, Xu, jnp.exp(e), jnp.exp(2.0 * f), jnp.exp(2.0 * n), r, mask, jnp.linalg.cholesky
     ), mask))(log_ell, log_sf, log_sn, R.T)
-
-
-def _exact_objective(log_ell, log_sf, log_sn, X, R, log_std_x, log_ell_ratio, log_snr_max):
-    """Summed full-GP nlml of residual targets ``R (N, E)`` plus the curb; aux: ``(E,)`` nlml."""
-    nlml = _exact_nlml_terms(log_ell, log_sf, log_sn, X, R)
-    penalty = _curb_penalty(log_ell, log_sf, log_sn, log_std_x, log_ell_ratio, log_snr_max)
-    return jnp.sum(nlml) + penalty, nlml
-
-
-def _fitc_objective(log_ell, log_sf, log_sn, Xu, X, R, mask, log_std_x, log_ell_ratio,
-                    log_snr_max):
-    """Summed FITC nlml of ``R (N, E)`` (``mask (N,)``: 0 for padding) with inducing inputs
-    ``Xu (M, d)``, plus the curb."""
-    nlml = _fitc_nlml_terms(log_ell, log_sf, log_sn, Xu, X, R, mask)
-    penalty = _curb_penalty(log_ell, log_sf, log_sn, log_std_x, log_ell_ratio, log_snr_max)
-    return jnp.sum(nlml) + penalty, nlml
 
 
 def _objective(params: tuple, data: dict):

@@ -65,6 +65,8 @@ class Measured:
         hours: {"dataset": hours of the data-set job, "policy": mean hours of a policy job}.
         exponents: (group, variable) -> fitted exponent or None (timing); group ``dynamics``
             or a method name.
+        sweep: noise factor k -> (PILCO's, Filtered PILCO's final-episode empirical loss)
+            (noise-sweep).
     """
 
     presets: dict[str, str] = field(default_factory=dict)
@@ -74,6 +76,7 @@ class Measured:
     learnt: tuple[int | None, float, int, int] | None = None
     hours: dict[str, float] | None = None
     exponents: dict[tuple[str, str], float | None] | None = None
+    sweep: dict[float, tuple[float, float]] | None = None
 
 
 def judge_z(ours: float, paper: float) -> tuple[str, str]:
@@ -134,6 +137,25 @@ def judge_exponent(ours: float | None, paper: float) -> tuple[str, str]:
     return "no", note
 
 
+SWEEP_ALIKE = 0.2  # relative difference of the two losses that still counts as "alike"
+
+
+def judge_sweep(sweep: dict[float, tuple[float, float]]) -> tuple[str, str]:
+    """The paper's section 6.3 claim: PILCO and Filtered PILCO alike at the lowest noise,
+    Filtered PILCO ahead (lower loss) at the highest."""
+    levels = sorted(sweep)
+    low, high = sweep[levels[0]], sweep[levels[-1]]
+    alike = abs(low[0] - low[1]) <= SWEEP_ALIKE * max(low)
+    ahead = high[1] < high[0]
+    note = (f"k = {levels[0]:g}: {low[0]:.1f} vs {low[1]:.1f}; k = {levels[-1]:g}: "
+            f"{high[0]:.1f} vs {high[1]:.1f} (PILCO vs Filtered PILCO)")
+    if alike and ahead:
+        return "yes", note
+    if ahead:
+        return "qualitatively", note + f"; not within {SWEEP_ALIKE:.0%} at the lowest noise"
+    return "no", note + "; Filtered PILCO not ahead at the highest noise"
+
+
 def _row(quantity: str, paper: str, measured: str | None, judged: tuple[str, str] | None,
          preset: str | None, missing: str) -> Comparison:
     if measured is None or judged is None:
@@ -184,6 +206,13 @@ def comparison_rows(measured: Measured) -> list[Comparison]:
         rows.append(_row("full RL (k = 3): Filtered PILCO learnt by episode",
                          str(PAPER_LEARNT_EPISODE), "never" if episode is None else str(episode),
                          (agrees, note), rl, ""))
+    sweep = measured.sweep
+    rows.append(_row("noise sweep: alike at low noise, Filtered PILCO ahead as k grows "
+                     "(final empirical loss)", "Filtered PILCO ahead at high k",
+                     None if not sweep else ", ".join(
+                         f"k = {k:g}: {p:.1f} / {f:.1f}" for k, (p, f) in sorted(sweep.items())),
+                     None if not sweep else judge_sweep(sweep),
+                     measured.presets.get("noise-sweep"), "needs a noise-sweep folder"))
     for key, quantity in (("dataset", "training time: PILCO on the data set (hours)"),
                           ("policy", "training time: re-optimising one policy (hours)")):
         ours = None if measured.hours is None else measured.hours.get(key)

@@ -26,11 +26,15 @@ from harness.report.load import (
 from harness.report.paper import PAPER_GAIN, PAPER_Z_MIN, Measured
 from harness.report.statistics import (
     BALANCED_COST,
+    bootstrap_mean_interval,
     execution_summary,
     first_below,
+    holm_adjusted,
     mean_sd,
+    paired_window_test,
     policy_gain,
     ranksum_z,
+    success_interval,
     window_minimum,
     window_start,
 )
@@ -56,6 +60,40 @@ def seconds(value: float) -> str:
 def _figure_path(out: Path, name: str) -> tuple[Path, str]:
     relative = f"figures/{name}.png"
     return out / relative, relative
+
+
+def _method_band(method: str, index: int, x, mean, sd, members=None) -> fig.Band:
+    """A band in the method's colour, line style and marker."""
+    style, marker = fig.method_style(method, index)
+    return fig.Band(fig.method_label(method), np.asarray(x), np.asarray(mean), np.asarray(sd),
+                    fig.method_color(method, index), style, marker, members)
+
+
+def mean_se(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard error (sample sd / sqrt(n); 0 for one value) along ``axis``."""
+    mean, sd = mean_sd(values, axis)
+    return mean, sd / np.sqrt(np.asarray(values).shape[axis])
+
+
+def _sweep_conclusion(sweep: dict[float, tuple[float, float]]) -> str:
+    """The noise sweep's finding in numbers: the final empirical losses per k."""
+    parts = [f"k = {k:g}: PILCO {p:.1f}, Filtered PILCO {f:.1f}" for k, (p, f) in
+             sorted(sweep.items())]
+    ahead = [k for k, (p, f) in sorted(sweep.items()) if f < p]
+    return (f"**Finding.** Final-episode empirical loss (lower is better): {'; '.join(parts)}. "
+            f"Filtered PILCO is ahead at "
+            f"{', '.join(f'k = {k:g}' for k in ahead) if ahead else 'no noise factor'} "
+            f"of the {len(sweep)} measured (the paper: the two alike at low noise, Filtered "
+            f"PILCO ahead as the noise grows).")
+
+
+def _interval_text(interval: tuple[float, float]) -> str:
+    low, high = interval
+    return "—" if not (math.isfinite(low) and math.isfinite(high)) else f"{fmt(low)}-{fmt(high)}"
+
+
+def _rate_text(successes: int, trials: int) -> str:
+    return f"{successes}/{trials} ({_interval_text(success_interval(successes, trials))})"
 
 
 def _episode_text(episode: int | None) -> str:
@@ -126,7 +164,6 @@ def render_common_dataset(data: CommonDataset, out: Path, document: Document,
     t = np.arange(T + 1)
     start = window_start(T)
     n = next(iter(jobs.values())).latent_cost.shape[0]
-    colors = {m: fig.method_color(m, i) for i, m in enumerate(jobs)}
     summaries = {m: execution_summary(job.latent_cost) for m, job in jobs.items()}
     z = {m: ranksum_z(job.latent_cost, jobs["filtered-pilco"].latent_cost)
          for m, job in jobs.items() if m != "filtered-pilco"}
@@ -142,17 +179,19 @@ def render_common_dataset(data: CommonDataset, out: Path, document: Document,
         f"{data.dataset['P']:g} RBF centres) from the same random start with its own "
         f"prediction and was executed n = {n} times in the same n environments (paired). "
         f"Horizon T = {T}; the window of the statistics is t = {start}..{T}."))
+    conclusion_at = len(document.blocks)  # the finding opens the section, once computed
     path, relative = _figure_path(out, "common-dataset_fig5_predicted_cost")
-    fig.band_figure(path, [fig.Band(fig.method_label(m), t, job.predicted_cost_mean,
-                                    np.sqrt(np.maximum(job.predicted_cost_var, 0.0)), colors[m])
-                           for m, job in jobs.items()],
+    fig.band_figure(path, [_method_band(m, i, t, job.predicted_cost_mean,
+                                        np.sqrt(np.maximum(job.predicted_cost_var, 0.0)))
+                           for i, (m, job) in enumerate(jobs.items())],
                     "Predicted cost per timestep (paper Fig. 5)", "timestep t", "cost", start)
     document.add(Image(relative, "paper Fig. 5: predicted cost per timestep, mean ± 1 sd of "
                                  "each method's own prediction (Dallaire's MAP prediction has "
-                                 "no variance)"))
+                                 "no variance; PILCO and Deisenroth & Peters make the same "
+                                 "prediction, so their curves coincide: solid and dotted)"))
     path, relative = _figure_path(out, "common-dataset_fig6_empirical_cost")
-    fig.band_figure(path, [fig.Band(fig.method_label(m), t, *mean_sd(job.latent_cost),
-                                    colors[m]) for m, job in jobs.items()],
+    fig.band_figure(path, [_method_band(m, i, t, *mean_sd(job.latent_cost))
+                           for i, (m, job) in enumerate(jobs.items())],
                     "Empirical cost per timestep (paper Fig. 6)", "timestep t", "cost", start)
     document.add(Image(relative, f"paper Fig. 6: empirical cost per timestep, mean ± 1 sd "
                                  f"over the n = {n} executions"))
@@ -182,7 +221,27 @@ def render_common_dataset(data: CommonDataset, out: Path, document: Document,
     fig.z_figure(path, t, z, start)
     document.add(Image(relative, "Wilcoxon rank-sum z of each method's costs against "
                                  "Filtered PILCO's, per timestep"))
+    tests = {m: paired_window_test(job.latent_cost, jobs["filtered-pilco"].latent_cost)
+             for m, job in jobs.items() if m != "filtered-pilco"}
+    adjusted = dict(zip(tests, holm_adjusted([r["pvalue"] for r in tests.values()]),
+                        strict=True))
+    document.add(Heading(2, "Pre-specified paired test"), Paragraph(
+        f"The per-timestep z above is the paper's statistic; its minimum over a window is "
+        f"not a test with a known error rate. The test fixed in advance for each comparison: "
+        f"the Wilcoxon signed-rank test (`scipy.stats.wilcoxon`, two-sided) of each "
+        f"execution's mean cost over t = {start}..{T}, paired by execution (the methods ran "
+        f"in the same n = {n} environments), with Holm's correction over the "
+        f"{len(tests)} comparisons (`statsmodels.stats.multitest.multipletests`)."))
+    document.add(Table(
+        ["Filtered PILCO vs", "median paired difference (other − Filtered PILCO)",
+         "signed-rank statistic", "p", "Holm-adjusted p", "significant at 5 %"],
+        [[fig.method_label(m), fmt(r["median_difference"], 3), fmt(r["statistic"], 1),
+          f"{r['pvalue']:.2g}", f"{adjusted[m]:.2g}",
+          "yes" if adjusted[m] < 0.05 else "no"] for m, r in tests.items()]))
 
+    windows = {m: summaries[m]["window_mean"] for m in jobs}
+    document.blocks.insert(conclusion_at, Paragraph(
+        _common_dataset_finding(windows, tests, adjusted, z_min, f"t = {start}..{T}")))
     same = _same_policy(jobs["pilco"].policy, jobs["deisenroth-peters"].policy)
     document.add(Heading(2, "Linearised policy gain at the goal"), Paragraph(
         "d u / d theta (N/rad) of the deterministic policy `policy_action(policy, x)` at the "
@@ -206,7 +265,28 @@ def render_common_dataset(data: CommonDataset, out: Path, document: Document,
         arrays[f"{m}/policy_gain"] = np.array(gains[m])
         if m in z:
             arrays[f"z/{m}"] = z[m]
+            arrays[f"paired_test/{m}"] = np.array([tests[m]["median_difference"],
+                                                   tests[m]["statistic"], tests[m]["pvalue"],
+                                                   adjusted[m]])
     return arrays
+
+
+def _common_dataset_finding(windows: dict[str, float], tests: dict[str, dict],
+                            adjusted: dict[str, float], z_min: dict[str, float],
+                            window: str) -> str:
+    """The common data set's finding in numbers, against the paper's claim."""
+    best = min(windows, key=windows.get)
+    costs = ", ".join(f"{fig.method_label(m)} {value:.3f}" for m, value in windows.items())
+    verdicts = []
+    for m, result in tests.items():
+        lower = "lower" if result["median_difference"] > 0 else "not lower"
+        verdicts.append(f"{fig.method_label(m)} p = {adjusted[m]:.2g} (Filtered PILCO {lower})")
+    zs = ", ".join(f"{z_min[m]:.2f}" for m in PAPER_Z_MIN if m in z_min)
+    return (f"**Finding.** Mean cost over {window} (lower is better): {costs}; lowest: "
+            f"{fig.method_label(best)}. Filtered PILCO against each other method (paired "
+            f"signed-rank test, Holm-adjusted): {'; '.join(verdicts)}. The paper: Filtered "
+            f"PILCO significantly best, min rank-sum z 4.99, 8.08, 3.51 against PILCO, "
+            f"Dallaire, Deisenroth & Peters; here {zs}.")
 
 
 def _same_policy(first: Any, second: Any) -> bool:
@@ -261,7 +341,6 @@ def render_full_rl(data: FullRL, out: Path, document: Document, measured: Measur
     noise = next(iter(runs.values()))[0].noise_factor
     steps = next(iter(runs.values()))[0].mean_cost.shape[1] - 1
     start = window_start(steps)
-    colors = {m: fig.method_color(m, i) for i, m in enumerate(runs)}
     episodes = {m: group[0].episodes for m, group in runs.items()}
     predicted = {m: _stack(group, "predicted_total") for m, group in runs.items()}  # (S, E)
     empirical = {m: _stack(group, "total_cost").mean(axis=2) for m, group in runs.items()}
@@ -272,21 +351,25 @@ def render_full_rl(data: FullRL, out: Path, document: Document, measured: Measur
         f"then {len(next(iter(episodes.values())))} learning episodes, for {len(seeds)} seed(s) "
         f"({', '.join(map(str, seeds))}); each episode's controller was evaluated on "
         f"{next(iter(runs.values()))[0].total_cost.shape[1]} executions. Loss: the sum of the "
-        f"costs over t = 0..{steps}. Bands: mean ± 1 sd over the seeds."))
+        f"costs over t = 0..{steps}. Bands: mean ± 1 standard error over the seeds (the "
+        f"paper's Fig. 8), thin lines: each seed; tables: mean ± 1 sd."))
+    conclusion_at = len(document.blocks)  # the finding opens the section, once computed
     path, relative = _figure_path(out, "full-rl_fig7_predicted_loss")
-    fig.band_figure(path, [fig.Band(fig.method_label(m), episodes[m], *mean_sd(predicted[m]),
-                                    colors[m]) for m in runs],
+    fig.band_figure(path, [_method_band(m, i, episodes[m], *mean_se(predicted[m]),
+                                        members=predicted[m]) for i, m in enumerate(runs)],
                     "Predicted loss per episode (paper Fig. 7)", "episode", "predicted loss",
                     markers=True)
     document.add(Image(relative, "paper Fig. 7: predicted loss (the optimised policy's "
-                                 "predicted total cost) per episode, mean ± 1 sd over seeds"))
+                                 "predicted total cost) per episode, mean ± 1 standard error "
+                                 "over seeds; thin lines: each seed"))
     path, relative = _figure_path(out, "full-rl_fig8_empirical_loss")
-    fig.band_figure(path, [fig.Band(fig.method_label(m), episodes[m], *mean_sd(empirical[m]),
-                                    colors[m]) for m in runs],
+    fig.band_figure(path, [_method_band(m, i, episodes[m], *mean_se(empirical[m]),
+                                        members=empirical[m]) for i, m in enumerate(runs)],
                     "Empirical loss per episode (paper Fig. 8)", "episode", "empirical loss",
                     markers=True)
     document.add(Image(relative, "paper Fig. 8: empirical loss (mean over the evaluation's "
-                                 "executions) per episode, mean ± 1 sd over seeds"))
+                                 "executions) per episode, mean ± 1 standard error over seeds "
+                                 "as the paper's; thin lines: each seed"))
     learnt = {m: first_below(episodes[m], window[m].mean(axis=0)) for m in runs}
     per_seed = {m: {run.seed: first_below(episodes[m], window[m][i])
                     for i, run in enumerate(group)} for m, group in runs.items()}
@@ -307,6 +390,31 @@ def render_full_rl(data: FullRL, out: Path, document: Document, measured: Measur
           fmt(float(np.mean(_stack(group, "window_mean")[:, -1] < BALANCED_COST)))]
          for m, group in runs.items()],
         "The final episode (mean ± sd over seeds; balanced over all executions of all seeds):"))
+    final_empirical = {m: empirical[m][:, -1] for m in runs}
+    document.add(Table(
+        ["method", "seeds below 0.2 at each episode", "final episode: rate (95 % interval)",
+         "final empirical loss: mean (95 % bootstrap interval)"],
+        [[fig.method_label(m),
+          " ".join(str(int(np.sum(window[m][:, e] < BALANCED_COST)))
+                   for e in range(window[m].shape[1])),
+          _rate_text(int(np.sum(window[m][:, -1] < BALANCED_COST)), len(group)),
+          f"{fmt(float(final_empirical[m].mean()))} "
+          f"({_interval_text(bootstrap_mean_interval(final_empirical[m]))})"]
+         for m, group in runs.items()],
+        f"Success per episode: the number of seeds whose evaluation's mean cost over "
+        f"t = {start}..{steps} is below {BALANCED_COST:g} (Clopper-Pearson interval of the "
+        f"final rate; percentile bootstrap over seeds, `scipy.stats.bootstrap`):"))
+    document.blocks.insert(conclusion_at, Paragraph(
+        f"**Finding.** Seeds that learnt (evaluation mean cost over t = {start}..{steps} "
+        f"below {BALANCED_COST:g}) by the last of the {len(next(iter(episodes.values())))} "
+        f"episodes: " + ", ".join(
+            f"{fig.method_label(m)} "
+            f"{_rate_text(sum(e is not None for e in per_seed[m].values()), len(group))}"
+            for m, group in runs.items())
+        + "; first episode of the seed-mean curve below it: " + ", ".join(
+            f"{fig.method_label(m)} {_episode_text(learnt[m])}" for m in runs)
+        + ". The paper: Filtered PILCO learnt by episode 7 at k = 3, the others later or "
+        "not at all."))
     if "filtered-pilco" in runs:
         measured.learnt = (learnt["filtered-pilco"], noise, len(runs["filtered-pilco"]),
                            len(episodes["filtered-pilco"]))
@@ -339,7 +447,6 @@ def _method_rank(method: str) -> int:
 
 def render_noise_sweep(data: NoiseSweep, out: Path, document: Document,
                        measured: Measured) -> Arrays:
-    del measured  # the paper states no number of this experiment that the table compares
     runs = data.runs
     levels = sorted({k for _, k in runs})
     methods = sorted({m for m, _ in runs}, key=_method_rank)
@@ -357,9 +464,10 @@ def render_noise_sweep(data: NoiseSweep, out: Path, document: Document,
         f"{len(next(iter(runs.values()))[0].episodes)} learning episode(s) each. Bands and "
         "error bars: ± 1 sd over all executions of all seeds (empirical) or over seeds "
         "(predicted)."))
-    panels = {f"k = {k:g}": [fig.Band(fig.method_label(m), runs[(m, k)][0].episodes,
-                                      *mean_sd(pooled[(m, k)], axis=1), colors[m])
-                             for m in methods if (m, k) in runs] for k in levels}
+    conclusion_at = len(document.blocks)  # the conclusion opens the section, once known
+    panels = {f"k = {k:g}": [_method_band(m, i, runs[(m, k)][0].episodes,
+                                          *mean_sd(pooled[(m, k)], axis=1))
+                             for i, m in enumerate(methods) if (m, k) in runs] for k in levels}
     path, relative = _figure_path(out, "noise-sweep_fig9_empirical_loss")
     fig.panels_figure(path, panels, "Empirical loss per episode (paper Fig. 9)", "episode",
                       "empirical loss")
@@ -371,11 +479,11 @@ def render_noise_sweep(data: NoiseSweep, out: Path, document: Document,
         final = [mean_sd(pooled[(m, k)][-1]) for k in ks]
         bands.append(fig.Band(f"{fig.method_label(m)}, empirical", ks,
                               np.array([f[0] for f in final]), np.array([f[1] for f in final]),
-                              colors[m]))
+                              colors[m], "-", fig.method_style(m)[1]))
         final = [mean_sd(predicted[(m, k)][:, -1]) for k in ks]
         bands.append(fig.Band(f"{fig.method_label(m)}, predicted", ks,
                               np.array([f[0] for f in final]), np.array([f[1] for f in final]),
-                              colors[m], "--"))
+                              colors[m], "--", fig.method_style(m)[1]))
     path, relative = _figure_path(out, "noise-sweep_fig10_final_loss")
     fig.sweep_figure(path, bands, "Final-episode loss against noise (paper Fig. 10)")
     document.add(Image(relative, "paper Fig. 10: final-episode empirical (solid) and predicted "
@@ -393,6 +501,12 @@ def render_noise_sweep(data: NoiseSweep, out: Path, document: Document,
          f"final mean cost t = {start}..{steps}", "final fraction balanced",
          "first episode below 0.2 (per seed)"], rows,
         "The final episode per noise factor (empirical: mean ± sd over all executions):"))
+    if {"pilco", "filtered-pilco"} <= set(methods):
+        measured.sweep = {k: (float(pooled[("pilco", k)][-1].mean()),
+                              float(pooled[("filtered-pilco", k)][-1].mean()))
+                          for k in levels if ("pilco", k) in runs
+                          and ("filtered-pilco", k) in runs}
+        document.blocks.insert(conclusion_at, Paragraph(_sweep_conclusion(measured.sweep)))
     arrays = _run_arrays([run for group in runs.values() for run in group])
     arrays["methods"], arrays["noise_levels"] = np.array(methods), np.array(levels)
     arrays["seeds"] = np.array(seeds)
@@ -534,16 +648,6 @@ def collect_learning_benchmark(experiment: Experiment) -> LearningBenchmark:
     return LearningBenchmark(experiment, rows, tuple(unfinished))
 
 
-def success_interval(successes: int, trials: int) -> tuple[float, float]:
-    """95 % Clopper-Pearson interval of a success rate (scipy.stats.binomtest)."""
-    import scipy.stats
-
-    if trials == 0:
-        return (math.nan, math.nan)
-    interval = scipy.stats.binomtest(successes, trials).proportion_ci(0.95, method="exact")
-    return (float(interval.low), float(interval.high))
-
-
 def render_learning_benchmark(data: LearningBenchmark, out: Path, document: Document,
                               measured: Measured) -> Arrays:
     sizes = data.experiment.sizes
@@ -555,17 +659,20 @@ def render_learning_benchmark(data: LearningBenchmark, out: Path, document: Docu
         f"below {BALANCED_COST:g}. Rows from `paper` down add one learner option each "
         f"(harness/runs/experiments.py, BENCHMARK_ROWS). Success intervals: 95 % "
         f"Clopper-Pearson. Times: median seconds per learning episode on one core."))
-    table, arrays = [], {}
+    conclusion_at = len(document.blocks)
+    table, arrays, rates = [], {}, {}
     for name, (row, runs) in data.rows.items():
         first = [first_below(r.episodes, r.window_mean) for r in runs]
         learnt = [e for e in first if e is not None]
         low, high = success_interval(len(learnt), len(runs))
+        if runs:
+            rates[name] = _rate_text(len(learnt), len(runs))
         phases = np.concatenate([r.phase_s for r in runs]) if runs else np.zeros((0, 3))
         median = np.median(phases, axis=0) if len(phases) else np.full(3, np.nan)
         table.append([
             name, f"{row.algorithm} k = {row.noise_factor:g}",
             f"{len(learnt)}/{len(runs)}" if runs else "not run",
-            f"{fmt(low)}-{fmt(high)}" if runs else "—",
+            _interval_text((low, high)) if runs else "—",
             fmt(float(np.median(learnt)), 1) if learnt else "—",
             ", ".join(f"{r.seed}: {_episode_text(e)}" for r, e in zip(runs, first, strict=True)),
             f"{seconds(float(median.sum()))} ({seconds(median[0])} / {seconds(median[1])} / "
@@ -581,6 +688,11 @@ def render_learning_benchmark(data: LearningBenchmark, out: Path, document: Docu
         ["row", "method", "learnt", "95 % interval", "median first episode",
          "first episode per seed", "episode time (dynamics / policy / evaluation)"], table,
         "Seeds that learnt within the run's episodes:"))
+    document.blocks.insert(conclusion_at, Paragraph(
+        "**Finding.** Seeds that learnt within the episodes run (95 % interval): "
+        + ("; ".join(f"`{name}` {rate}" for name, rate in rates.items()) or "no row run yet")
+        + ". The target for a default learner: at least 9 of 10 seeds, as Filtered PILCO "
+        "learnt by episode 7 in the paper."))
     if data.unfinished:
         document.add(Paragraph(
             f"Not finished yet ({len(data.unfinished)} jobs; the experiment resumes with the "

@@ -73,3 +73,56 @@ def policy_gain(policy: Any, goal: np.ndarray, index: int = 1) -> float:
         return policy_action(policy, goal.at[index].set(value))[0]
 
     return float(jax.grad(action)(goal[index]))
+
+
+def window_means(costs: np.ndarray) -> np.ndarray:
+    """``(n,)`` each execution's mean cost over ``t = T/2 .. T`` of ``costs (n, T+1)``."""
+    return second_half(np.asarray(costs, dtype=float)).mean(axis=1)
+
+
+def paired_window_test(other: np.ndarray, filtered: np.ndarray) -> dict[str, float]:
+    """The pre-specified test of one comparison: the Wilcoxon signed-rank test
+    (``scipy.stats.wilcoxon``, two-sided) of each execution's window mean cost, ``other``
+    against ``filtered`` (both ``(n, T+1)``), paired by execution: the methods were executed in
+    the same ``n`` environments (initial states and camera noise). Returns the median of the
+    paired differences (positive: Filtered PILCO's costs lower), the statistic and ``p``
+    (NaN where every difference is zero)."""
+    difference = window_means(other) - window_means(filtered)
+    if not np.any(difference != 0):
+        return {"median_difference": 0.0, "statistic": float("nan"), "pvalue": float("nan")}
+    result = stats.wilcoxon(window_means(other), window_means(filtered))
+    return {"median_difference": float(np.median(difference)),
+            "statistic": float(result.statistic), "pvalue": float(result.pvalue)}
+
+
+def holm_adjusted(pvalues: Any) -> np.ndarray:
+    """Holm's step-down adjustment of a family of p-values
+    (``statsmodels.stats.multitest.multipletests``); NaN entries stay NaN and are left out of
+    the family."""
+    from statsmodels.stats.multitest import multipletests
+
+    pvalues = np.asarray(pvalues, dtype=float)
+    adjusted = np.full_like(pvalues, np.nan)
+    finite = np.isfinite(pvalues)
+    if finite.any():
+        adjusted[finite] = multipletests(pvalues[finite], alpha=0.05, method="holm")[1]
+    return adjusted
+
+
+def success_interval(successes: int, trials: int) -> tuple[float, float]:
+    """95 % Clopper-Pearson interval of a success rate (``scipy.stats.binomtest``)."""
+    if trials == 0:
+        return (float("nan"), float("nan"))
+    interval = stats.binomtest(int(successes), int(trials)).proportion_ci(0.95, method="exact")
+    return (float(interval.low), float(interval.high))
+
+
+def bootstrap_mean_interval(values: np.ndarray, seed: int = 0) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of the mean of ``values (S,)``
+    (``scipy.stats.bootstrap``, 9999 resamples, seeded); NaN for fewer than 2 values."""
+    values = np.asarray(values, dtype=float)
+    if values.size < 2 or np.all(values == values[0]):
+        return (float("nan"), float("nan")) if values.size < 2 else (float(values[0]),) * 2
+    result = stats.bootstrap((values,), np.mean, confidence_level=0.95, n_resamples=9999,
+                             method="percentile", rng=np.random.default_rng(seed))
+    return (float(result.confidence_interval.low), float(result.confidence_interval.high))

@@ -475,16 +475,3 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
             "initial_total_cost": finite_or_none(search.initial_cost),
             "iterations": search.iterations,
             "policy_s": search.wall_time_s, "evaluation": evaluation_summary(runs.cost)}
-
-
-def total_episodes(jobs: list[Job]) -> int:
-    return sum(job.episodes for job in jobs)
-
-
-def describe(spec: ExperimentSpec) -> str:
-    jobs = jobs_of(spec)
-    episodes = total_episodes(jobs)
-    return (f"{spec.name} ({spec.preset}): {len(jobs)} jobs, {episodes} episodes, seeds "
-            f"{list(spec.seeds)}" + (f", k in {list(spec.sizes.noise_levels)}" if spec.name ==
-                                     "noise-sweep" else ""))
-
