@@ -60,6 +60,10 @@ _RUN_OPTIONS: tuple[tuple[str, str, str, dict], ...] = (
      {"type": _non_negative_float, "help": "camera noise factor k (paper: 3)"}),
     ("task", "--steps", "episode_steps",
      {"type": _positive_int, "help": "control steps per episode (paper: 60)"}),
+    ("task", "--camera", "camera",
+     {"metavar": "SPEC", "help": "observation model: gaussian (the paper's), "
+                                 "finite-difference, outliers:P:S (harness/simulation/"
+                                 "cameras.py)"}),
     ("run", "--seed", "seed", {"type": _non_negative_int, "help": "the run's seed (0)"}),
     ("run", "--evaluations", "evaluation_executions",
      {"type": _non_negative_int, "help": "executions evaluating each episode's controller "
@@ -181,6 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", type=Path, required=True, help="output folder")
     simulate.add_argument("--steps", type=_positive_int, default=60,
                           help="control steps per episode (paper: 60)")
+    simulate.add_argument("--camera", default="gaussian", metavar="SPEC",
+                          help="observation model: gaussian (the paper's), finite-difference, "
+                               "outliers:P:S (harness/simulation/cameras.py)")
     simulate.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     run = commands.add_parser(
@@ -249,6 +256,7 @@ def _run_simulate(args: argparse.Namespace) -> None:
         out_dir=args.out,
         steps=args.steps,
         progress=not args.no_progress,
+        camera=args.camera,
     )
     print(f"wrote {len(paths)} episode log(s) to {args.out}")
 

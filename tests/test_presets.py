@@ -17,6 +17,7 @@ from harness.runs.presets import PRESETS, build_run_config, merge
 # value it must give.
 OFF_DEFAULT = {
     "--noise": ("1.5", 1.5), "--steps": ("33", 33), "--seed": ("7", 7),
+    "--camera": ("outliers:0.1:5", "outliers:0.1:5"),
     "--evaluations": ("9", 9), "--plugin": ("my_method.py", ("my_method.py",)),
     "--dynamics": ("fitc", "fitc"), "--inducing": ("13", 13),
     "--dynamics-iterations": ("11", 11), "--warm-dynamics-iterations": ("6", 6),

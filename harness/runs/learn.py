@@ -67,6 +67,7 @@ from harness.records.files import (
     write_npz_atomically,
 )
 from harness.records.logs import LogFormatError, read_episode, write_episode
+from harness.simulation.cameras import loggable_camera
 from harness.simulation.env import TaskConfig, cartpole_mjcf
 from harness.simulation.episodes import Executions, UniformRandomController, run_executions
 
@@ -112,6 +113,10 @@ class RunConfig:
             cost over (None: the episode's ``episode_steps``; at least that many). A longer
             horizon makes the search value a pole still balanced after the episode's end
             (PILCO's cartpole predicts 4 s); the recorded predictions keep the episode's rows.
+        camera: the observation model (``harness.simulation.cameras``): ``"gaussian"`` (the
+            paper's), ``"finite-difference"`` or ``"outliers:P:S"``; the learners' models
+            and filters assume the paper's camera either way, which is what such a run
+            measures. Cameras that lose frames are refused until the filters handle them.
     """
 
     algorithm: str
@@ -130,8 +135,10 @@ class RunConfig:
     policy_cost_width: float | tuple[float, ...] | None = DEFAULT_POLICY_COST_WIDTH
     policy_cost_pole_length: float | None = None
     policy_horizon: int | None = None
+    camera: str = "gaussian"
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "camera", loggable_camera(self.camera))
         if isinstance(self.policy_cost_width, tuple | list):
             widths = tuple(self.policy_cost_width)
             if not widths or not all(_positive_number(w) for w in widths):
@@ -171,7 +178,7 @@ class RunConfig:
     @property
     def task(self) -> TaskConfig:
         return TaskConfig(noise_factor=self.noise_factor, episode_steps=self.episode_steps,
-                          pole_mass=self.pole_mass)
+                          pole_mass=self.pole_mass, camera=self.camera)
 
     @property
     def total_episodes(self) -> int:

@@ -59,6 +59,7 @@ from harness.records.logs import (
     read_episode,
     write_episode,
 )
+from harness.simulation.cameras import loggable_camera
 from harness.simulation.env import TaskConfig, cartpole_mjcf
 from harness.simulation.episodes import Executions, UniformRandomController, run_executions
 
@@ -82,12 +83,15 @@ class SimulationConfig:
         noise_factor: camera noise factor ``k``, finite and >= 0.
         seed: run seed, an int >= 0.
         steps: control steps per episode, >= 1.
+        camera: the observation model's spec (``harness.simulation.cameras``); cameras that
+            lose frames are not logged yet (their frame flags have no MCAP field).
     """
 
     episodes: int
     noise_factor: float
     seed: int
     steps: int = 60
+    camera: str = "gaussian"
 
     def __post_init__(self) -> None:
         for name, minimum in (("episodes", 1), ("seed", 0), ("steps", 1)):
@@ -103,14 +107,23 @@ class SimulationConfig:
         if not math.isfinite(noise) or noise < 0:
             raise ValueError(f"noise_factor must be a finite number >= 0, got {noise}")
         object.__setattr__(self, "noise_factor", float(noise))
+        object.__setattr__(self, "camera", loggable_camera(self.camera))
+
+    @property
+    def task(self) -> TaskConfig:
+        return TaskConfig(noise_factor=self.noise_factor, episode_steps=self.steps,
+                          camera=self.camera)
 
     def episode_seed(self, episode_index: int) -> np.random.SeedSequence:
         """The seed of episode ``episode_index``: ``SeedSequence(seed, spawn_key=(i,))``."""
         return np.random.SeedSequence(self.seed, spawn_key=(episode_index,))
 
     def record(self, created: str) -> dict[str, Any]:
-        """The JSON-able run configuration written to ``config.json`` and into every log."""
-        return {
+        """The JSON-able run configuration written to ``config.json`` and into every log
+        (``camera`` only when it is not the paper's, so folders written before cameras
+        existed keep their identity)."""
+        camera = {} if self.camera == "gaussian" else {"camera": self.camera}
+        return {**camera,
             "kind": CONFIG_KIND,
             "format_version": CONFIG_FORMAT_VERSION,
             "policy": POLICY,
@@ -178,7 +191,7 @@ def run_random_episodes(config: SimulationConfig, indices: Sequence[int]) -> Exe
     """
     environment_seeds, action_seeds = zip(*(config.episode_seed(i).spawn(2) for i in indices),
                                           strict=True)
-    task = TaskConfig(noise_factor=config.noise_factor, episode_steps=config.steps)
+    task = config.task
     return run_executions(UniformRandomController(ACTION_LIMIT_NEWTON, action_seeds), task,
                           environment_seeds)
 
@@ -201,7 +214,7 @@ def random_policy_trajectories(
 def simulate_episode(config: SimulationConfig, episode_config: dict[str, Any], index: int,
                      path: Path) -> Path:
     """Simulate episode ``index`` of ``config`` under the random policy and log it at ``path``."""
-    task = TaskConfig(noise_factor=config.noise_factor, episode_steps=config.steps)
+    task = config.task
     episode = run_random_episodes(config, [index]).episode(
         0, episode_index=index, metadata=episode_config,
         mjcf=cartpole_mjcf(task.pole_length, task.force_limit, task.pole_mass))
@@ -233,6 +246,7 @@ def simulate_random(
     out_dir: Path | str,
     steps: int = 60,
     progress: bool = True,
+    camera: str = "gaussian",
 ) -> list[Path]:
     """Run the random policy for ``episodes`` episodes and write their logs into ``out_dir``.
 
@@ -246,7 +260,7 @@ def simulate_random(
         ValueError: bad arguments, or ``out_dir`` holds another configuration's run.
     """
     config = SimulationConfig(episodes=episodes, noise_factor=noise_factor, seed=seed,
-                              steps=steps)
+                              steps=steps, camera=camera)
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir} exists and is not a folder")

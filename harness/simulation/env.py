@@ -47,6 +47,14 @@ from algorithms.problem import (
     saturating_cost,
 )
 from algorithms.problem import STATE_NAMES as STATE_NAMES
+from harness.simulation.cameras import (
+    DEFAULT_CAMERA,
+    FRAME_VALID_KEY,
+    Camera,
+    CameraMemory,
+    canonical_camera,
+    observe,
+)
 
 OBSERVATION_KEY = "noisy_state"
 STATE_DIM = len(STATE_NAMES)
@@ -89,6 +97,9 @@ class TaskConfig:
         force_limit: the force is clipped to ``[-force_limit, force_limit]`` N (MuJoCo ctrlrange).
         pole_mass: ``"tip"`` (the paper's text: a point mass at the tip) or ``"uniform"`` (a
             rod, as the paper's printed equations of motion; see :func:`cartpole_mjcf`).
+        camera: the observation model's spec string (``harness.simulation.cameras``):
+            ``"gaussian"`` (the paper's), ``"finite-difference"``, ``"dropout:P"`` or
+            ``"outliers:P:S"``; stored canonically.
     """
 
     noise_factor: float = 3.0
@@ -99,9 +110,11 @@ class TaskConfig:
     cost_width: float = COST_WIDTH
     force_limit: float = FORCE_LIMIT
     pole_mass: str = "tip"
+    camera: str = DEFAULT_CAMERA
 
     def __post_init__(self) -> None:
         _finite_real("noise_factor", self.noise_factor, minimum=0.0)
+        object.__setattr__(self, "camera", canonical_camera(self.camera))
         if isinstance(self.episode_steps, bool) or not isinstance(
             self.episode_steps, numbers.Integral
         ):
@@ -219,12 +232,17 @@ class NoisyCartpoleTask(base.Task):
 
     def __init__(self, config: TaskConfig | None = None, seed: SeedLike = 0) -> None:
         self._config = config if config is not None else TaskConfig()
-        initial_state_seed, noise_seed, legacy_seed = _fresh_seed_sequence(seed).spawn(3)
+        # The fourth stream (frame losses, outlier choices) leaves the first three as they were.
+        initial_state_seed, noise_seed, legacy_seed, camera_seed = (
+            _fresh_seed_sequence(seed).spawn(4))
         # dm_control's own RandomState (Task.random) is unused here but seeded all the same.
         super().__init__(random=np.random.RandomState(np.random.MT19937(legacy_seed)))
         self._initial_state_rng = np.random.default_rng(initial_state_seed)
         self._noise_rng = np.random.default_rng(noise_seed)
         self._noise_std = observation_noise_std(self._config.noise_factor)
+        self._camera = Camera.parse(self._config.camera)
+        self._camera_rng = np.random.default_rng(camera_seed)
+        self._camera_memory = CameraMemory()
         self._steps_taken = 0
 
     @property
@@ -252,6 +270,7 @@ class NoisyCartpoleTask(base.Task):
         mean = np.asarray(self._config.initial_mean)
         physics.set_latent_state(mean + self._config.initial_std_vector * standard_normal)
         self._steps_taken = 0
+        self._camera_memory = CameraMemory()
         super().initialize_episode(physics)
 
     def before_step(self, action: Any, physics: CartpolePhysics) -> None:
@@ -260,15 +279,28 @@ class NoisyCartpoleTask(base.Task):
         self._steps_taken += 1
 
     def get_observation(self, physics: CartpolePhysics) -> collections.OrderedDict:
-        """``{"noisy_state": x_t + eps_t}``, one draw from the noise stream per call."""
+        """``{"noisy_state": z_t}``: the camera's reading of the latent state (the paper's
+        ``x_t + eps_t`` by default), one draw from the noise stream per call; a camera that
+        loses frames adds ``{"frame_valid": bool}`` (``harness.simulation.cameras``)."""
         standard_normal = self._noise_rng.standard_normal(STATE_DIM)
-        noisy_state = physics.latent_state() + self._noise_std * standard_normal
-        return collections.OrderedDict([(OBSERVATION_KEY, noisy_state)])
+        latent = physics.latent_state()
+        if self._camera.kind == DEFAULT_CAMERA:  # the paper's camera, as it always was
+            return collections.OrderedDict(
+                [(OBSERVATION_KEY, latent + self._noise_std * standard_normal)])
+        reading, valid = observe(self._camera, latent, self._noise_std, standard_normal,
+                                 self._camera_rng, self._camera_memory, CONTROL_TIMESTEP)
+        observation = collections.OrderedDict([(OBSERVATION_KEY, reading)])
+        if self._camera.drops_frames:
+            observation[FRAME_VALID_KEY] = np.array(valid)
+        return observation
 
     def observation_spec(self, physics: CartpolePhysics) -> collections.OrderedDict:
         """The spec without drawing an observation (dm_control would otherwise draw noise)."""
         spec = specs.Array((STATE_DIM,), np.float64, name=OBSERVATION_KEY)
-        return collections.OrderedDict([(OBSERVATION_KEY, spec)])
+        entries = [(OBSERVATION_KEY, spec)]
+        if self._camera.drops_frames:
+            entries.append((FRAME_VALID_KEY, specs.Array((), np.bool_, name=FRAME_VALID_KEY)))
+        return collections.OrderedDict(entries)
 
     def get_reward(self, physics: CartpolePhysics) -> float:
         """``1 - cost`` of the latent state."""
