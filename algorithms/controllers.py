@@ -66,12 +66,16 @@ class ControllerKind:
         init: ``params -> state``.
         step: ``(params, state, z) -> (state, u)`` for one execution; ``z (D,)``, ``u (F,)``.
         belief: ``state -> (m_{t|t}, V_{t|t})`` or None for a kind without a filter.
+        missing: ``(params, state, z) -> (state, u)`` for a control step whose camera frame
+            was lost (``z`` is then the camera's held last reading), or None: the kind steps
+            on the held reading as on any other.
     """
 
     name: str
     init: Callable[[ControllerParams], Any]
     step: Callable[[ControllerParams, Any, jax.Array], tuple[Any, jax.Array]]
     belief: Callable[[Any], tuple[jax.Array, jax.Array]] | None = None
+    missing: Callable[[ControllerParams, Any, jax.Array], tuple[Any, jax.Array]] | None = None
 
 
 def _observation_init(params: ControllerParams) -> jax.Array:
@@ -94,12 +98,24 @@ def _filter_step(params: ControllerParams, state: FilterState, z):
     return FilterState(m_next, V_next, m, V), u
 
 
+def _filter_missing(params: ControllerParams, state: FilterState, z):
+    """A lost frame: no update (the posterior is the prior ``b_{t|t-1}``), then act and
+    predict as on any step; ``z`` is not used."""
+    del z
+    dynamics = params.dynamics
+    m, V = state.prior_mean, state.prior_cov
+    u = policy_action(params.policy, m)
+    m_next, V_next = filter_predict(dynamics.model, m, V, u, dynamics.process_noise_cov)
+    return FilterState(m_next, V_next, m, V), u
+
+
 def _filter_belief(state: FilterState):
     return state.posterior_mean, state.posterior_cov
 
 
 OBSERVATION_FEEDBACK = ControllerKind("observation", _observation_init, _observation_step)
-FILTERED = ControllerKind("filter", _filter_init, _filter_step, _filter_belief)
+FILTERED = ControllerKind("filter", _filter_init, _filter_step, _filter_belief,
+                          _filter_missing)
 CONTROLLER_KINDS = {kind.name: kind for kind in (OBSERVATION_FEEDBACK, FILTERED)}
 
 
@@ -111,6 +127,17 @@ def _compiled(kind: ControllerKind):
                            static_argnums=1)
     belief = None if kind.belief is None else jax.jit(jax.vmap(kind.belief))
     return jax.jit(kind.init), jax.jit(kind.step), batched_init, jax.jit(batched_step), belief
+
+
+@cache
+def _compiled_missing(kind: ControllerKind):
+    """The kind's step for a lost frame, and the batched step that chooses per execution
+    between it and the ordinary step (``valid (n,)``)."""
+
+    def either(params, state, z, valid):
+        return jax.lax.cond(valid, kind.step, kind.missing, params, state, z)
+
+    return jax.jit(kind.missing), jax.jit(jax.vmap(either, in_axes=(None, 0, 0, 0)))
 
 
 class Controller:
@@ -129,10 +156,15 @@ class Controller:
         """The state before the first observation ``z_0``."""
         return _compiled(self.kind)[0](self.params)
 
-    def step(self, state: Any, z: Any) -> tuple[Any, np.ndarray]:
-        """``state, u = step(state, z)``: ``z (D,)`` the noisy observation, ``u (F,)`` numpy."""
+    def step(self, state: Any, z: Any, valid: bool = True) -> tuple[Any, np.ndarray]:
+        """``state, u = step(state, z)``: ``z (D,)`` the noisy observation, ``u (F,)`` numpy;
+        ``valid=False``: the camera lost this frame (``z`` its held last reading), so a
+        filter predicts without an update."""
         z = self._checked(z, (self._state_dim,))
-        state, u = _compiled(self.kind)[1](self.params, state, z)
+        if not valid and self.kind.missing is not None:
+            state, u = _compiled_missing(self.kind)[0](self.params, state, z)
+        else:
+            state, u = _compiled(self.kind)[1](self.params, state, z)
         return state, np.asarray(u)
 
     def belief(self, state: Any) -> tuple[np.ndarray, np.ndarray] | None:
@@ -145,9 +177,16 @@ class Controller:
     def init_batch(self, n: int) -> Any:
         return _compiled(self.kind)[2](self.params, int(n))
 
-    def step_batch(self, states: Any, observations: Any) -> tuple[Any, np.ndarray]:
+    def step_batch(self, states: Any, observations: Any, valid: Any = None
+                   ) -> tuple[Any, np.ndarray]:
+        """One step of ``n`` executions; ``valid (n,)`` bool marks the frames that arrived
+        (None: all of them)."""
         Z = self._checked(observations, (None, self._state_dim))
-        states, U = _compiled(self.kind)[3](self.params, states, Z)
+        if valid is None or self.kind.missing is None or bool(np.all(valid)):
+            states, U = _compiled(self.kind)[3](self.params, states, Z)
+        else:
+            valid = jnp.asarray(np.asarray(valid, dtype=bool))
+            states, U = _compiled_missing(self.kind)[1](self.params, states, Z, valid)
         return states, np.asarray(U)
 
     def belief_batch(self, states: Any) -> tuple[np.ndarray, np.ndarray] | None:

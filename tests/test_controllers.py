@@ -111,3 +111,59 @@ def test_batched_executions_equal_the_same_executions_one_at_a_time(kind):
                                    atol=1e-12)
     assert together.cost.shape == (4, TASK.episode_steps + 1)
     assert np.ptp(together.latent_state[:, 0, 1]) > 0  # the executions start apart
+
+
+def test_a_lost_frame_is_a_prediction_step_without_an_update():
+    """With ``valid=False`` the filtered controller keeps the prior as its posterior (no
+    update, whatever the held reading), acts on its mean and predicts; a valid frame after
+    it is updated as usual. PILCO's controller acts on the held reading."""
+    params = _params(3)
+    controller = Controller(FILTERED, params)
+    rng = np.random.default_rng()
+    z0, held = PROBLEM.mu0 + rng.normal(size=(2, 4)) * [0.1, 0.3, 1.0, 1.0]
+    state = controller.init()
+    state, _ = controller.step(state, z0)
+    prior_mean, prior_cov = np.asarray(state.prior_mean), np.asarray(state.prior_cov)
+    lost, u = controller.step(state, held, valid=False)
+    mean, cov = controller.belief(lost)
+    np.testing.assert_array_equal(mean, prior_mean)
+    np.testing.assert_array_equal(cov, prior_cov)
+    np.testing.assert_allclose(u, core.policy_action(params.policy, prior_mean), rtol=1e-12)
+    joint = np.zeros((5, 5))
+    joint[:4, :4] = prior_cov
+    m_next, V_next, _ = core.gp_moments(params.dynamics.model,
+                                        np.concatenate([prior_mean, u]), joint)
+    np.testing.assert_allclose(lost.prior_mean, m_next, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(lost.prior_cov, np.asarray(V_next)
+                               + np.asarray(params.dynamics.process_noise_cov),
+                               rtol=1e-9, atol=1e-13)
+    other, _ = controller.step(state, held + 5.0, valid=False)  # the reading is not used
+    np.testing.assert_array_equal(other.prior_mean, lost.prior_mean)
+    updated, _ = controller.step(state, held)  # negative control: a valid frame updates
+    assert not np.allclose(controller.belief(updated)[0], prior_mean)
+    pilco = Controller(OBSERVATION_FEEDBACK, params)
+    _, u_raw = pilco.step(pilco.init(), held, valid=False)
+    np.testing.assert_allclose(u_raw, core.policy_action(params.policy, held), rtol=1e-12)
+
+
+def test_executions_under_a_camera_that_loses_frames_skip_its_updates():
+    """``run_executions`` reads the frame flags, records them, and the batched filter skips
+    the update exactly where a frame was lost (posterior = that step's prior), as one
+    execution at a time does."""
+    task = TaskConfig(noise_factor=3.0, episode_steps=12, camera="dropout:0.4")
+    controller = Controller(FILTERED, _params(4))
+    seeds = [np.random.SeedSequence(int(s)) for s in np.random.default_rng().integers(1e9, size=3)]
+    runs = run_executions(controller, task, seeds)
+    assert runs.frame_valid.shape == (3, 13) and runs.frame_valid[:, 0].all()
+    assert (~runs.frame_valid).any()
+    for i in range(3):
+        state = controller.init()
+        for t in range(13):
+            prior = np.asarray(state.prior_mean)
+            state, _ = controller.step(state, runs.observation[i, t],
+                                       valid=bool(runs.frame_valid[i, t]))
+            np.testing.assert_allclose(runs.belief_mean[i, t], controller.belief(state)[0],
+                                       rtol=1e-9, atol=1e-10)
+            if not runs.frame_valid[i, t]:
+                np.testing.assert_array_equal(controller.belief(state)[0], prior)
+    assert run_executions(controller, TASK, seeds[:1]).frame_valid is None

@@ -103,12 +103,13 @@ def canonical_camera(spec: str) -> str:
 
 def loggable_camera(spec: str) -> str:
     """``spec`` canonically, refusing cameras whose lost frames the episode logs and the
-    filters cannot represent yet (``dropout``; usable through ``make_env``)."""
+    learning runs cannot carry yet (``dropout``; usable through ``make_env`` and
+    ``run_executions``, whose filters skip the update of a lost frame)."""
     camera = Camera.parse(spec)
     if camera.drops_frames:
         raise ValueError(f"camera {camera.spec!r} loses frames, which the episode logs and "
-                         "the execution filters do not handle yet; use it through "
-                         "harness.make_env(camera=...)")
+                         "the learning runs do not carry yet; use it through "
+                         "harness.make_env(camera=...) or run_executions")
     return camera.spec
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from dm_control.rl import control
 
 from harness.records.episode import Episode
+from harness.simulation.cameras import FRAME_VALID_KEY, Camera
 from harness.simulation.env import (
     CONTROL_TIMESTEP,
     OBSERVATION_KEY,
@@ -37,8 +38,10 @@ class BatchController(Protocol):
     def init_batch(self, n: int) -> Any:
         """The stacked states of ``n`` fresh executions."""
 
-    def step_batch(self, states: Any, observations: np.ndarray) -> tuple[Any, np.ndarray]:
-        """``observations (n, D) -> (states, actions (n, F))``."""
+    def step_batch(self, states: Any, observations: np.ndarray, valid: Any = None
+                   ) -> tuple[Any, np.ndarray]:
+        """``observations (n, D) -> (states, actions (n, F))``; ``valid (n,)`` bool, when
+        given, marks the camera frames that arrived (``harness.simulation.cameras``)."""
 
     def belief_batch(self, states: Any) -> tuple[np.ndarray, np.ndarray] | None:
         """``m_{t|t} (n, D)``, ``V_{t|t} (n, D, D)`` after the last step, or None (no filter)."""
@@ -52,6 +55,8 @@ class Executions:
         latent_state: ``(n, T+1, D)`` noise-free states. observation: ``(n, T+1, D)``.
         action: ``(n, T, F)`` applied (clipped) forces. cost: ``(n, T+1)`` latent costs.
         belief_mean: ``(n, T+1, D)`` or None. belief_cov: ``(n, T+1, D, D)`` or None.
+        frame_valid: ``(n, T+1)`` bool, which camera frames arrived, for a camera that loses
+            frames (None otherwise: every frame arrived).
     """
 
     latent_state: np.ndarray
@@ -60,6 +65,7 @@ class Executions:
     cost: np.ndarray
     belief_mean: np.ndarray | None
     belief_cov: np.ndarray | None
+    frame_valid: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -119,11 +125,17 @@ def run_executions(controller: BatchController, task: TaskConfig,
     actions: np.ndarray | None = None
     means: np.ndarray | None = None
     covs: np.ndarray | None = None
+    frame_valid = (np.ones((n, steps + 1), dtype=bool) if Camera.parse(task.camera).drops_frames
+                   else None)
     states = controller.init_batch(n)
     for t in range(steps + 1):
         latent[:, t] = [env.physics.latent_state() for env in environments]
         observed[:, t] = [ts.observation[OBSERVATION_KEY] for ts in timesteps]
-        states, commands = controller.step_batch(states, observed[:, t])
+        if frame_valid is None:
+            states, commands = controller.step_batch(states, observed[:, t])
+        else:
+            frame_valid[:, t] = [bool(ts.observation[FRAME_VALID_KEY]) for ts in timesteps]
+            states, commands = controller.step_batch(states, observed[:, t], frame_valid[:, t])
         commands = np.asarray(commands, dtype=np.float64)
         if commands.ndim != 2 or commands.shape[0] != n:
             raise ValueError(f"the controller returned actions of shape {commands.shape}, "
@@ -144,7 +156,7 @@ def run_executions(controller: BatchController, task: TaskConfig,
         actions[:, t] = [env.physics.applied_force() for env in environments]
     costs[:] = cartpole_cost_np(latent, task.pole_length, task.cost_width)
     assert actions is not None
-    return Executions(latent, observed, actions, costs, means, covs)
+    return Executions(latent, observed, actions, costs, means, covs, frame_valid)
 
 
 class UniformRandomController:
@@ -159,7 +171,8 @@ class UniformRandomController:
         if n != len(self._rngs):
             raise ValueError(f"this controller was made for {len(self._rngs)} executions, not {n}")
 
-    def step_batch(self, states: None, observations: np.ndarray) -> tuple[None, np.ndarray]:
+    def step_batch(self, states: None, observations: np.ndarray, valid: Any = None
+                   ) -> tuple[None, np.ndarray]:
         return None, np.stack([rng.uniform(-self.limit, self.limit, size=1) for rng in self._rngs])
 
     def belief_batch(self, states: None) -> None:
