@@ -201,3 +201,21 @@ def timing_figure(path: Path, panels: dict[str, dict[str, tuple[np.ndarray, np.n
         ax.grid(alpha=0.3, which="both")
     _figure_legend(figure, axes.ravel(), columns=5)
     return _save(figure, path)
+
+
+def learnt_by_episode_figure(path: Path, curves: dict[str, tuple[np.ndarray, np.ndarray]],
+                             title: str) -> Path:
+    """Fraction of seeds learnt by each episode, one step line per configuration:
+    ``curves[name] = (episodes (E,), fraction (E,))``."""
+    figure, axes = _new(8.4, 4.2)
+    ax = axes[0, 0]
+    for index, (name, (episodes, fraction)) in enumerate(curves.items()):
+        style, marker = OTHER_STYLES[index % len(OTHER_STYLES)]
+        ax.step(episodes, fraction, style, where="post", marker=marker, markersize=4,
+                color=OTHER_COLORS[index % len(OTHER_COLORS)], label=name)
+    ax.set(title=title, xlabel="learning episode", ylabel="fraction of seeds learnt",
+           ylim=(-0.03, 1.03))
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.grid(alpha=0.3)
+    _legend(ax)
+    return _save(figure, path)

@@ -684,6 +684,19 @@ def render_learning_benchmark(data: LearningBenchmark, out: Path, document: Docu
             arrays[f"{name}_window_mean"] = np.stack(pad)
             arrays[f"{name}_seeds"] = np.array([r.seed for r in runs])
             arrays[f"{name}_phase_s"] = phases
+    curves = {}
+    for name, (_, runs) in data.rows.items():
+        if runs:
+            episodes = np.arange(1, max(len(r.window_mean) for r in runs) + 1)
+            first = [first_below(r.episodes, r.window_mean) for r in runs]
+            curves[name] = (episodes, np.array([np.mean([f is not None and f <= e
+                                                         for f in first])
+                                                for e in episodes]))
+    if curves:
+        path, relative = _figure_path(out, "learning-benchmark_learnt_by_episode")
+        fig.learnt_by_episode_figure(path, curves, "Seeds learnt by each episode")
+        document.add(Image(relative, "the fraction of each row's seeds whose evaluation had "
+                                     f"fallen below {BALANCED_COST:g} by each learning episode"))
     document.add(Table(
         ["row", "method", "learnt", "95 % interval", "median first episode",
          "first episode per seed", "episode time (dynamics / policy / evaluation)"], table,
@@ -694,7 +707,9 @@ def render_learning_benchmark(data: LearningBenchmark, out: Path, document: Docu
         + ". The target for a default learner: at least 9 of 10 seeds, as Filtered PILCO "
         "learnt by episode 7 in the paper."))
     if data.unfinished:
+        shown = ", ".join(data.unfinished[:10])
+        more = len(data.unfinished) - 10
         document.add(Paragraph(
             f"Not finished yet ({len(data.unfinished)} jobs; the experiment resumes with the "
-            f"same command): {', '.join(data.unfinished)}."))
+            f"same command): {shown}{f' and {more} more' if more > 0 else ''}."))
     return arrays
