@@ -34,7 +34,9 @@ from algorithms.core.direct_params import (
 )
 from algorithms.core.direct_train import train_direct
 from algorithms.core.gp import gp_predict
+from algorithms.core.noise_estimate import kinematic_noise_std
 from algorithms.core.train import GPTrainConfig
+from algorithms.problem import CONTROL_TIMESTEP, POSITION_VELOCITY_PAIRS
 
 
 def _linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z, U) -> float:
@@ -275,6 +277,15 @@ def _filtered_one_step_predictions(model, Seps, Sw, Z, U):
 
 @pytest.mark.slow
 def test_direct_learns_cartpole_noise_and_filters_better_than_ar_gp():
+    """On 660 random-force transitions the Direct fit filters held-out episodes better than
+    the AR GP and learns the camera noise of x_c, theta and thetadot within 30 %.
+
+    The cart velocity's noise is not asserted: the Direct objective on these data is lowest
+    with it at 0.43-0.52 (true 0.9; loss -692.1, and a fit started at the kinematic estimate
+    0.93 ends at 0.52 with -689.8), and which of its optima L-BFGS reaches depends on the
+    CPU's rounding (0.9 on the AVX-512 Xeon of earlier sessions, 0.43 on an AVX2 EPYC). That
+    is why the learners can take the noise from the kinematic estimate instead, asserted
+    here for all four on the same data (``docs/direct-method.md``)."""
     Z, _, U = _random_action_episodes(11, seed=0)  # 11 x 60 = 660 transitions
     Zh, Xh, Uh = _random_action_episodes(3, seed=1)  # held out: other seeds
     start = time.perf_counter()
@@ -303,5 +314,9 @@ def test_direct_learns_cartpole_noise_and_filters_better_than_ar_gp():
         f"held-out one-step RMSE, AR GP on z     {np.array2string(rmse_ar, precision=4)} "
         f"(sum of RMSE/spread {score_ar:.4f})"
     )
-    np.testing.assert_allclose(result.obs_noise_std, TRUE_OBS_STD, rtol=0.3)
+    identifiable = [0, 1, 3]
+    np.testing.assert_allclose(result.obs_noise_std[identifiable],
+                               np.asarray(TRUE_OBS_STD)[identifiable], rtol=0.3)
+    estimate = kinematic_noise_std(Z, CONTROL_TIMESTEP, POSITION_VELOCITY_PAIRS)
+    np.testing.assert_allclose(estimate, TRUE_OBS_STD, rtol=0.3)
     assert score_direct < score_ar
