@@ -31,15 +31,18 @@ of their own (``NoisyCartpoleTask``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+
+from algorithms.problem import POSITION_VELOCITY_PAIRS
 
 CAMERA_KINDS = ("gaussian", "finite-difference", "dropout", "outliers")
 DEFAULT_CAMERA = "gaussian"
 FRAME_VALID_KEY = "frame_valid"
-# (position, velocity) index pairs of the cartpole state [x_c, theta, xdot_c, thetadot].
-_POSITIONS, _VELOCITIES = np.array([0, 1]), np.array([2, 3])
+# The state's positions and their velocities, from the problem's one list of the pairs.
+_POSITIONS = np.array([position for position, _ in POSITION_VELOCITY_PAIRS])
+_VELOCITIES = np.array([velocity for _, velocity in POSITION_VELOCITY_PAIRS])
 
 
 @dataclass(frozen=True)
@@ -130,7 +133,7 @@ class CameraMemory:
 
     last_reading: np.ndarray | None = None
     previous_positions: np.ndarray | None = None
-    frames: int = field(default=0)
+    frames: int = 0
 
 
 def observe(camera: Camera, latent: np.ndarray, noise_std: np.ndarray,
