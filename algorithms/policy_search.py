@@ -8,7 +8,11 @@ The compiled function is cached per (method, problem, policy noise), so a learni
 compiles it once.
 
 Restarts (``PolicySearchConfig.restarts``) optimise further fresh random starts after the
-warm start and keep the lowest predicted cost.
+warm start and keep the lowest predicted cost. With ``PolicySearchConfig.restart_above`` they
+run only while no start has reached that predicted cost per row: a search that ended in the
+"do nothing" optimum (a predicted cost near 1 a step: the pole left hanging, as when a new
+model predicts every earlier policy to fail) tries afresh, a search that found a swing-up
+costs no more time.
 
 A safety box keeps the line search out of meaningless regions (the point prediction of
 ``dallaire`` is steep enough for a first step to reach length-scales of ``e^-300``):
@@ -49,6 +53,9 @@ class PolicySearchConfig:
             ``sum_t (E[c_t] + b sd[c_t])`` (pilco-matlab's ``cost.expl``): negative values are
             optimistic about uncertain predictions and so explore; 0 (default) is the paper's
             expected total cost.
+        restart_above: when set, the ``restarts`` run one after another only while the best
+            predicted cost so far, per predicted row (``total / (T + 1)``, in ``[0, 1]`` for
+            the saturating cost), is above this value; ``None`` (default): every restart runs.
     """
 
     max_iterations: int = 300
@@ -56,8 +63,15 @@ class PolicySearchConfig:
     restarts: int = 0
     start_from: str = "best-previous"
     exploration: float = 0.0
+    restart_above: float | None = None
 
     def __post_init__(self) -> None:
+        above = self.restart_above
+        if above is not None:
+            if isinstance(above, bool) or not isinstance(above, int | float) \
+                    or not np.isfinite(above):
+                raise ValueError(f"restart_above must be a finite number or None, got {above!r}")
+            object.__setattr__(self, "restart_above", float(above))
         if not np.isfinite(self.exploration):
             raise ValueError(f"exploration must be finite, got {self.exploration!r}")
         object.__setattr__(self, "exploration", float(self.exploration))
@@ -143,8 +157,8 @@ def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
                     problem: ControlProblem, config: PolicySearchConfig = PolicySearchConfig(),
                     policy_config: PolicyConfig | None = None,
                     seed: int | np.random.SeedSequence = 0) -> PolicySearchResult:
-    """Minimise ``method``'s predicted total cost from ``params0`` (and ``config.restarts``
-    fresh starts drawn from ``seed``)."""
+    """Minimise ``method``'s predicted total cost from ``params0`` (and up to
+    ``config.restarts`` fresh starts drawn from ``seed``, :func:`_restart_needed`)."""
     start_time = time.perf_counter()
     policy_config = PolicyConfig() if policy_config is None else policy_config
     static = (method, problem, policy_config.pseudo_noise_std, config.exploration)
@@ -153,25 +167,28 @@ def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
         return _value_and_grad(*static, params, dynamics)
 
     lbfgs = LBFGSConfig(max_iterations=config.max_iterations, history_size=config.history_size)
-    starts = [params0]
-    if config.restarts:
-        for child in _fresh(seed).spawn(config.restarts):
-            starts.append(initial_policy_params(problem, policy_config, child))
     lower, upper = _safety_box(params0)
-    results = []
-    for start in starts:
+
+    def search(start):
         try:
-            results.append(minimize(value_and_grad, _clipped(start, lower, upper), lbfgs,
-                                    lower=lower, upper=upper))
+            return minimize(value_and_grad, _clipped(start, lower, upper), lbfgs,
+                            lower=lower, upper=upper)
         except ValueError:  # a start whose predicted cost is not finite: skipped
-            results.append(None)
+            return None
+
+    results = [search(params0)]
+    fresh = _fresh(seed).spawn(config.restarts) if config.restarts else []
+    for child in fresh:
+        if not _restart_needed(results, config, problem.horizon + 1):
+            break
+        results.append(search(initial_policy_params(problem, policy_config, child)))
     if all(result is None for result in results):
         # Nothing to optimise (a model whose predictions diverge for every policy, e.g. fitted
         # to one episode of heavy noise): the warm start is returned unchanged, its cost NaN.
         return PolicySearchResult(
             params=jax.tree_util.tree_map(jnp.asarray, params0), predicted_cost=float("nan"),
-            initial_cost=float("nan"), iterations=0, evaluations=len(starts), rejected=0,
-            start_costs=tuple(float("nan") for _ in starts), history=np.full(1, np.nan),
+            initial_cost=float("nan"), iterations=0, evaluations=len(results), rejected=0,
+            start_costs=tuple(float("nan") for _ in results), history=np.full(1, np.nan),
             wall_time_s=time.perf_counter() - start_time)
     finite = [i for i, result in enumerate(results) if result is not None]
     best = min(finite, key=lambda i: (results[i].value, i))
@@ -187,6 +204,15 @@ def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
         history=chosen.history,
         wall_time_s=time.perf_counter() - start_time,
     )
+
+
+def _restart_needed(results: list, config: PolicySearchConfig, rows: int) -> bool:
+    """Whether one more fresh start runs: always without ``restart_above``, else while no
+    finite result has reached a predicted cost of ``restart_above`` per row."""
+    if config.restart_above is None:
+        return True
+    finite = [result.value for result in results if result is not None]
+    return not finite or min(finite) / rows > config.restart_above
 
 
 _LOG_LENGTHSCALE_RANGE = (np.log(1e-2), np.log(1e3))

@@ -114,6 +114,10 @@ _RUN_OPTIONS: tuple[tuple[str, str, str, dict], ...] = (
      {"type": _non_negative_int, "help": "L-BFGS iterations of each policy optimisation (300)"}),
     ("policy", "--policy-restarts", "search.restarts",
      {"type": _non_negative_int, "help": "extra random starts of each policy optimisation (0)"}),
+    ("policy", "--policy-restart-above", "search.restart_above",
+     {"type": float, "metavar": "COST",
+      "help": "run the --policy-restarts one by one only while the best predicted cost per "
+              "step is above COST (default: every restart runs)"}),
     ("policy", "--policy-exploration", "search.exploration",
      {"type": float, "help": "weight b of the predicted cost's standard deviation in the "
                              "policy objective sum_t E[c_t] + b sd[c_t] (0; < 0 explores)"}),

@@ -126,6 +126,39 @@ def test_a_model_whose_predictions_diverge_leaves_the_policy_unchanged():
         np.testing.assert_array_equal(a, b)
 
 
+def test_restarts_above_a_threshold_run_only_while_no_start_reached_it():
+    """``restart_above``: the fresh starts run one by one while the best predicted cost per
+    row is above the threshold; the restarts that do run are those of plain ``restarts``."""
+    dynamics = _dynamics()
+    small = PolicyConfig(num_basis=6)
+    start = initial_policy_params(PROBLEM, small, 2)
+    rows = PROBLEM.horizon + 1
+
+    def search(**options):
+        return optimise_policy(get_method("pilco"), start, dynamics, PROBLEM,
+                               PolicySearchConfig(max_iterations=3, restarts=2, **options),
+                               small, seed=5)
+
+    every = search()
+    assert len(every.start_costs) == 3
+    best_per_row = min(every.start_costs) / rows
+    # A threshold under every start's cost: all restarts run, the same as without it.
+    assert search(restart_above=best_per_row / 2).start_costs == every.start_costs
+    # A threshold the warm start already meets: no restart runs.
+    only = search(restart_above=every.start_costs[0] / rows + 1e-9)
+    assert only.start_costs == every.start_costs[:1]
+    # Between the two: it stops at the first start that reaches it.
+    reached = next(i for i, c in enumerate(every.start_costs) if c / rows <= best_per_row)
+    assert search(restart_above=best_per_row + 1e-12).start_costs \
+        == every.start_costs[:reached + 1]
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), "0.5", True])
+def test_restart_above_must_be_a_finite_number(bad):
+    with pytest.raises(ValueError, match="restart_above"):
+        PolicySearchConfig(restart_above=bad)
+
+
 @pytest.mark.parametrize("name", ["pilco", "filtered-pilco", "dallaire"])
 def test_the_exploration_weight_adds_the_cost_sd_to_the_objective(name):
     """``exploration = b``: the objective is ``sum_t E[c_t] + b sd[c_t]`` with a finite

@@ -28,6 +28,7 @@ OFF_DEFAULT = {
     "--dynamics-warm-start": ("none", "none"), "--dynamics-fresh-fits": ("3", 3),
     "--dynamics-workers": ("2", 2), "--policy-basis": ("12", 12),
     "--policy-iterations": ("21", 21), "--policy-restarts": ("3", 3),
+    "--policy-restart-above": ("0.6", 0.6),
     "--policy-exploration": ("-0.5", -0.5), "--policy-horizon": ("90", 90),
     "--policy-cost-width": (["0.3", "0.1"], (0.3, 0.1)),
     "--policy-cost-pole-length": ("0.4", 0.4),

@@ -164,7 +164,7 @@ FORMAT_1_VALUES: dict[str, Any] = {
     "policy": {"num_basis": 100, "center_spread": [1.0] * 5, "target_std": 0.1,
                "initial_lengthscales": [1.0, 1.0, 1.0, 0.7, 0.7], "pseudo_noise_std": 0.01},
     "search": {"max_iterations": 300, "history_size": 20, "restarts": 0,
-               "start_from": "best-previous", "exploration": 0.0},
+               "start_from": "best-previous", "exploration": 0.0, "restart_above": None},
     "dynamics": {"method": "direct", "num_inducing": 50, "iterations": 150,
                  "warm_iterations": 75, "warm_start": "continue", "fresh_fits": 7,
                  "ar_iterations": 300, "workers": 1, "pad_multiple": 4, "prior_mean": "euler",

@@ -130,13 +130,15 @@ BENCHMARK_ROWS = (
                  _learner(warm_start="refresh", fresh_fits=1), seed_count=2),
     BenchmarkRow("learning-long-fit", "filtered-pilco", 3.0, _learner(iterations=300),
                  seed_count=3),
+    BenchmarkRow("learning-policy-restarts", "filtered-pilco", 3.0,
+                 {**_learner(), "search": {"restarts": 2, "restart_above": 0.6}}),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
 )
 
 BENCHMARK_FIRST = ("learning", "learning-refresh", "learning-restart", "learning-long-fit",
-                   "pilco-k1-learning")
+                   "learning-policy-restarts", "pilco-k1-learning")
 
 EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark")
 DEFAULT_SEEDS = {"common-dataset": (0,), "full-rl": tuple(range(10)), "noise-sweep": (0,),
