@@ -126,7 +126,7 @@ def test_camera_specs_round_trip_and_bad_ones_are_refused():
         make_env(camera="pinhole")
 
 
-def test_runs_and_simulations_take_the_camera_and_refuse_one_that_loses_frames(tmp_path):
+def test_runs_take_the_camera_and_refuse_one_that_loses_frames(tmp_path):
     import json
 
     from harness.cli import main
@@ -141,8 +141,6 @@ def test_runs_and_simulations_take_the_camera_and_refuse_one_that_loses_frames(t
     assert RunConfig.from_record(before_cameras, episodes=1).camera == "gaussian"
     with pytest.raises(ValueError, match="loses frames"):
         RunConfig(algorithm="pilco", camera="dropout:0.2")
-    with pytest.raises(ValueError, match="loses frames"):
-        SimulationConfig(episodes=1, noise_factor=3.0, seed=0, camera="dropout:0.2")
     assert "camera" not in SimulationConfig(episodes=1, noise_factor=3.0, seed=0).record("")
     out = tmp_path / "fd"
     assert main(["simulate", "--episodes", "1", "--steps", "5", "--camera",
@@ -151,6 +149,31 @@ def test_runs_and_simulations_take_the_camera_and_refuse_one_that_loses_frames(t
     episode = read_episode(out / "episode_0000.mcap")
     np.testing.assert_allclose(episode.observation[1:, 2:],
                                np.diff(episode.observation[:, :2], axis=0) / DT, atol=1e-9)
-    assert main(["simulate", "--episodes", "1", "--camera", "dropout:0.2", "--out",
+    assert main(["run", "--algorithm", "pilco", "--camera", "dropout:0.2", "--out",
                  str(tmp_path / "lost"), "--no-progress"]) == 2
     assert not (tmp_path / "lost").exists()
+
+
+def test_a_simulated_camera_that_loses_frames_logs_them_as_lost(tmp_path):
+    """``fpilco simulate --camera dropout:P``: every log marks each frame delivered or lost
+    (format 3), the same flags as the simulation's, and a lost frame repeats the reading
+    before it."""
+    from harness.cli import main
+    from harness.records.logs import read_episodes
+    from harness.runs.simulate import SimulationConfig, run_random_episodes
+
+    out = tmp_path / "lost"
+    assert main(["simulate", "--episodes", "3", "--steps", "30", "--camera", "dropout:0.3",
+                 "--seed", "4", "--out", str(out), "--no-progress"]) == 0
+    episodes = read_episodes(out)
+    config = SimulationConfig(episodes=3, noise_factor=3.0, seed=4, steps=30,
+                              camera="dropout:0.3")
+    for episode in episodes:
+        simulated = run_random_episodes(config, [episode.episode_index])
+        np.testing.assert_array_equal(episode.frame_valid, simulated.frame_valid[0])
+        np.testing.assert_array_equal(episode.observation, simulated.observation[0])
+        lost = np.flatnonzero(~episode.frame_valid)
+        assert episode.frame_valid[0] and lost.size
+        np.testing.assert_array_equal(episode.observation[lost], episode.observation[lost - 1])
+    lost_fraction = np.mean([~e.frame_valid[1:] for e in episodes])
+    assert 0.15 < lost_fraction < 0.45  # 90 frames that can be lost at P = 0.3: sd 0.05

@@ -21,6 +21,7 @@ from harness.records.logs import (
     PROFILE,
     STEP_SCHEMA,
     STEP_SCHEMA_NAME,
+    STEP_SCHEMAS,
     STEP_TOPIC,
     EpisodeLogWriter,
     LogFormatError,
@@ -270,10 +271,12 @@ def test_mcap_with_the_profile_but_a_foreign_schema_is_rejected(tmp_path: Path) 
 
 
 def write_handmade_log(path: Path, format_version: int, num_steps: int, messages: int,
-                       schema: dict | None = None, final_without_action: bool = True) -> None:
+                       schema: dict | None = None, final_without_action: bool = True,
+                       facts: dict | None = None) -> None:
     """An fpilco-looking log written with the plain mcap writer, for files our writer refuses
     to make: ``messages`` step messages (the last without an action when
-    ``final_without_action``) under metadata that claims ``num_steps`` control steps."""
+    ``final_without_action``) under metadata that claims ``num_steps`` control steps (and
+    ``facts`` more), with the step schema of ``format_version`` unless ``schema``."""
     import harness.records.logs as logs
 
     with open(path, "wb") as stream:
@@ -281,13 +284,14 @@ def write_handmade_log(path: Path, format_version: int, num_steps: int, messages
         writer.start(profile=PROFILE, library=logs.LIBRARY)
         schema_id = writer.register_schema(
             STEP_SCHEMA_NAME, "jsonschema",
-            json.dumps(STEP_SCHEMA if schema is None else schema).encode(),
+            json.dumps(STEP_SCHEMAS.get(format_version, STEP_SCHEMA) if schema is None
+                       else schema).encode(),
         )
         channel_id = writer.register_channel(STEP_TOPIC, "json", schema_id)
         writer.add_metadata(CONFIG_METADATA_NAME, {})
         writer.add_metadata(EPISODE_METADATA_NAME, encode_metadata(
             {"format_version": format_version, "episode_index": 0, "num_steps": num_steps,
-             "action_size": 1, "has_belief": False}))
+             "action_size": 1, "has_belief": False, **(facts or {})}))
         for t in range(messages):
             step = {"timestamp": {"sec": 0, "nsec": t}, "time_ns": t, "step": t, "episode": 0,
                     "latent_state": [0.0] * 4, "observation": [0.0] * 4, "action": [0.0],
@@ -344,9 +348,8 @@ def test_a_version_1_log_is_refused_with_its_version(tmp_path: Path) -> None:
                        schema=version_1_schema(), final_without_action=False)
     with pytest.raises(LogFormatError, match=r"version_1\.mcap") as error:
         read_episode(path)
-    # Today the schema check answers first ("... differs from this fpilco's (format version
-    # 2)"), before the metadata's own version check below could name version 1.
-    assert "format version" in str(error.value)
+    # The metadata's version answers before the schema (which format 1's also fails).
+    assert "log format version 1" in str(error.value)
 
 
 def test_version_1_metadata_is_refused_with_a_clear_message(tmp_path: Path) -> None:
@@ -499,3 +502,71 @@ def test_read_episodes_of_an_empty_or_missing_path(tmp_path: Path) -> None:
         read_episodes(tmp_path)
     with pytest.raises(FileNotFoundError):
         read_episodes(tmp_path / "missing")
+
+
+def _with_lost_frames(episode: Episode, seed: int = 1) -> Episode:
+    frame_valid = np.random.default_rng(seed).random(episode.num_states) > 0.3
+    frame_valid[0] = True
+    episode.frame_valid = frame_valid
+    return episode
+
+
+@pytest.mark.parametrize("with_belief", [False, True])
+def test_lost_frames_round_trip_in_format_3(tmp_path: Path, with_belief: bool) -> None:
+    """A camera that loses frames: each message says whether its frame was delivered, the
+    reader gives the flags back, and a log without them reads back with ``None``."""
+    episode = _with_lost_frames(make_episode(with_belief))
+    path = write_episode(tmp_path / "lost.mcap", episode, config=CONFIG, mjcf=MJCF_TEXT)
+    read = read_episode(path)
+    assert read.frame_valid.dtype == bool
+    np.testing.assert_array_equal(read.frame_valid, episode.frame_valid)
+    assert not read.frame_valid.all()
+    np.testing.assert_array_equal(read.observation, episode.observation)
+    reader = make_reader(io.BytesIO(path.read_bytes()))
+    flags = [json.loads(message.data)["frame_valid"] for _, _, message in reader.iter_messages()]
+    assert flags == [bool(v) for v in episode.frame_valid]
+    assert read_episode(write_episode(tmp_path / "all.mcap", make_episode(with_belief))
+                        ).frame_valid is None
+
+
+def test_frame_validity_must_be_a_bool_at_every_step_or_none(tmp_path: Path) -> None:
+    path = tmp_path / "episode_0000.mcap"
+    with EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer:
+        with pytest.raises(ValueError, match="frame_valid must be a bool"):
+            writer.log_step(**GOOD_STEP, frame_valid=1)
+        writer.log_step(**GOOD_STEP, frame_valid=False)
+        with pytest.raises(ValueError, match="every step or at none"):
+            writer.log_step(**{**FINAL_STATE, "time_ns": 1})
+        writer.log_step(**{**FINAL_STATE, "time_ns": 1}, frame_valid=np.bool_(True))
+    assert read_episode(path).frame_valid.tolist() == [False, True]
+    with pytest.raises(ValueError, match=r"frame_valid must be a \(61,\) bool array"):
+        Episode(**{**vars(make_episode(False)), "frame_valid": np.ones(61)})
+
+
+def test_a_format_2_log_is_read_without_frame_validity(tmp_path: Path) -> None:
+    """Logs written before format 3 (schema without ``frame_valid``, no ``has_frame_valid``
+    fact) still load: a hand-made one and one written by the fpilco of the learning
+    benchmark's first runs (``tests/data/format2_episode.mcap``)."""
+    path = tmp_path / "format2.mcap"
+    write_handmade_log(path, format_version=2, num_steps=2, messages=3)
+    assert read_episode(path).frame_valid is None
+    committed = read_episode(Path(__file__).parent / "data" / "format2_episode.mcap")
+    assert committed.frame_valid is None and committed.num_steps == 60
+    assert np.all(np.isfinite(committed.observation)) and "<mujoco" in committed.mjcf
+
+
+@pytest.mark.parametrize("format_version, schema_version, facts, problem", [
+    (2, 3, {}, "differs from format version 2"),
+    (3, 2, {}, "differs from format version 3"),
+    (2, 2, {"has_frame_valid": True}, "is invalid"),
+    (3, 3, {"has_frame_valid": 1}, "is invalid"),
+    (3, 3, {"has_frame_valid": True}, "step message 0 is inconsistent"),
+])
+def test_frame_validity_disagreeing_with_the_format_is_refused(
+        tmp_path: Path, format_version: int, schema_version: int, facts: dict,
+        problem: str) -> None:
+    path = tmp_path / "bad.mcap"
+    write_handmade_log(path, format_version=format_version, num_steps=2, messages=3,
+                       schema=STEP_SCHEMAS[schema_version], facts=facts)
+    with pytest.raises(LogFormatError, match=problem):
+        read_episode(path)

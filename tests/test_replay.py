@@ -378,3 +378,18 @@ def test_default_output_is_beside_the_first_log(tmp_path: Path) -> None:
     log = write_log(tmp_path / "run", make_episode(0, with_belief=False))
     assert default_output(log) == tmp_path / "run" / "episode_0000.rrd"
     assert default_output(tmp_path / "run") == tmp_path / "run.rrd"
+
+
+def test_lost_frames_replay_as_a_validity_series(tmp_path: Path) -> None:
+    """A log of a camera that loses frames: ``camera/frame_valid`` is 1 at each delivered
+    frame and 0 at each lost one; a log without lost frames has no such series."""
+    episode = make_episode(1, with_belief=True)
+    episode.frame_valid = np.arange(STATES) % 3 != 2
+    log = write_log(tmp_path, episode)
+    entities = read_recordings(replay([log]))[recording_id_for(log, 0, episode)]
+    flags = np.array(sorted_by_step(entities["/camera/frame_valid"], "Scalars:scalars"))[:, 0]
+    np.testing.assert_array_equal(flags, episode.frame_valid.astype(float))
+    plain = write_log(tmp_path / "plain", make_episode(1, with_belief=True))
+    plain_entities = read_recordings(replay([plain]))[
+        recording_id_for(plain, 0, make_episode(1, with_belief=True))]
+    assert "/camera/frame_valid" not in plain_entities

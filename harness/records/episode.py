@@ -25,6 +25,9 @@ class Episode:
         cost: ``(T+1,)`` saturating cost ``c(x_t)``.
         belief_mean: ``(T+1, 4)`` filter means ``m_{t|t}``, or ``None`` when no filter ran.
         belief_cov: ``(T+1, 4, 4)`` filter covariances ``V_{t|t}``, or ``None``.
+        frame_valid: ``(T+1,)`` bool, whether the camera delivered each frame (False: lost,
+            the observation repeats the last delivered one), or ``None`` for a camera that
+            loses no frames (``harness.simulation.cameras``).
         episode_index: index of the episode inside its run.
         metadata: run configuration (strings), as stored in the MCAP metadata record.
         mjcf: the MJCF text of the simulated model (the log's attachment), or ``""``.
@@ -37,6 +40,7 @@ class Episode:
     cost: np.ndarray
     belief_mean: np.ndarray | None = None
     belief_cov: np.ndarray | None = None
+    frame_valid: np.ndarray | None = None
     episode_index: int = 0
     metadata: dict[str, Any] = field(default_factory=dict)
     mjcf: str = ""
@@ -65,6 +69,12 @@ class Episode:
                 raise ValueError(f"Episode.belief_mean has shape {np.shape(self.belief_mean)}")
             if np.shape(self.belief_cov) != (states, STATE_DIM, STATE_DIM):
                 raise ValueError(f"Episode.belief_cov has shape {np.shape(self.belief_cov)}")
+
+        if self.frame_valid is not None:
+            valid = np.asarray(self.frame_valid)
+            if valid.shape != (states,) or valid.dtype != bool:
+                raise ValueError(f"Episode.frame_valid must be a ({states},) bool array, got "
+                                 f"{valid.dtype} of shape {valid.shape}")
 
     @property
     def num_steps(self) -> int:

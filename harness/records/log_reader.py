@@ -8,7 +8,7 @@ import json
 import struct
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import zstandard
@@ -33,17 +33,17 @@ from harness.records.log_schema import (
     _FOOTER_RECORD_SIZE,
     _MCAP_MAGIC,
     _NANOSECONDS_PER_SECOND,
-    _STEP_VALIDATOR,
+    _STEP_VALIDATORS,
     CONFIG_METADATA_NAME,
     EPISODE_METADATA_NAME,
-    FORMAT_VERSION,
     LIBRARY_PREFIX,
     MESSAGE_ENCODING,
     MJCF_ATTACHMENT_NAME,
     PROFILE,
+    READABLE_FORMATS,
     SCHEMA_ENCODING,
-    STEP_SCHEMA,
     STEP_SCHEMA_NAME,
+    STEP_SCHEMAS,
     STEP_TOPIC,
     LogFormatError,
 )
@@ -137,6 +137,7 @@ def _keep(records: _Records, record: Any) -> None:
 
 
 def _check_fpilco_identity(path: Path, records: _Records) -> None:
+    """The header is an fpilco log's (profile and library)."""
     header = records.header
     assert header is not None
     if header.profile != PROFILE or not header.library.startswith(LIBRARY_PREFIX):
@@ -145,6 +146,10 @@ def _check_fpilco_identity(path: Path, records: _Records) -> None:
             f"not an fpilco episode log: MCAP header profile {header.profile!r}, library "
             f"{header.library!r} (expected profile {PROFILE!r} from library {LIBRARY_PREFIX}...)",
         )
+
+
+def _check_step_channel(path: Path, records: _Records, format_version: int) -> None:
+    """One step schema, the one of ``format_version``, and one channel of it."""
     step_schemas = [s for s in records.schemas.values() if s.name == STEP_SCHEMA_NAME]
     if len(step_schemas) != 1 or step_schemas[0].encoding != SCHEMA_ENCODING:
         found = [(s.name, s.encoding) for s in records.schemas.values()]
@@ -155,9 +160,9 @@ def _check_fpilco_identity(path: Path, records: _Records) -> None:
         schema = json.loads(step_schemas[0].data)
     except ValueError as error:
         raise LogFormatError(path, f"schema {STEP_SCHEMA_NAME!r} is not JSON: {error}") from error
-    if schema != STEP_SCHEMA:
-        raise LogFormatError(path, f"schema {STEP_SCHEMA_NAME!r} differs from this fpilco's "
-                             f"(format version {FORMAT_VERSION})")
+    if schema != STEP_SCHEMAS[format_version]:
+        raise LogFormatError(path, f"schema {STEP_SCHEMA_NAME!r} differs from format "
+                             f"version {format_version}'s")
     step_channels = [c for c in records.channels.values() if c.topic == STEP_TOPIC]
     if (
         len(records.channels) != 1
@@ -172,9 +177,20 @@ def _check_fpilco_identity(path: Path, records: _Records) -> None:
         )
 
 
-def _episode_facts(path: Path, records: _Records) -> tuple[int, int, int, bool]:
-    """(episode_index, num_steps, action_size, has_belief) from the ``fpilco.episode`` record
-    (``num_steps`` control steps, ``num_steps + 1`` messages)."""
+class _Facts(NamedTuple):
+    """What the ``fpilco.episode`` record says was written (``num_steps`` control steps,
+    ``num_steps + 1`` messages); ``has_frame_valid`` is False in format 2."""
+
+    format_version: int
+    episode_index: int
+    num_steps: int
+    action_size: int
+    has_belief: bool
+    has_frame_valid: bool
+
+
+def _episode_facts(path: Path, records: _Records) -> _Facts:
+    """The :class:`_Facts` of the ``fpilco.episode`` record, checked."""
     if CONFIG_METADATA_NAME not in records.metadata:
         raise LogFormatError(path, f"metadata record {CONFIG_METADATA_NAME!r} is missing")
     facts = records.metadata.get(EPISODE_METADATA_NAME)
@@ -182,37 +198,40 @@ def _episode_facts(path: Path, records: _Records) -> tuple[int, int, int, bool]:
         raise LogFormatError(path, f"metadata record {EPISODE_METADATA_NAME!r} is missing")
     try:
         format_version = json.loads(facts["format_version"])
-        episode_index = json.loads(facts["episode_index"])
-        num_steps = json.loads(facts["num_steps"])
-        action_size = json.loads(facts["action_size"])
-        has_belief = json.loads(facts["has_belief"])
+        values = [json.loads(facts[key]) for key in
+                  ("episode_index", "num_steps", "action_size", "has_belief")]
+        has_frame_valid = json.loads(facts.get("has_frame_valid", "false"))
     except (KeyError, ValueError) as error:
         raise LogFormatError(
             path, f"metadata record {EPISODE_METADATA_NAME!r} is incomplete: {facts}"
         ) from error
-    if format_version != FORMAT_VERSION:
+    if format_version not in READABLE_FORMATS:
         raise LogFormatError(
-            path, f"log format version {format_version}, this fpilco reads {FORMAT_VERSION} "
-            "(version 1 logs lack the final state; simulate them again)"
+            path, f"log format version {format_version}, this fpilco reads "
+            f"{', '.join(map(str, READABLE_FORMATS))} (version 1 logs lack the final state; "
+            "simulate them again)"
         )
+    episode_index, num_steps, action_size, has_belief = values
     counts_are_ints = all(
         isinstance(value, int) and not isinstance(value, bool)
         for value in (episode_index, num_steps, action_size)
     )
-    if not counts_are_ints or not isinstance(has_belief, bool) or num_steps < 1:
+    flags_are_bools = isinstance(has_belief, bool) and isinstance(has_frame_valid, bool)
+    if not counts_are_ints or not flags_are_bools or num_steps < 1 or (
+            has_frame_valid and format_version < 3):
         raise LogFormatError(path, f"metadata record {EPISODE_METADATA_NAME!r} is invalid: {facts}")
-    return episode_index, num_steps, action_size, has_belief
+    return _Facts(format_version, episode_index, num_steps, action_size, has_belief,
+                  has_frame_valid)
 
 
-def _checked_step(path: Path, t: int, message, episode_index: int, num_steps: int,
-                  action_size: int, has_belief: bool) -> dict[str, Any]:
-    """Step message ``t`` decoded, valid under the schema and consistent with its position
-    and the episode's metadata (``LogFormatError`` otherwise)."""
+def _checked_step(path: Path, t: int, message, facts: _Facts) -> dict[str, Any]:
+    """Step message ``t`` decoded, valid under its format's schema and consistent with its
+    position and the episode's metadata (``LogFormatError`` otherwise)."""
     try:
         step = json.loads(message.data)
     except ValueError as error:
         raise LogFormatError(path, f"step message {t} is not JSON: {error}") from error
-    violation = best_match(_STEP_VALIDATOR.iter_errors(step))
+    violation = best_match(_STEP_VALIDATORS[facts.format_version].iter_errors(step))
     if violation is not None:
         raise LogFormatError(
             path, f"step message {t} violates {STEP_SCHEMA_NAME}: {violation.message}"
@@ -223,10 +242,12 @@ def _checked_step(path: Path, t: int, message, episode_index: int, num_steps: in
     consistent = (
         step["step"] == t
         and message.sequence == t
-        and step["episode"] == episode_index
+        and step["episode"] == facts.episode_index
         and step["time_ns"] == expected_time == message.log_time == message.publish_time
-        and (len(step["action"]) == action_size if t < num_steps else "action" not in step)
-        and ("belief_mean" in step) == has_belief
+        and (len(step["action"]) == facts.action_size if t < facts.num_steps
+             else "action" not in step)
+        and ("belief_mean" in step) == facts.has_belief
+        and ("frame_valid" in step) == facts.has_frame_valid
     )
     if not consistent:
         raise LogFormatError(
@@ -236,7 +257,7 @@ def _checked_step(path: Path, t: int, message, episode_index: int, num_steps: in
 
 
 def read_episode(path: Path | str) -> Episode:
-    """Read one episode log written by ``EpisodeLogWriter``.
+    """Read one episode log written by ``EpisodeLogWriter`` (format 2 or 3).
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -246,9 +267,9 @@ def read_episode(path: Path | str) -> Episode:
     path = Path(path)
     records = _scan_records(path)
     _check_fpilco_identity(path, records)
-    episode_index, num_steps, action_size, has_belief = _episode_facts(path, records)
-
-    num_states = num_steps + 1
+    facts = _episode_facts(path, records)
+    _check_step_channel(path, records, facts.format_version)
+    num_states = facts.num_steps + 1
     if len(records.messages) != num_states:
         raise LogFormatError(
             path, f"{len(records.messages)} step messages, but {num_states} were written"
@@ -259,47 +280,38 @@ def read_episode(path: Path | str) -> Episode:
         raise LogFormatError(
             path, f"summary statistics count {counted} messages, expected {num_states}"
         )
-
-    time_ns = np.empty(num_states, dtype=np.int64)
-    latent_state = np.empty((num_states, STATE_DIM))
-    observation = np.empty((num_states, STATE_DIM))
-    action = np.empty((num_steps, action_size))
-    cost = np.empty(num_states)
-    belief_mean = np.empty((num_states, STATE_DIM)) if has_belief else None
-    belief_cov = np.empty((num_states, STATE_DIM, STATE_DIM)) if has_belief else None
-
-    for t, message in enumerate(records.messages):
-        step = _checked_step(path, t, message, episode_index, num_steps, action_size,
-                             has_belief)
-        if t > 0 and step["time_ns"] <= time_ns[t - 1]:
-            raise LogFormatError(path, f"step message {t}: time does not increase")
-        time_ns[t] = step["time_ns"]
-        latent_state[t] = step["latent_state"]
-        observation[t] = step["observation"]
-        if t < num_steps:
-            action[t] = step["action"]
-        cost[t] = step["cost"]
-        if belief_mean is not None and belief_cov is not None:
-            belief_mean[t] = step["belief_mean"]
-            belief_cov[t] = np.reshape(step["belief_cov"], (STATE_DIM, STATE_DIM))
-
+    steps = [_checked_step(path, t, message, facts) for t, message in enumerate(records.messages)]
     attachment = records.attachments.get(MJCF_ATTACHMENT_NAME)
     try:
         mjcf = "" if attachment is None else attachment.data.decode()
     except UnicodeDecodeError as error:
         raise LogFormatError(path, f"attachment {MJCF_ATTACHMENT_NAME!r} is not UTF-8") from error
-    return Episode(
-        time_ns=time_ns,
-        latent_state=latent_state,
-        observation=observation,
-        action=action,
-        cost=cost,
-        belief_mean=belief_mean,
-        belief_cov=belief_cov,
-        episode_index=episode_index,
-        metadata=records.metadata[CONFIG_METADATA_NAME],
-        mjcf=mjcf,
-    )
+    return Episode(**_step_arrays(path, steps, facts), episode_index=facts.episode_index,
+                   metadata=records.metadata[CONFIG_METADATA_NAME], mjcf=mjcf)
+
+
+def _step_arrays(path: Path, steps: list[dict[str, Any]], facts: _Facts) -> dict[str, Any]:
+    """The :class:`Episode` arrays of the checked step messages (times must increase)."""
+    time_ns = np.array([step["time_ns"] for step in steps], dtype=np.int64)
+    later = np.flatnonzero(np.diff(time_ns) <= 0)
+    if later.size:
+        raise LogFormatError(path, f"step message {later[0] + 1}: time does not increase")
+    arrays: dict[str, Any] = {
+        "time_ns": time_ns,
+        "latent_state": np.array([step["latent_state"] for step in steps], dtype=np.float64),
+        "observation": np.array([step["observation"] for step in steps], dtype=np.float64),
+        "action": np.array([step["action"] for step in steps[:-1]],
+                           dtype=np.float64).reshape(facts.num_steps, facts.action_size),
+        "cost": np.array([step["cost"] for step in steps], dtype=np.float64),
+        "belief_mean": None, "belief_cov": None, "frame_valid": None,
+    }
+    if facts.has_belief:
+        arrays["belief_mean"] = np.array([step["belief_mean"] for step in steps], dtype=np.float64)
+        arrays["belief_cov"] = np.array([step["belief_cov"] for step in steps],
+                                        dtype=np.float64).reshape(-1, STATE_DIM, STATE_DIM)
+    if facts.has_frame_valid:
+        arrays["frame_valid"] = np.array([step["frame_valid"] for step in steps], dtype=bool)
+    return arrays
 
 
 def read_episodes(path_or_dir: Path | str) -> list[Episode]:

@@ -1,5 +1,10 @@
 """The MCAP episode log's format: its names, the step messages' JSON Schema, the format
-version and the error a bad log raises (the layout: :mod:`harness.records.logs`)."""
+version and the error a bad log raises (the layout: :mod:`harness.records.logs`).
+
+Format 3 adds the optional ``frame_valid`` field (a camera that loses frames,
+``harness.simulation.cameras``); format 2 logs, whose schema lacks it, are still read
+(:data:`STEP_SCHEMAS` holds both schemas) and have no frame validity.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +19,9 @@ from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY_IDENTIFIER
 
 from harness.records.episode import STATE_DIM
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+# The formats this version reads: format 1 logs lack the final state (simulate them again).
+READABLE_FORMATS = (2, 3)
 PROFILE = "fpilco"
 LIBRARY_PREFIX = "fpilco/"
 STEP_TOPIC = "/cartpole/step"
@@ -51,7 +58,7 @@ def _number_array(size: int, description: str) -> dict[str, Any]:
     }
 
 
-STEP_SCHEMA: dict[str, Any] = {
+_STEP_SCHEMA_2: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": STEP_SCHEMA_NAME,
     "description": "One state x_t of the noisy cartpole (state order "
@@ -93,8 +100,23 @@ STEP_SCHEMA: dict[str, Any] = {
     "dependentRequired": {"belief_mean": ["belief_cov"], "belief_cov": ["belief_mean"]},
     "additionalProperties": False,
 }
+STEP_SCHEMA: dict[str, Any] = {
+    **_STEP_SCHEMA_2,
+    "properties": {
+        **_STEP_SCHEMA_2["properties"],
+        "frame_valid": {
+            "type": "boolean",
+            "description": "Whether the camera delivered frame t (present only for cameras "
+            "that lose frames): false means lost, and the observation repeats the last "
+            "delivered reading",
+        },
+    },
+}
+# The step schema of each readable format, and a validator of each.
+STEP_SCHEMAS: dict[int, dict[str, Any]] = {2: _STEP_SCHEMA_2, 3: STEP_SCHEMA}
 _SCHEMA_BYTES = json.dumps(STEP_SCHEMA, indent=2, sort_keys=True).encode()
-_STEP_VALIDATOR = jsonschema.Draft202012Validator(STEP_SCHEMA)
+_STEP_VALIDATORS = {version: jsonschema.Draft202012Validator(schema)
+                    for version, schema in STEP_SCHEMAS.items()}
 
 
 class LogFormatError(ValueError):

@@ -82,6 +82,7 @@ class EpisodeLogWriter:
         self._last_time_ns = -1
         self._action_size: int | None = None
         self._has_belief: bool | None = None
+        self._has_frame_valid: bool | None = None
         self._final_logged = False
 
     @property
@@ -132,6 +133,7 @@ class EpisodeLogWriter:
         cost: float,
         belief_mean: np.ndarray | None = None,
         belief_cov: np.ndarray | None = None,
+        frame_valid: bool | None = None,
     ) -> None:
         """Log the state ``x_t``, ``t = num_steps``, and the action taken from it.
 
@@ -144,6 +146,8 @@ class EpisodeLogWriter:
             cost: ``c(x_t)``.
             belief_mean: ``(4,)`` filter mean, or None; given at every step or at none.
             belief_cov: ``(4, 4)`` filter covariance, given together with ``belief_mean``.
+            frame_valid: whether the camera delivered this frame (a camera that loses
+                frames), or None; given at every step or at none.
         """
         if self._writer is None:
             raise RuntimeError("log_step called outside the EpisodeLogWriter context")
@@ -159,6 +163,7 @@ class EpisodeLogWriter:
         has_belief = belief_mean is not None
         if self._has_belief is not None and has_belief != self._has_belief:
             raise ValueError("belief_mean/belief_cov must be given at every step or at none")
+        valid = self._checked_frame_valid(frame_valid)
         message: dict[str, Any] = {
             "timestamp": {
                 "sec": time_ns // _NANOSECONDS_PER_SECOND,
@@ -178,6 +183,8 @@ class EpisodeLogWriter:
             cov = _finite_vector("belief_cov", belief_cov, (STATE_DIM, STATE_DIM))
             message["belief_mean"] = _float_list(mean)
             message["belief_cov"] = _float_list(cov)
+        if valid is not None:
+            message["frame_valid"] = valid
         data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
         self._writer.add_message(
             channel_id=self._channel_id,
@@ -193,6 +200,18 @@ class EpisodeLogWriter:
         else:
             self._action_size = applied.size
         self._has_belief = has_belief
+        self._has_frame_valid = valid is not None
+
+    def _checked_frame_valid(self, frame_valid: Any) -> bool | None:
+        """``frame_valid`` as a bool (or None), given at every step or at none."""
+        if frame_valid is not None:
+            if not isinstance(frame_valid, bool | np.bool_):
+                raise ValueError(f"frame_valid must be a bool, got {frame_valid!r}")
+            frame_valid = bool(frame_valid)
+        if self._has_frame_valid is not None and (frame_valid is not None) \
+                != self._has_frame_valid:
+            raise ValueError("frame_valid must be given at every step or at none")
+        return frame_valid
 
     def _checked_time(self, time_ns: Any) -> int:
         """``time_ns`` as an int, refused unless it is >= 0 and after the previous step's."""
@@ -253,6 +272,7 @@ class EpisodeLogWriter:
                     "num_steps": self._num_steps - 1,
                     "action_size": self._action_size,
                     "has_belief": bool(self._has_belief),
+                    "has_frame_valid": bool(self._has_frame_valid),
                 }
             ),
         )
@@ -310,5 +330,7 @@ def write_episode(
                 cost=float(episode.cost[t]),
                 belief_mean=None if episode.belief_mean is None else episode.belief_mean[t],
                 belief_cov=None if episode.belief_cov is None else episode.belief_cov[t],
+                frame_valid=(None if episode.frame_valid is None
+                             else bool(episode.frame_valid[t])),
             )
     return path

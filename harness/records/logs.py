@@ -3,7 +3,7 @@
 The format is :mod:`harness.records.log_schema`, the writer :mod:`harness.records.log_writer`,
 the reader :mod:`harness.records.log_reader`; this module gathers their public names.
 
-File layout (``FORMAT_VERSION`` 2):
+File layout (``FORMAT_VERSION`` 3; format 2, the same without ``frame_valid``, is still read):
 
 * header: profile ``"fpilco"``, library ``"fpilco/<version> (mcap-python/<version>)"``;
 * one JSON Schema (``jsonschema`` schema encoding) named ``"fpilco.CartpoleStep"`` and one channel
@@ -12,13 +12,15 @@ File layout (``FORMAT_VERSION`` 2):
   nanoseconds and ``sequence`` equal to ``t``. A message holds ``timestamp`` ({sec, nsec},
   Foxglove's time), ``time_ns``, ``step``, ``episode``, ``latent_state`` (4), ``observation`` (4),
   ``cost`` and, only when a filter ran, ``belief_mean`` (4) and ``belief_cov`` (16 numbers: the
-  4x4 covariance row-major); every message but the last holds the ``action`` (F) applied from
+  4x4 covariance row-major) and, only for a camera that loses frames, ``frame_valid`` (false:
+  the frame was lost and ``observation`` repeats the last delivered reading); every message
+  but the last holds the ``action`` (F) applied from
   ``t`` to ``t + 1``, the last (the state the final action reached) none;
 * metadata ``"fpilco.config"``: the run configuration (string values; other values JSON-encoded);
 * metadata ``"fpilco.episode"``: format version, episode index, number of control steps ``T``
-  (``T + 1`` messages), action size and
-  whether belief fields are present, written when the episode is finished so the reader can check
-  that no message is missing;
+  (``T + 1`` messages), action size, whether belief fields and (format 3) frame validities
+  are present, written when the episode is finished so the reader can check that no message
+  is missing;
 * attachment ``"cartpole.xml"`` (``application/xml``): the MJCF of the simulated model.
 
 A file is written under a hidden partial name (``.episode_0003.mcap.partial``) in the same folder
@@ -42,9 +44,11 @@ from harness.records.log_schema import (
     MJCF_ATTACHMENT_NAME,
     MJCF_MEDIA_TYPE,
     PROFILE,
+    READABLE_FORMATS,
     SCHEMA_ENCODING,
     STEP_SCHEMA,
     STEP_SCHEMA_NAME,
+    STEP_SCHEMAS,
     STEP_TOPIC,
     LogFormatError,
     encode_metadata,
@@ -61,8 +65,10 @@ __all__ = [
     "MJCF_ATTACHMENT_NAME",
     "MJCF_MEDIA_TYPE",
     "PROFILE",
+    "READABLE_FORMATS",
     "SCHEMA_ENCODING",
     "STEP_SCHEMA",
+    "STEP_SCHEMAS",
     "STEP_SCHEMA_NAME",
     "STEP_TOPIC",
     "EpisodeLogWriter",

@@ -19,7 +19,7 @@ from algorithms.dynamics import DynamicsConfig
 from algorithms.policy import PolicyConfig
 from algorithms.policy_search import PolicySearchConfig
 from algorithms.problem import ControlProblem
-from harness.simulation.cameras import loggable_camera
+from harness.simulation.cameras import learnable_camera
 from harness.simulation.env import TaskConfig
 
 # The learner's cost width sigma_c (m) by default: None, the task's (the paper's 0.25 m).
@@ -83,7 +83,7 @@ class RunConfig:
     camera: str = "gaussian"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "camera", loggable_camera(self.camera))
+        object.__setattr__(self, "camera", learnable_camera(self.camera))
         if isinstance(self.policy_cost_width, tuple | list):
             widths = tuple(self.policy_cost_width)
             if not widths or not all(_positive_number(w) for w in widths):

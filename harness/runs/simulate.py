@@ -59,7 +59,7 @@ from harness.records.logs import (
     read_episode,
     write_episode,
 )
-from harness.simulation.cameras import loggable_camera
+from harness.simulation.cameras import canonical_camera
 from harness.simulation.env import TaskConfig, cartpole_mjcf
 from harness.simulation.episodes import Executions, UniformRandomController, run_executions
 
@@ -107,7 +107,7 @@ class SimulationConfig:
         if not math.isfinite(noise) or noise < 0:
             raise ValueError(f"noise_factor must be a finite number >= 0, got {noise}")
         object.__setattr__(self, "noise_factor", float(noise))
-        object.__setattr__(self, "camera", loggable_camera(self.camera))
+        object.__setattr__(self, "camera", canonical_camera(self.camera))
 
     @property
     def task(self) -> TaskConfig:

@@ -83,6 +83,7 @@ class Executions:
             cost=self.cost[i],
             belief_mean=None if self.belief_mean is None else self.belief_mean[i],
             belief_cov=None if self.belief_cov is None else self.belief_cov[i],
+            frame_valid=None if self.frame_valid is None else self.frame_valid[i],
             episode_index=episode_index,
             metadata=dict(metadata or {}),
             mjcf=mjcf,

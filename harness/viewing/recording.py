@@ -170,6 +170,10 @@ def _log_time_series(recording: rr.RecordingStream, episode: Episode) -> None:
         rr.TimeColumn("step", sequence=np.arange(episode.num_states)),
     ]
     _send_series(recording, "cost", times, episode.cost, COST_COLOR, "cost")
+    if episode.frame_valid is not None:  # a camera that loses frames: 1 delivered, 0 lost
+        _send_series(recording, "camera/frame_valid", times,
+                     episode.frame_valid.astype(np.float64), OBSERVED_COLOR, "frame delivered",
+                     as_points=True)
     action = np.asarray(episode.action, dtype=np.float64)
     action_times = [  # the last state has no action
         rr.TimeColumn("sim_time", duration=time_ns[:-1].astype("timedelta64[ns]")),
@@ -209,7 +213,8 @@ def write_episode_recording(
     Entities: ``world/latent/{cart,pole,tip}`` (the true state), ``world/observed/{pole,tip}``
     (the camera), ``world/belief/{pole,tip,tip_2sigma}`` (the filter mean and the tip's 2-sigma
     ellipse, when logged); series ``cost``, ``state/<dim>/{latent,observed,belief_mean}`` and
-    ``belief/variance/<dim>`` at every state ``x_0 .. x_T``, ``action/<name>`` at ``t < T``.
+    ``belief/variance/<dim>`` at every state ``x_0 .. x_T``, ``action/<name>`` at ``t < T``,
+    and ``camera/frame_valid`` (1 delivered, 0 lost) for a camera that loses frames.
 
     With ``grpc_url`` (``rerun+http://HOST:PORT/proxy``) the recording is also streamed to that
     rerun server.
