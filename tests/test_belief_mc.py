@@ -110,6 +110,52 @@ def test_belief_update_nested_mc(seed: int, zero_sigma: bool):
                               mc_cov(M_tt)), "the criterion failed to reject the 2016-draft update"
 
 
+@pytest.mark.parametrize(("seed", "loss_probability"), [(0, 0.3), (1, 0.7)])
+def test_lossy_belief_update_nested_mc(seed: int, loss_probability: float):
+    """``lossy_belief_update`` against the nested simulation of a camera that loses frames:
+    each particle's frame is lost with probability ``p`` (its belief is left as it was) or
+    delivered (the update of :func:`simulate_update`). The mixture's mean, ``Cov[M_{t|t}]``,
+    ``Cov[X - M_{t|t}]`` (the expected belief covariance), ``Cov[X - M_{t|t}, M_{t|t}] = 0``
+    and the latent marginal are exact. Negative controls: the update that ignores the losses
+    and the one that never updates."""
+    mu_m, Sig_m, Vbar, Seps = update_problem(seed, zero_sigma=False)
+    rng = np.random.default_rng(700 + seed)
+    M, X, _, M_updated = simulate_update(rng, mu_m, Sig_m, Vbar, Seps, N_UPDATE)
+    lost = rng.random(N_UPDATE) < loss_probability
+    M_tt = np.where(lost[:, None], M, M_updated)
+    mu_u, Sig_u, V_u = (np.asarray(a) for a in core.lossy_belief_update(
+        mu_m, Sig_m, Vbar, Seps, loss_probability))
+    resid = X - M_tt
+    print(f"\nlossy belief update, seed {seed}, p = {loss_probability}, n={N_UPDATE}")
+    results = [
+        check("2a mu^m_{t|t}", mu_u, mc_mean(M_tt)),
+        check("2a Sigma^m_{t|t} = Cov[M_{t|t}]", Sig_u, mc_cov(M_tt)),
+        check("2a Vbar_{t|t} = Cov[X - M_{t|t}]", V_u, mc_cov(resid)),
+        check("2a Cov[X - M_{t|t}, M_{t|t}] = 0 (scale |Vbar_{t|t}|)", np.zeros((D, D)),
+              mc_cov(resid, M_tt), scale=float(np.linalg.norm(V_u))),
+        check("2a latent marginal Sigma^m + Vbar = Cov[X]", Sig_u + V_u, mc_cov(X)),
+    ]
+    assert_all_ok(results)
+    no_losses = np.asarray(mc.belief_update(mu_m, Sig_m, Vbar, Seps)[1])
+    assert check_rejected("WRONG update ignoring the lost frames", no_losses, mc_cov(M_tt))
+    assert check_rejected("WRONG no update at all", Sig_m, mc_cov(M_tt))
+
+
+def test_lossy_belief_update_limits_and_bad_probabilities():
+    """``p = 0`` is the plain update bit for bit, ``p = 1`` changes nothing, and a
+    probability outside ``[0, 1]`` is refused."""
+    mu_m, Sig_m, Vbar, Seps = update_problem(3, zero_sigma=False)
+    for a, b in zip(core.lossy_belief_update(mu_m, Sig_m, Vbar, Seps, 0.0),
+                    core.belief_update(mu_m, Sig_m, Vbar, Seps), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(core.lossy_belief_update(mu_m, Sig_m, Vbar, Seps, 1.0),
+                    (mu_m, Sig_m, Vbar), strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="loss_probability"):
+            core.lossy_belief_update(mu_m, Sig_m, Vbar, Seps, bad)
+
+
 # ------------------------------------------------------------------------------------------------
 # (6d) GP prediction with a hierarchically uncertain input
 # ------------------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from algorithms.core.belief import (
     execution_filter_step,
     filter_predict,
     filter_update,
+    lossy_belief_update,
 )
 from algorithms.core.cost import cartpole_cost, cartpole_cost_moments
 from algorithms.core.direct import direct_nll, direct_nll_batch
@@ -114,6 +115,7 @@ __all__ = [
     "gp_moments_hierarchical",
     "gp_moments_known_action",
     "gp_predict",
+    "lossy_belief_update",
     "map_step",
     "policy_action",
     "policy_moments",

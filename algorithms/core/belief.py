@@ -1,6 +1,6 @@
 """Bayes filtering of beliefs: the execution filter (paper eqs. 2-4, the dynamics step of
 appendix D) and the prediction-phase update of a distribution over beliefs (paper eq. 7;
-``docs/belief-prediction.md`` §2)."""
+``docs/belief-prediction.md`` §2), also for a camera that loses frames (§2a)."""
 
 from __future__ import annotations
 
@@ -79,4 +79,29 @@ def belief_update(mu_m: jax.Array, Sig_m: jax.Array, Vbar: jax.Array, Seps: jax.
     """
     moved = small_matmul(Vbar, spd_solve(Vbar + Seps, Vbar))
     moved = symmetrize(moved)
+    return mu_m, symmetrize(Sig_m + moved), symmetrize(Vbar - moved)
+
+
+def lossy_belief_update(mu_m: jax.Array, Sig_m: jax.Array, Vbar: jax.Array, Seps: jax.Array,
+                        loss_probability: float):
+    """:func:`belief_update` for a camera that loses each frame with probability ``p``
+    (``docs/belief-prediction.md`` §2a).
+
+    A lost frame leaves a belief as it was (the filter predicts without an update), so the
+    beliefs at ``t|t`` are a two-component mixture: updated with probability ``1 - p``, not
+    with ``p``. Both components have the mean ``mu^m``; the mixture's moments, matched exactly,
+    are ``Sigma^m += (1 - p) Vbar (Vbar + Seps)^{-1} Vbar`` and ``Vbar -=`` the same (the
+    expected belief covariance), so the latent marginal is conserved as without losses.
+    What is approximate is treating the mixture as one Gaussian with one ``Vbar`` from here on.
+
+    Args: as :func:`belief_update`, and ``loss_probability`` ``p`` in ``[0, 1]`` (a Python
+        float: ``p = 0`` is :func:`belief_update`; ``p = 1`` returns the inputs).
+    Returns: ``mu_m``, ``Sig_m``, ``Vbar`` at ``t|t``.
+    """
+    p = float(loss_probability)
+    if not 0.0 <= p <= 1.0:
+        raise ValueError(f"loss_probability must lie in [0, 1], got {loss_probability!r}")
+    if p == 0.0:
+        return belief_update(mu_m, Sig_m, Vbar, Seps)
+    moved = (1.0 - p) * symmetrize(small_matmul(Vbar, spd_solve(Vbar + Seps, Vbar)))
     return mu_m, symmetrize(Sig_m + moved), symmetrize(Vbar - moved)
