@@ -39,9 +39,10 @@ from algorithms.core.train import GPTrainConfig
 from algorithms.problem import CONTROL_TIMESTEP, POSITION_VELOCITY_PAIRS
 
 
-def _linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z, U) -> float:
+def _linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z, U, valid=None) -> float:
     """Exact ``-log N(z_{1:T}; mu_z, C_z)`` of ``x_{t+1} = A x_t + B u_t + c + w``, ``z = x + eps``,
-    ``x_1 ~ N(m0, S0)``, from the dense joint covariance (numpy, independent of the core)."""
+    ``x_1 ~ N(m0, S0)``, from the dense joint covariance (numpy, independent of the core);
+    ``valid (T,)``: the marginal likelihood of the delivered frames only."""
     T, D = Z.shape
     means = [m0]
     for t in range(T - 1):
@@ -57,8 +58,12 @@ def _linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z, U) -> float:
         cov[rows, rows] = A @ cov[t * D : (t + 1) * D, t * D : (t + 1) * D] @ A.T + Sw
     cov_z = cov + np.kron(np.eye(T), Seps)
     resid = (Z - np.asarray(means)).ravel()
+    if valid is not None:
+        kept = np.repeat(np.asarray(valid, bool), D)
+        cov_z, resid = cov_z[np.ix_(kept, kept)], resid[kept]
     _, logdet = np.linalg.slogdet(cov_z)
-    return 0.5 * (T * D * np.log(2 * np.pi) + logdet + resid @ np.linalg.solve(cov_z, resid))
+    return 0.5 * (resid.size * np.log(2 * np.pi) + logdet
+                  + resid @ np.linalg.solve(cov_z, resid))
 
 
 def _random_params(rng, D, F, N, *, signal_std, beta_scale, phi, b):
@@ -112,6 +117,44 @@ def test_linear_limit_equals_exact_kalman_likelihood():
           f"relative difference {abs(loss - exact) / abs(exact):.2e}")
     assert float(snr_barrier(params)) < 1e-20  # (300 / 2000)^30 per pseudo-noise
     assert loss == pytest.approx(exact, rel=1e-10)
+
+
+def test_lost_frames_give_the_exact_likelihood_of_the_delivered_ones():
+    """``direct_nll(valid=...)`` in the linear-Gaussian limit: the filter predicts through a
+    lost frame, so the result is the dense marginal likelihood of the delivered frames (the
+    first frame lost too), the lost frames' terms are 0, and all-delivered flags give the
+    plain likelihood bit for bit. Negative control: the likelihood that treats the held
+    readings of the lost frames as observations differs."""
+    from algorithms.core.direct import direct_nll, direct_nll_batch
+
+    rng = np.random.default_rng(8)
+    D, F, N, T = 3, 1, 6, 12
+    A = 0.9 * np.linalg.qr(rng.standard_normal((D, D)))[0]
+    B, c = rng.standard_normal((D, F)), 0.1 * rng.standard_normal(D)
+    params = _random_params(rng, D, F, N, signal_std=1e-8, beta_scale=0.0,
+                            phi=np.hstack([A, B]), b=c)
+    model = direct_model(params, jnp.asarray(rng.standard_normal((N, D + F))))
+    Seps, Sw = (np.asarray(a) for a in noise_covariances(params))
+    m0, S0 = rng.standard_normal(D), 0.2 * np.eye(D)
+    U = rng.uniform(-1.0, 1.0, (2, T - 1, F))
+    Z = rng.standard_normal((2, T, D))
+    valid = np.ones((2, T), bool)
+    valid[0, [0, 4, 5, 9]] = False
+    valid[1, [11]] = False
+    for r in range(2):
+        nll, terms = direct_nll(model, Z[r], U[r], m0, S0, Sw, Seps, valid[r])
+        exact = _linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z[r], U[r], valid[r])
+        assert float(nll) == pytest.approx(exact, rel=1e-10)
+        np.testing.assert_array_equal(np.asarray(terms)[~valid[r]], 0.0)
+        held = _linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z[r], U[r])
+        assert abs(float(nll) - held) > 1.0
+    batch = direct_nll_batch(model, Z, U, m0, S0, Sw, Seps, valid=valid)
+    assert float(batch) == pytest.approx(sum(
+        _linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z[r], U[r], valid[r]) for r in range(2)),
+        rel=1e-10)
+    plain = direct_nll(model, Z[0], U[0], m0, S0, Sw, Seps)[1]
+    np.testing.assert_array_equal(
+        direct_nll(model, Z[0], U[0], m0, S0, Sw, Seps, np.ones(T, bool))[1], plain)
 
 
 def test_direct_loss_gradient_matches_finite_differences():
