@@ -628,7 +628,7 @@ def collect_learning_benchmark(experiment: Experiment) -> LearningBenchmark:
     unfinished = []
     for row in BENCHMARK_ROWS:
         runs = []
-        for seed in experiment.spec.seeds[:row.seed_count]:
+        for seed in row.seeds_of(experiment.spec.seeds):
             job_id = f"{row.name}-seed{seed}"
             if job_id not in experiment.jobs:
                 unfinished.append(job_id)

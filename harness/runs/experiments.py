@@ -96,7 +96,9 @@ class BenchmarkRow:
     options (a partial run record, :mod:`harness.runs.presets`) over the paper's formulation.
 
     Attributes: name (the row and its job ids), algorithm, noise_factor, options,
-    seed_count (how many of the experiment's seeds it runs; None: all of them).
+    seed_count (how many of the experiment's seeds it runs; None: all of them), seeds (the
+    experiment's seeds it runs, in this order, in place of the first ``seed_count``: for a
+    row that provably equals another on the other seeds, :data:`BENCHMARK_ROWS`).
     """
 
     name: str
@@ -104,6 +106,13 @@ class BenchmarkRow:
     noise_factor: float
     options: dict
     seed_count: int | None = 5
+    seeds: tuple[int, ...] | None = None
+
+    def seeds_of(self, experiment_seeds: tuple[int, ...]) -> tuple[int, ...]:
+        """The seeds this row runs of an experiment's."""
+        if self.seeds is None:
+            return tuple(experiment_seeds[:self.seed_count])
+        return tuple(seed for seed in self.seeds if seed in experiment_seeds)
 
 
 def _learner(**dynamics) -> dict:
@@ -130,8 +139,12 @@ BENCHMARK_ROWS = (
                  _learner(warm_start="refresh", fresh_fits=1), seed_count=2),
     BenchmarkRow("learning-long-fit", "filtered-pilco", 3.0, _learner(iterations=300),
                  seed_count=3),
+    # Two fresh policy starts when the search ends above 0.75 a step (the pole left hanging),
+    # on the seeds where ``learning``'s searches did so at least once: on the others (1, 2, 6)
+    # no restart runs, so this row is ``learning`` step for step there.
     BenchmarkRow("learning-policy-restarts", "filtered-pilco", 3.0,
-                 {**_learner(), "search": {"restarts": 2, "restart_above": 0.6}}),
+                 {**_learner(), "search": {"restarts": 2, "restart_above": 0.75}},
+                 seeds=(4, 8, 5, 3, 9, 7, 10)),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
@@ -201,11 +214,11 @@ def _benchmark_jobs(spec: ExperimentSpec) -> list[Job]:
     of them at once), then the other rows."""
     first = [(index, rank, row) for rank, row in enumerate(BENCHMARK_ROWS)
              if row.name in BENCHMARK_FIRST
-             for index, _ in enumerate(spec.seeds[:row.seed_count])]
+             for index, _ in enumerate(row.seeds_of(spec.seeds))]
     first.sort(key=lambda item: (item[0], BENCHMARK_FIRST.index(item[2].name)))
-    order = [(row, spec.seeds[index]) for index, _, row in first]
+    order = [(row, row.seeds_of(spec.seeds)[index]) for index, _, row in first]
     order += [(row, seed) for row in BENCHMARK_ROWS if row.name not in BENCHMARK_FIRST
-              for seed in spec.seeds[:row.seed_count]]
+              for seed in row.seeds_of(spec.seeds)]
     return [_learning_job(f"{row.name}-seed{seed}", benchmark_config(row, spec.config, seed))
             for row, seed in order]
 
