@@ -8,7 +8,10 @@ executions at once. The two kinds the methods use:
 * :data:`FILTERED` (the other three): a Bayes filter with the learnt dynamics (paper eqs. 2-4),
   timeline (B) of ``docs/timeline.md``: the prior ``N(mu_0, V_0)`` is updated with ``z_0``
   before ``u_0``; per step update with ``z_t``, act on the posterior mean
-  ``u_t = pi(m_{t|t})``, predict ``b_{t+1|t}`` through the GP at ``N([m; u], blkdiag(V, 0))``.
+  ``u_t = pi(m_{t|t})``, predict ``b_{t+1|t}`` through the GP at ``N([m; u], blkdiag(V, 0))``;
+* :data:`FILTERED_BELIEF` (``filtered-pilco-belief``): the same filter, the policy on the whole
+  posterior, ``u_t = pi([m_{t|t}; log sqrt(diag V_{t|t})])`` (a
+  :class:`~algorithms.core.BeliefPolicy`).
 
 :class:`Controller` binds a kind to its parameters for users: ``state = c.init()``, then per
 control step ``state, u = c.step(state, z)`` with ``z`` of shape ``(D,)`` (numpy or JAX).
@@ -26,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from algorithms.core.belief import filter_predict, filter_update
-from algorithms.core.policy import RBFPolicy, policy_action
+from algorithms.core.policy import BeliefPolicy, RBFPolicy, belief_policy_action, policy_action
 from algorithms.dynamics import Dynamics
 
 
@@ -36,13 +39,14 @@ class ControllerParams:
     """Everything a controller computes with.
 
     Attributes:
-        policy: the :class:`~algorithms.core.RBFPolicy`.
+        policy: the :class:`~algorithms.core.RBFPolicy` (a
+            :class:`~algorithms.core.BeliefPolicy` for :data:`FILTERED_BELIEF`).
         dynamics: the learnt :class:`~algorithms.dynamics.Dynamics` (the filter's model).
         prior_mean: ``(D,)`` the filter's prior ``mu_0`` at ``t|t-1 = 0|-1``.
         prior_cov: ``(D, D)`` its covariance ``V_0``.
     """
 
-    policy: RBFPolicy
+    policy: RBFPolicy | BeliefPolicy
     dynamics: Dynamics
     prior_mean: jax.Array
     prior_cov: jax.Array
@@ -90,10 +94,18 @@ def _filter_init(params: ControllerParams) -> FilterState:
     return FilterState(params.prior_mean, params.prior_cov, params.prior_mean, params.prior_cov)
 
 
+def _act(policy, m, V):
+    """The action on the posterior ``N(m, V)``: on its mean, or on all of it for a
+    :class:`~algorithms.core.BeliefPolicy`."""
+    if isinstance(policy, BeliefPolicy):
+        return belief_policy_action(policy, m, V)
+    return policy_action(policy, m)
+
+
 def _filter_step(params: ControllerParams, state: FilterState, z):
     dynamics = params.dynamics
     m, V = filter_update(state.prior_mean, state.prior_cov, z, dynamics.obs_noise_cov)
-    u = policy_action(params.policy, m)
+    u = _act(params.policy, m, V)
     m_next, V_next = filter_predict(dynamics.model, m, V, u, dynamics.process_noise_cov)
     return FilterState(m_next, V_next, m, V), u
 
@@ -104,7 +116,7 @@ def _filter_missing(params: ControllerParams, state: FilterState, z):
     del z
     dynamics = params.dynamics
     m, V = state.prior_mean, state.prior_cov
-    u = policy_action(params.policy, m)
+    u = _act(params.policy, m, V)
     m_next, V_next = filter_predict(dynamics.model, m, V, u, dynamics.process_noise_cov)
     return FilterState(m_next, V_next, m, V), u
 
@@ -116,7 +128,23 @@ def _filter_belief(state: FilterState):
 OBSERVATION_FEEDBACK = ControllerKind("observation", _observation_init, _observation_step)
 FILTERED = ControllerKind("filter", _filter_init, _filter_step, _filter_belief,
                           _filter_missing)
-CONTROLLER_KINDS = {kind.name: kind for kind in (OBSERVATION_FEEDBACK, FILTERED)}
+def _on_belief(function):
+    """``function`` with the parameters' policy seen as a :class:`BeliefPolicy`."""
+    def wrapped(params: ControllerParams, state: FilterState, z):
+        if not isinstance(params.policy, BeliefPolicy):
+            params = ControllerParams(BeliefPolicy(params.policy), params.dynamics,
+                                      params.prior_mean, params.prior_cov)
+        return function(params, state, z)
+
+    return wrapped
+
+
+# FILTERED's filter with the policy on the whole posterior: a checkpoint of this kind holds the
+# inner RBF policy on [m; log sd], which the kind wraps.
+FILTERED_BELIEF = ControllerKind("filter-belief", _filter_init, _on_belief(_filter_step),
+                                 _filter_belief, _on_belief(_filter_missing))
+CONTROLLER_KINDS = {kind.name: kind for kind in (OBSERVATION_FEEDBACK, FILTERED,
+                                                 FILTERED_BELIEF)}
 
 
 @cache

@@ -13,6 +13,12 @@ The start (:func:`initial_policy_params`) follows the authors' cartpole script (
 initial state mean, pseudo-targets ``0.1 N(0, 1)``, length-scales ``[1, 1, 1, 0.7, 0.7]``.
 Centres drawn from the initial-state distribution instead (pilco-matlab) all sit where the
 pole hangs, and learning then plateaus at a partial swing-up (``docs/findings.md``).
+
+A policy on the whole belief (``inputs="belief"``, :class:`~algorithms.core.BeliefPolicy`)
+sees the same five inputs of the belief mean and then the belief's four log standard
+deviations ``log sqrt(diag V)``: nine inputs, their centres spread by 1 (a factor ``e``)
+around the log standard deviations of the initial state's covariance ``V_0``, their
+length-scales 1.
 """
 
 from __future__ import annotations
@@ -28,6 +34,14 @@ from algorithms.core.gp import se_kernel
 from algorithms.core.linalg import cho_solve, safe_cholesky
 from algorithms.core.policy import RBFPolicy, augment
 from algorithms.problem import ANGLE_INDICES, POLICY_INPUT_INDICES, ControlProblem
+
+POLICY_INPUTS = ("state", "belief")
+# A BeliefPolicy's inputs as indices into augment([m; s]) = [m (4), s (4), sin m_1, cos m_1]:
+# the five of POLICY_INPUT_INDICES (x_c, xdot_c, thetadot, sin, cos), then the four s.
+_STATE_DIM = 4
+BELIEF_POLICY_INPUT_INDICES = tuple(i if i < _STATE_DIM else i + _STATE_DIM
+                                    for i in POLICY_INPUT_INDICES) + tuple(
+    range(_STATE_DIM, 2 * _STATE_DIM))
 
 
 @dataclass(frozen=True)
@@ -89,21 +103,48 @@ class PolicyParams:
     log_lengthscales: jax.Array
 
 
-def initial_policy_input(problem: ControlProblem) -> np.ndarray:
-    """``(p,)`` policy input ``[x_c, xdot_c, thetadot, sin theta, cos theta]`` at ``mu_0``."""
-    return np.asarray(augment(jnp.asarray(problem.mu0), ANGLE_INDICES))[list(POLICY_INPUT_INDICES)]
+def initial_policy_input(problem: ControlProblem, inputs: str = "state") -> np.ndarray:
+    """``(p,)`` policy input ``[x_c, xdot_c, thetadot, sin theta, cos theta]`` at ``mu_0``;
+    ``inputs="belief"``: followed by the log standard deviations of ``V_0``."""
+    state = np.asarray(augment(jnp.asarray(problem.mu0), ANGLE_INDICES))[list(POLICY_INPUT_INDICES)]
+    if _checked_inputs(inputs) == "state":
+        return state
+    return np.concatenate([state, 0.5 * np.log(np.diag(np.asarray(problem.V0)))])
 
 
 def initial_policy_params(problem: ControlProblem, config: PolicyConfig,
-                          seed: int | np.random.SeedSequence) -> PolicyParams:
-    """A random start (module docstring); the same seed gives the same parameters."""
+                          seed: int | np.random.SeedSequence, inputs: str = "state"
+                          ) -> PolicyParams:
+    """A random start (module docstring); the same seed gives the same parameters.
+    ``inputs``: ``"state"`` (the policy on a state estimate) or ``"belief"`` (on the belief
+    mean and log standard deviations)."""
     rng = np.random.default_rng(seed)
-    p, F = len(POLICY_INPUT_INDICES), problem.action_dim
-    centers = initial_policy_input(problem) + np.asarray(config.center_spread) * \
+    extra = 0 if _checked_inputs(inputs) == "state" else problem.state_dim
+    p, F = len(POLICY_INPUT_INDICES) + extra, problem.action_dim
+    spread = np.concatenate([config.center_spread, np.ones(extra)])
+    centers = initial_policy_input(problem, inputs) + spread * \
         rng.standard_normal((config.num_basis, p))
     targets = config.target_std * rng.standard_normal((F, config.num_basis))
-    log_lengthscales = np.tile(np.log(config.initial_lengthscales), (F, 1))
+    lengthscales = np.concatenate([config.initial_lengthscales, np.ones(extra)])
+    log_lengthscales = np.tile(np.log(lengthscales), (F, 1))
     return PolicyParams(jnp.asarray(centers), jnp.asarray(targets), jnp.asarray(log_lengthscales))
+
+
+def policy_inputs_of(params: PolicyParams) -> str:
+    """``"state"`` or ``"belief"``: what a policy of ``params`` sees (from its centres' width)."""
+    width = int(np.shape(params.centers)[1])
+    if width == len(POLICY_INPUT_INDICES):
+        return "state"
+    if width == len(BELIEF_POLICY_INPUT_INDICES):
+        return "belief"
+    raise ValueError(f"policy centres of width {width}: expected {len(POLICY_INPUT_INDICES)} "
+                     f"(state) or {len(BELIEF_POLICY_INPUT_INDICES)} (belief) inputs")
+
+
+def _checked_inputs(inputs: str) -> str:
+    if inputs not in POLICY_INPUTS:
+        raise ValueError(f"policy inputs must be one of {POLICY_INPUTS}, got {inputs!r}")
+    return inputs
 
 
 def policy_weights(params: PolicyParams, pseudo_noise_std: float = 0.01) -> jax.Array:
@@ -119,12 +160,15 @@ def policy_weights(params: PolicyParams, pseudo_noise_std: float = 0.01) -> jax.
 
 def rbf_policy(params: PolicyParams, problem: ControlProblem,
                pseudo_noise_std: float = 0.01) -> RBFPolicy:
-    """The :class:`~algorithms.core.RBFPolicy` of ``params`` (differentiable in ``params``)."""
+    """The :class:`~algorithms.core.RBFPolicy` of ``params`` (differentiable in ``params``);
+    for belief inputs (:func:`policy_inputs_of`) the RBF network on ``[m; s]`` that a
+    :class:`~algorithms.core.BeliefPolicy` wraps."""
+    belief = policy_inputs_of(params) == "belief"
     return RBFPolicy(
         centers=params.centers,
         weights=policy_weights(params, pseudo_noise_std),
         lengthscales=jnp.exp(params.log_lengthscales),
         umax=problem.action_limit,
         angle_idx=ANGLE_INDICES,
-        input_idx=POLICY_INPUT_INDICES,
+        input_idx=BELIEF_POLICY_INPUT_INDICES if belief else POLICY_INPUT_INDICES,
     )

@@ -34,7 +34,13 @@ from algorithms.core.optimize import LBFGSConfig, minimize
 from algorithms.dynamics import Dynamics
 from algorithms.methods import Method
 from algorithms.methods.predictions import Prediction
-from algorithms.policy import PolicyConfig, PolicyParams, initial_policy_params, rbf_policy
+from algorithms.policy import (
+    PolicyConfig,
+    PolicyParams,
+    initial_policy_params,
+    policy_inputs_of,
+    rbf_policy,
+)
 from algorithms.problem import ControlProblem
 
 
@@ -181,7 +187,8 @@ def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
     for child in fresh:
         if not _restart_needed(results, config, problem.horizon + 1):
             break
-        results.append(search(initial_policy_params(problem, policy_config, child)))
+        results.append(search(initial_policy_params(problem, policy_config, child,
+                                                    policy_inputs_of(params0))))
     if all(result is None for result in results):
         # Nothing to optimise (a model whose predictions diverge for every policy, e.g. fitted
         # to one episode of heavy noise): the warm start is returned unchanged, its cost NaN.

@@ -51,7 +51,8 @@ def filtered_run(tmp_path_factory) -> Path:
     return out
 
 
-@pytest.mark.parametrize("algorithm", ["pilco", "dallaire", "deisenroth-peters"])
+@pytest.mark.parametrize("algorithm", ["pilco", "dallaire", "deisenroth-peters",
+                                       "filtered-pilco-belief"])
 def test_each_method_finishes_a_small_learning_run(tmp_path, algorithm):
     summaries = _quiet_run(replace(SMALL, algorithm=algorithm, figures=False), tmp_path / "run")
     assert [s["kind"] for s in summaries] == ["random", "learning", "learning"]

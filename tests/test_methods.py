@@ -159,7 +159,7 @@ def test_restart_above_must_be_a_finite_number(bad):
         PolicySearchConfig(restart_above=bad)
 
 
-@pytest.mark.parametrize("name", ["pilco", "filtered-pilco", "dallaire"])
+@pytest.mark.parametrize("name", ["pilco", "filtered-pilco", "dallaire", "filtered-pilco-belief"])
 def test_the_exploration_weight_adds_the_cost_sd_to_the_objective(name):
     """``exploration = b``: the objective is ``sum_t E[c_t] + b sd[c_t]`` with a finite
     gradient (also for Dallaire's zero-variance prediction), and a search under it lowers it."""
@@ -167,7 +167,7 @@ def test_the_exploration_weight_adds_the_cost_sd_to_the_objective(name):
 
     dynamics = _dynamics()
     method = get_method(name)
-    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12), 7)
+    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12), 7, method.policy_input)
     prediction = predict(method, params, dynamics, PROBLEM)
     mean = float(np.sum(prediction.cost_mean))
     sd = float(np.sum(np.sqrt(np.maximum(np.asarray(prediction.cost_var), 0.0))))
@@ -185,7 +185,7 @@ def test_the_exploration_weight_adds_the_cost_sd_to_the_objective(name):
         PolicySearchConfig(exploration=float("nan"))
 
 
-@pytest.mark.parametrize("name", ["pilco", "filtered-pilco", "dallaire"])
+@pytest.mark.parametrize("name", ["pilco", "filtered-pilco", "dallaire", "filtered-pilco-belief"])
 def test_a_prediction_rescored_under_its_own_cost_is_unchanged(name):
     """``scored`` recomputes the cost from the state moments: under the prediction's own cost
     it reproduces it, under another width it is the cost of the same states."""
@@ -194,7 +194,8 @@ def test_a_prediction_rescored_under_its_own_cost_is_unchanged(name):
     from algorithms.methods.predictions import scored
 
     dynamics = _dynamics()
-    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12), 8)
+    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12), 8,
+                                   get_method(name).policy_input)
     prediction = predict(get_method(name), params, dynamics, PROBLEM)
     again = scored(prediction, PROBLEM)
     np.testing.assert_allclose(again.cost_mean, prediction.cost_mean, rtol=1e-10, atol=1e-14)
@@ -204,3 +205,65 @@ def test_a_prediction_rescored_under_its_own_cost_is_unchanged(name):
     rescored = scored(direct, PROBLEM)
     np.testing.assert_allclose(rescored.cost_mean, prediction.cost_mean, rtol=1e-10, atol=1e-14)
     assert np.all(np.asarray(direct.cost_mean)[1:] > np.asarray(prediction.cost_mean)[1:])
+
+
+def test_a_belief_policy_on_the_shared_covariance_is_a_policy_on_the_mean_with_an_offset():
+    """In the prediction every belief has the covariance ``Vbar_{t|t}``, so a linear policy on
+    ``[m; s]`` is the linear policy on ``m`` with the offset ``W_s s(Vbar_{t|t})``: every
+    quantity of the filtered step agrees to rounding (the BeliefPolicy path: its moments, C,
+    the joint and the GP step). A policy on the mean alone differs."""
+    rng = np.random.default_rng(11)
+    dynamics = _dynamics()
+    D = 4
+    W = rng.normal(scale=0.5, size=(1, 2 * D))
+    offset = rng.normal(scale=0.2, size=1)
+    mu_m, Sig_m = rng.normal(scale=0.3, size=D), 0.01 * np.eye(D)
+    Vbar = np.diag(rng.uniform(0.01, 0.05, D))
+    Seps, Sw = np.asarray(dynamics.obs_noise_cov), np.asarray(dynamics.process_noise_cov)
+    _, _, V_u = core.belief_update(mu_m, Sig_m, Vbar, Seps)
+    s = 0.5 * np.log(np.diag(np.asarray(V_u)))
+    belief = core.BeliefPolicy(core.LinearPolicy(jnp.asarray(W), jnp.asarray(offset)))
+    on_mean = core.LinearPolicy(jnp.asarray(W[:, :D]), jnp.asarray(offset + W[:, D:] @ s))
+    parts = core.filtered_step_parts(dynamics.model, belief, mu_m, Sig_m, Vbar, Seps, Sw)
+    same = core.filtered_step_parts(dynamics.model, on_mean, mu_m, Sig_m, Vbar, Seps, Sw)
+    for name, a, b in zip(parts._fields, parts, same, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14, err_msg=name)
+    blind = core.filtered_step_parts(dynamics.model, core.LinearPolicy(
+        jnp.asarray(W[:, :D]), jnp.asarray(offset)), mu_m, Sig_m, Vbar, Seps, Sw)
+    assert abs(float(blind.Mu[0] - parts.Mu[0])) > 1e-3
+
+
+def test_the_belief_controller_is_the_filter_with_the_policy_on_mean_and_log_sd():
+    """``filtered-pilco-belief``'s controller against a hand-written loop: update with ``z``,
+    ``u = pi([m; log sqrt(diag V)])`` with the RBF policy on nine inputs, predict; a lost frame
+    acts on the prior. The batched controller agrees with the single one."""
+    from algorithms.controllers import Controller, ControllerParams
+
+    method = get_method("filtered-pilco-belief")
+    assert method.policy_input == "belief" and method.controller.name == "filter-belief"
+    dynamics = _dynamics()
+    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=9, target_std=1.0), 4,
+                                   "belief")
+    assert params.centers.shape == (9, 9)
+    policy = rbf_policy(params, PROBLEM)
+    controller = Controller(method.controller, ControllerParams(
+        policy, dynamics, jnp.asarray(PROBLEM.mu0), jnp.asarray(PROBLEM.V0)))
+    rng = np.random.default_rng(2)
+    Z = np.asarray(PROBLEM.mu0) + 0.05 * rng.standard_normal((6, 4))
+    valid = [True, True, False, True, False, True]
+    m, V = np.asarray(PROBLEM.mu0), np.asarray(PROBLEM.V0)
+    state = controller.init()
+    states = controller.init_batch(2)
+    for z, delivered in zip(Z, valid, strict=True):
+        if delivered:
+            m, V = core.filter_update(m, V, z, dynamics.obs_noise_cov)
+        y = np.concatenate([m, 0.5 * np.log(np.diag(np.asarray(V)))])
+        u = core.policy_action(policy, y)
+        state, action = controller.step(state, z, valid=delivered)
+        np.testing.assert_allclose(action, u, rtol=1e-12, atol=1e-12)
+        states, actions = controller.step_batch(states, np.stack([z, z]),
+                                                np.array([delivered, delivered]))
+        np.testing.assert_allclose(actions, np.stack([u, u]), rtol=1e-12, atol=1e-12)
+        m, V = core.filter_predict(dynamics.model, m, V, u, dynamics.process_noise_cov)
+    assert len({round(float(core.policy_action(policy, np.concatenate([m, s]))[0]), 6)
+                for s in (np.zeros(4), -3 * np.ones(4))}) == 2  # the sd inputs matter

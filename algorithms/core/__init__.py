@@ -43,9 +43,13 @@ from algorithms.core.moments import (
     se_network_moments,
 )
 from algorithms.core.policy import (
+    BeliefPolicy,
     LinearPolicy,
     RBFPolicy,
     augment,
+    belief_input,
+    belief_policy_action,
+    belief_policy_moments,
     policy_action,
     policy_moments,
     squash,
@@ -76,6 +80,7 @@ from algorithms.core.rollout import (
 from algorithms.core.train import GPTrainConfig, TrainReport, train_gp
 
 __all__ = [
+    "BeliefPolicy",
     "DirectConfig",
     "DirectParams",
     "DirectResult",
@@ -90,7 +95,10 @@ __all__ = [
     "TrainReport",
     "UnfilteredRollout",
     "augment",
+    "belief_input",
     "belief_observation_joint",
+    "belief_policy_action",
+    "belief_policy_moments",
     "belief_update",
     "cartpole_cost",
     "cartpole_cost_moments",

@@ -102,6 +102,50 @@ class LinearPolicy:
 jax.tree_util.register_dataclass(LinearPolicy, data_fields=["W", "offset"], meta_fields=[])
 
 
+@dataclass(frozen=True)
+class BeliefPolicy:
+    """A policy on the whole belief ``N(m, V)``, not only its mean: ``u = pi([m; s])`` with
+    ``s = log sqrt(diag V)`` the belief's log standard deviations (the paper's conclusion:
+    a policy that sees the belief's variance). ``policy`` is any policy on the ``2 D``
+    inputs ``[m; s]`` (an :class:`RBFPolicy` whose ``input_idx`` reach into them, or a
+    :class:`LinearPolicy`).
+
+    In the prediction of a distribution over beliefs, every belief has the same covariance
+    (the paper's assumption, ``docs/belief-prediction.md`` §1), so ``s`` is deterministic and
+    the policy's input is ``N([mu^m; s], blkdiag(Sigma^m, 0))``: the moments are as exact as
+    the policy's own at a Gaussian input. In execution each belief's ``V`` is its own, and
+    what the prediction misses is how ``V`` differs between executions.
+    """
+
+    policy: RBFPolicy | LinearPolicy
+
+
+jax.tree_util.register_dataclass(BeliefPolicy, data_fields=["policy"], meta_fields=[])
+
+
+def belief_input(m: jax.Array, V: jax.Array) -> jax.Array:
+    """``[m; log sqrt(diag V)]`` ``(2 D,)``, the input of a :class:`BeliefPolicy`."""
+    return jnp.concatenate([m, 0.5 * jnp.log(jnp.diagonal(V))])
+
+
+def belief_policy_action(policy: BeliefPolicy, m: jax.Array, V: jax.Array) -> jax.Array:
+    """The action ``(F,)`` of a :class:`BeliefPolicy` at the belief ``N(m, V)``."""
+    return policy_action(policy.policy, belief_input(m, V))
+
+
+def belief_policy_moments(policy: BeliefPolicy, mu: jax.Array, Sig: jax.Array, V: jax.Array):
+    """Moments of the action of a :class:`BeliefPolicy` over belief means ``N(mu, Sig)`` that
+    share the covariance ``V``: the policy's moments at ``N([mu; s], blkdiag(Sig, 0))``.
+
+    Returns: ``M (F,)``, ``S (F, F)``, ``C (D, F)`` with ``Cov[m, u] = Sig C`` (the rows of
+    the inner policy's ``C`` for ``m``; those for ``s`` meet a zero covariance).
+    """
+    D = mu.shape[0]
+    S_in = jnp.zeros((2 * D, 2 * D)).at[:D, :D].set(Sig)
+    M_u, S_u, C = policy_moments(policy.policy, belief_input(mu, V), S_in)
+    return M_u, S_u, C[:D]
+
+
 def policy_action(policy: RBFPolicy | LinearPolicy, x: jax.Array) -> jax.Array:
     """Deterministic action ``u (F,)`` for ``x (D,)``, or ``(n, F)`` for ``x (n, D)``."""
     x = jnp.asarray(x, dtype=jnp.float64)

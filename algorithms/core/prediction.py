@@ -12,7 +12,13 @@ from algorithms.core.belief import belief_update
 from algorithms.core.gp import GPModel, gp_predict
 from algorithms.core.linalg import small_matmul, symmetrize, zero_action_block
 from algorithms.core.moments import gp_moments, gp_moments_hierarchical
-from algorithms.core.policy import RBFPolicy, policy_action, policy_moments
+from algorithms.core.policy import (
+    BeliefPolicy,
+    RBFPolicy,
+    belief_policy_moments,
+    policy_action,
+    policy_moments,
+)
 
 
 def joint_with_action(mu: jax.Array, Sigma: jax.Array, policy_input_cov: jax.Array, policy):
@@ -21,7 +27,11 @@ def joint_with_action(mu: jax.Array, Sigma: jax.Array, policy_input_cov: jax.Arr
     ``C`` comes from the policy at ``N(mu, policy_input_cov)``. Returns ``mu~ (d,)``,
     ``Sigma~ (d, d)`` and the policy's ``(M_u, S_u, C)``.
     """
-    M_u, S_u, C = policy_moments(policy, mu, policy_input_cov)
+    return joint_from_action_moments(mu, Sigma, *policy_moments(policy, mu, policy_input_cov))
+
+
+def joint_from_action_moments(mu: jax.Array, Sigma: jax.Array, M_u, S_u, C):
+    """:func:`joint_with_action` from the action's moments ``(M_u, S_u, C)``."""
     cross = small_matmul(Sigma, C)
     mu_tilde = jnp.concatenate([mu, M_u])
     Sigma_tilde = jnp.block([[Sigma, cross], [cross.T, S_u]])
@@ -65,8 +75,13 @@ def filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw) -> FilteredS
     """:func:`filtered_step` returning all intermediates."""
     mu_u, Sig_u, V_u = belief_update(mu_m, Sig_m, Vbar, Seps)
     # The policy sees the belief mean only, so its input covariance is Sigma^m_{t|t}, not
-    # Sigma^m + Vbar (docs/belief-prediction.md §3).
-    mu_tilde, Sig_tilde, (Mu, Su, Cmu) = joint_with_action(mu_u, Sig_u, Sig_u, policy)
+    # Sigma^m + Vbar (docs/belief-prediction.md §3); a BeliefPolicy sees the belief's
+    # deterministic log standard deviations too.
+    if isinstance(policy, BeliefPolicy):
+        mu_tilde, Sig_tilde, (Mu, Su, Cmu) = joint_from_action_moments(
+            mu_u, Sig_u, *belief_policy_moments(policy, mu_u, Sig_u, V_u))
+    else:
+        mu_tilde, Sig_tilde, (Mu, Su, Cmu) = joint_with_action(mu_u, Sig_u, Sig_u, policy)
     V_tilde = zero_action_block(V_u, Mu.shape[0])
     mu_next, Sig_next, V_next, C = gp_moments_hierarchical(model, mu_tilde, Sig_tilde, V_tilde)
     return FilteredStepParts(

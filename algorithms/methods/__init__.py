@@ -12,6 +12,9 @@ name                    prediction                                     execution
 ``filtered-pilco``      a distribution over beliefs (eqs. 5-10)        filter, ``m_{t|t}``
 ======================  =============================================  =====================
 
+Beyond the paper, ``filtered-pilco-belief``: Filtered PILCO whose policy sees the whole
+belief, its mean and log standard deviations (``policy_input="belief"``).
+
 A fifth method is one module that builds a :class:`Method` and calls :func:`register_method`;
 ``fpilco run --plugin my_module --algorithm my-method`` imports it (as do installed packages
 that declare an ``fpilco.methods`` entry point). See the README for an example.
@@ -43,12 +46,18 @@ class Method:
             the policy; the optimiser minimises ``prediction.cost_mean.sum()``.
         controller: the :class:`~algorithms.controllers.ControllerKind` run during execution.
         summary: one line for listings and reports.
+        policy_input: what the policy sees, ``"state"`` (a state estimate: the observation or
+            the belief mean, as the controller feeds it) or ``"belief"`` (the belief's mean
+            and log standard deviations; its ``predict`` then wraps the policy in a
+            :class:`~algorithms.core.BeliefPolicy`). It sets the policy's size
+            (:func:`~algorithms.policy.initial_policy_params`).
     """
 
     name: str
     predict: Callable
     controller: ControllerKind
     summary: str = ""
+    policy_input: str = "state"
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -57,10 +66,14 @@ class Method:
             raise ValueError(f"method {self.name!r}: predict must be callable")
         if not isinstance(self.controller, ControllerKind):
             raise ValueError(f"method {self.name!r}: controller must be a ControllerKind")
+        if self.policy_input not in ("state", "belief"):
+            raise ValueError(f"method {self.name!r}: policy_input must be 'state' or 'belief', "
+                             f"got {self.policy_input!r}")
 
 
 _REGISTRY: dict[str, Method] = {}
-_BUILTIN_MODULES = ("pilco", "dallaire", "deisenroth_peters", "filtered_pilco")
+_BUILTIN_MODULES = ("pilco", "dallaire", "deisenroth_peters", "filtered_pilco",
+                    "filtered_pilco_belief")
 _loaded = {"builtins": False, "entry_points": False}
 
 

@@ -421,7 +421,8 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
                                       p.get("policy_cost_pole_length")),
                       task, PolicyConfig(**p["policy"]), PolicySearchConfig(**p["search"]))
     start = initial_policy_params(learner.problem, learner.policy,
-                                  np.random.SeedSequence(p["seed"]))
+                                  np.random.SeedSequence(p["seed"]),
+                                  learner.method.policy_input)
     # the same evaluation environments for every method (paired comparison)
     seeds = stream(int(p["seed"]), "evaluation", 10_000).spawn(p["evaluation_executions"])
     step = policy_step(learner, start, shared.dynamics, shared.direct_params,

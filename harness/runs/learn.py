@@ -312,7 +312,8 @@ class LearningRun:
         config = self.config
         if not previous:
             return initial_policy_params(self.problem, config.policy,
-                                         stream(config.seed, "policy_start", index)), None
+                                         stream(config.seed, "policy_start", index),
+                                         self.method.policy_input), None
         if config.search.start_from == "previous":
             return previous[-1], index - 1
         costs = [float(search_objective(predict(self.method, params, fit.dynamics, self.problem,
@@ -323,7 +324,8 @@ class LearningRun:
         best = int(np.argmin(costs))
         if not np.isfinite(costs[best]):  # no earlier policy is predictable under this model
             return initial_policy_params(self.problem, config.policy,
-                                         stream(config.seed, "policy_start", index)), None
+                                         stream(config.seed, "policy_start", index),
+                                         self.method.policy_input), None
         return previous[best], config.random_episodes + best
 
     def _write_log(self, runs: Executions, index: int, kind: str) -> None:
