@@ -14,10 +14,13 @@ import jax
 import numpy as np
 
 import algorithms.core as core
+from algorithms.problem import ControlProblem
 
 HORIZON = 60
 NUM_INDUCING = 50
 NUM_CENTERS = 100
+# The rollouts' horizon and the paper's cost (l = 0.2 m, sigma_c = 0.25 m).
+ROLLOUT = {"horizon": HORIZON, "cost": ControlProblem().cost}
 
 
 def median_seconds(fn: Callable[[], Any], repeats: int, min_total: float = 0.5) -> float:
@@ -82,17 +85,16 @@ def bench_core() -> dict[str, Any]:
     policy_moments = jax.jit(core.policy_moments)
     value_grad = core.value_and_grad_unfiltered
     forward = jax.jit(core.expected_cost_unfiltered, static_argnames=("horizon",))
-    compile_vg = _compile_seconds(lambda: value_grad(policy, model, mu0, V0, Seps, Sw,
-                                                     horizon=HORIZON))
+    compile_vg = _compile_seconds(lambda: value_grad(policy, model, mu0, V0, Seps, Sw, **ROLLOUT))
     return {
         "sizes": {"inducing": NUM_INDUCING, "d": 5, "E": 4, "rbf_centers": NUM_CENTERS,
                   "horizon": HORIZON},
         "gp_moments_fitc_us": 1e6 * median_seconds(lambda: gp_moments(model, mu, S), 200),
         "policy_moments_us": 1e6 * median_seconds(lambda: policy_moments(policy, mu0, V0), 200),
         "unfiltered_forward_ms": 1e3 * median_seconds(
-            lambda: forward(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20),
+            lambda: forward(policy, model, mu0, V0, Seps, Sw, **ROLLOUT), 20),
         "unfiltered_value_and_grad_ms": 1e3 * median_seconds(
-            lambda: value_grad(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20),
+            lambda: value_grad(policy, model, mu0, V0, Seps, Sw, **ROLLOUT), 20),
         "unfiltered_value_and_grad_compile_s": compile_vg,
         "goal_unfiltered_value_and_grad_ms": 25.0,
     }
@@ -105,13 +107,13 @@ def bench_belief() -> dict[str, Any]:
     unfiltered = core.value_and_grad_unfiltered
     map_vg = core.value_and_grad_map
     compile_filtered = _compile_seconds(lambda: filtered(policy, model, mu0, V0, Seps, Sw,
-                                                         horizon=HORIZON))
+                                                         **ROLLOUT))
     filtered_ms, filtered_quartiles = _milliseconds(_call_seconds(
-        lambda: filtered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20))
+        lambda: filtered(policy, model, mu0, V0, Seps, Sw, **ROLLOUT), 20))
     unfiltered_ms, unfiltered_quartiles = _milliseconds(_call_seconds(
-        lambda: unfiltered(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 20))
+        lambda: unfiltered(policy, model, mu0, V0, Seps, Sw, **ROLLOUT), 20))
     map_ms = 1e3 * median_seconds(
-        lambda: map_vg(policy, model, mu0, V0, Seps, Sw, horizon=HORIZON), 50)
+        lambda: map_vg(policy, model, mu0, V0, Seps, Sw, **ROLLOUT), 50)
     filter_batch = jax.jit(
         jax.vmap(core.execution_filter_step, in_axes=(None, None, 0, 0, 0, None, None))
     )

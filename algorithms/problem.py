@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from algorithms.core.cost import SaturatingCost
 
 STATE_NAMES = ("x_c", "theta", "xdot_c", "thetadot")  # paper order, theta = 0 upright
 STATE_UNITS = ("m", "rad", "m/s", "rad/s")
@@ -49,11 +52,15 @@ def saturating_cost(x: Any, l: float = POLE_LENGTH, sigma_c: CostWidth = COST_WI
     """The paper's cost ``1 - exp(-d^2 / (2 sigma_c^2))`` of states ``x (..., 4)``, in [0, 1].
 
     ``d^2 = (x_c - l sin theta)^2 + (l - l cos theta)^2`` is the squared distance from the
-    pole's tip to the upright goal ``(0, l)``. ``xp`` is the array namespace (numpy for the
-    simulator's reward, ``jax.numpy`` in the core), so both use this one definition. Several
-    widths ``(sigma_1, .., sigma_n)`` give their scale mixture
-    ``1 - (1/n) sum_i exp(-d^2 / (2 sigma_i^2))`` (pilco-matlab's ``loss_cp``): the wide
-    widths give a gradient far from the goal, the narrow ones reward precision near it.
+    pole's tip to the upright goal ``(0, l)``; ``xp`` is the array namespace. Several widths
+    ``(sigma_1, .., sigma_n)`` give their scale mixture ``1 - (1/n) sum_i exp(-d^2 / (2
+    sigma_i^2))`` (pilco-matlab's ``loss_cp``): the wide widths give a gradient far from the
+    goal, the narrow ones reward precision near it.
+
+    This is the simulator's reward (numpy, no JAX). The learners' cost is the core's
+    :class:`algorithms.core.cost.SaturatingCost` (:attr:`ControlProblem.cost`), the same
+    formula, which the core keeps itself so that it imports nothing of the task
+    (``tests/test_cost.py`` checks that the two agree to rounding).
     """
     dx = x[..., 0] - l * xp.sin(x[..., 1])
     dy = l - l * xp.cos(x[..., 1])
@@ -144,6 +151,18 @@ class ControlProblem:
     def umax(self) -> np.ndarray:
         """``(F,)`` float64 ``u_max``."""
         return np.array(self.action_limit, dtype=np.float64)
+
+    @property
+    def cost(self) -> SaturatingCost:
+        """The cost as the core's data: ``SaturatingCost(pole_length, cost_width)``, the
+        object the core's rollouts take (:class:`algorithms.core.cost.SaturatingCost`).
+
+        The core is imported here, on first use, not at the top of this module: the simulator
+        imports this module and needs neither JAX nor the core.
+        """
+        from algorithms.core.cost import SaturatingCost
+
+        return SaturatingCost(self.pole_length, self.cost_width)
 
     def euler_mean(self) -> np.ndarray:
         """``(D, D + F)`` linear map ``x_{t+1} = x_t + dt [velocities]`` (positions advanced

@@ -205,12 +205,17 @@ def rollout_inputs():
     return tuple(g(f"rollout_filtered/in/{k}") for k in ("mu0", "V0", "Seps", "Sw"))
 
 
+# The rollout cases' cost: the paper's, l = 0.2 m and sigma_c = 0.25 m (those of cost_paper).
+PAPER_COST = core.SaturatingCost(0.2, 0.25)
+
+
 def rollout_steps() -> int:
     return int(g("rollout_filtered/in/H")) - 1  # H rows t = 0..H-1
 
 
 def test_rollout_filtered():
-    out = core.rollout_filtered(policy(), full_model(), *rollout_inputs(), rollout_steps())
+    out = core.rollout_filtered(policy(), full_model(), *rollout_inputs(), rollout_steps(),
+                                PAPER_COST)
     H = rollout_steps() + 1
     rows = np.concatenate(
         [out.mu_m, out.Sig_m.reshape(H, -1), out.Vbar.reshape(H, -1), out.cost_mean[:, None]], 1
@@ -219,14 +224,15 @@ def test_rollout_filtered():
 
 
 def test_rollout_unfiltered():
-    out = core.rollout_unfiltered(policy(), full_model(), *rollout_inputs(), rollout_steps())
+    out = core.rollout_unfiltered(policy(), full_model(), *rollout_inputs(), rollout_steps(),
+                                  PAPER_COST)
     H = rollout_steps() + 1
     rows = np.concatenate([out.mean, out.cov.reshape(H, -1), out.cost_mean[:, None]], 1)
     close(rows, "rollout_unfiltered/out/rows")
 
 
 def test_rollout_map():
-    out = core.rollout_map(policy(), full_model(), *rollout_inputs(), rollout_steps())
+    out = core.rollout_map(policy(), full_model(), *rollout_inputs(), rollout_steps(), PAPER_COST)
     close(np.concatenate([out.mean, out.cost[:, None]], 1), "rollout_map/out/rows")
 
 

@@ -134,6 +134,9 @@ def test_cost_moments_gradients():
     check_jitted_grads(lambda mm, B: jnp.stack(core.cartpole_cost_moments(mm, sym(B))), (m, S))
 
 
+COST = core.SaturatingCost(0.2, 0.25)  # the paper's: l = 0.2 m, sigma_c = 0.25 m
+
+
 def rollout_problem(seed=6):
     model = random_gp(seed)
     policy = random_policy(seed)
@@ -152,19 +155,20 @@ def test_rollout_total_cost_gradient_wrt_policy(objective):
     def f(centers, weights, lengthscales):
         p = dataclasses.replace(policy, centers=centers, weights=weights,
                                 lengthscales=lengthscales)
-        return objective(p, model, mu0, V0, Seps, Sw, 8)
+        return objective(p, model, mu0, V0, Seps, Sw, 8, COST)
 
     check_jitted_grads(f, (policy.centers, policy.weights, policy.lengthscales))
 
 
 def test_value_and_grad_helpers_agree_with_the_objective():
     model, policy, mu0, V0, Seps, Sw = rollout_problem(7)
-    value, grad = core.value_and_grad_filtered(policy, model, mu0, V0, Seps, Sw, horizon=10)
-    assert np.isclose(value, core.expected_cost_filtered(policy, model, mu0, V0, Seps, Sw, 10))
+    value, grad = core.value_and_grad_filtered(policy, model, mu0, V0, Seps, Sw, 10, COST)
+    assert np.isclose(value, core.expected_cost_filtered(policy, model, mu0, V0, Seps, Sw, 10,
+                                                         COST))
     leaves = jax.tree_util.tree_leaves(grad)
     assert all(np.all(np.isfinite(leaf)) for leaf in leaves)
     assert float(jnp.linalg.norm(grad.weights)) > 0
-    value_map, grad_map = core.value_and_grad_map(policy, model, mu0, V0, Seps, Sw, horizon=10)
+    value_map, grad_map = core.value_and_grad_map(policy, model, mu0, V0, Seps, Sw, 10, COST)
     assert np.isfinite(value_map)
     assert all(np.all(np.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(grad_map))
 
@@ -189,8 +193,9 @@ def test_value_and_grad_map_matches_finite_differences(seed):
     parameter space, matches a float64 central difference of ``total_cost_map``."""
     model, policy, mu0, V0, Seps, Sw = rollout_problem(seed)
     horizon = 10
-    value, grad = core.value_and_grad_map(policy, model, mu0, V0, Seps, Sw, horizon=horizon)
-    objective = jax.jit(lambda p: core.total_cost_map(p, model, mu0, V0, Seps, Sw, horizon))
+    value, grad = core.value_and_grad_map(policy, model, mu0, V0, Seps, Sw, horizon=horizon,
+                                          cost=COST)
+    objective = jax.jit(lambda p: core.total_cost_map(p, model, mu0, V0, Seps, Sw, horizon, COST))
     assert np.isclose(float(value), float(objective(policy)), rtol=1e-12, atol=0.0)
     assert grad.umax == policy.umax  # static: no gradient flows into the action bound
     rng = np.random.default_rng(100 + seed)

@@ -89,7 +89,7 @@ def test_filtered_pilcos_prediction_is_the_core_rollout_on_the_latent_marginal()
     prediction = predict(get_method("filtered-pilco"), params, dynamics, PROBLEM)
     rollout = core.rollout_filtered(rbf_policy(params, PROBLEM), dynamics.model, PROBLEM.mu0,
                                     PROBLEM.V0, dynamics.obs_noise_cov,
-                                    dynamics.process_noise_cov, PROBLEM.horizon)
+                                    dynamics.process_noise_cov, PROBLEM.horizon, PROBLEM.cost)
     np.testing.assert_allclose(prediction.state_cov, rollout.Sig_m + rollout.Vbar, rtol=1e-10,
                                atol=1e-14)
     np.testing.assert_allclose(prediction.cost_mean, rollout.cost_mean, rtol=1e-10)

@@ -3,6 +3,11 @@
 All functions are pure, jit-able and differentiable in their float arguments; arrays are
 float64 (``import algorithms`` enables x64). State order ``[x_c, theta, xdot_c, thetadot]``,
 ``theta = 0`` upright. ``C`` is always ``Sigma_in^{-1} Cov[in, out]`` in closed form.
+
+The core holds no task's numbers: a task's cost enters as data, a :class:`SaturatingCost`
+(built by ``algorithms.problem.ControlProblem.cost``), which the rollouts take as their last
+argument. ``direct_compile_count`` is the number of compiled Direct objectives in the process
+(for run reports).
 """
 
 import jax
@@ -18,9 +23,10 @@ from algorithms.core.belief import (
     filter_predict,
     filter_update,
 )
-from algorithms.core.cost import cartpole_cost, cartpole_cost_moments
+from algorithms.core.cost import SaturatingCost, cartpole_cost, cartpole_cost_moments
 from algorithms.core.direct import direct_nll, direct_nll_batch
 from algorithms.core.direct_config import DirectConfig
+from algorithms.core.direct_coordinates import compile_count as direct_compile_count
 from algorithms.core.direct_coordinates import direct_loss_and_gradient
 from algorithms.core.direct_init import DirectWarmStart
 from algorithms.core.direct_params import DirectParams, direct_loss, direct_model
@@ -86,6 +92,7 @@ __all__ = [
     "LinearPolicy",
     "MapRollout",
     "RBFPolicy",
+    "SaturatingCost",
     "TrainReport",
     "UnfilteredRollout",
     "augment",
@@ -93,6 +100,7 @@ __all__ = [
     "belief_update",
     "cartpole_cost",
     "cartpole_cost_moments",
+    "direct_compile_count",
     "direct_loss",
     "direct_loss_and_gradient",
     "direct_model",

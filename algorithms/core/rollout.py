@@ -5,8 +5,10 @@ function serves a whole learning run. The moment-matching steps are rematerialis
 gradient (``jax.checkpoint``): the backward pass recomputes each step's intermediates instead
 of storing them (faster here, see ``docs/performance.md``).
 
-All take ``(policy, model, mu0, V0, Seps, Sw, horizon)``: the policy first, as the argument the
-``value_and_grad_*`` functions differentiate. Rows are ``t = 0 .. horizon`` (``horizon + 1``
+All take ``(policy, model, mu0, V0, Seps, Sw, horizon, cost)``: the policy first, as the
+argument the ``value_and_grad_*`` functions differentiate, and the cost last, as data (a
+:class:`~algorithms.core.cost.SaturatingCost`, a pytree: its parameters are traced, so costs
+of the same shape share one compilation). Rows are ``t = 0 .. horizon`` (``horizon + 1``
 rows): the state distribution before the action at ``t`` and its cost. The objective is the
 sum of the expected costs over all rows (``gamma = 1``; the ``t = 0`` row is
 policy-independent). See ``docs/timeline.md``.
@@ -21,11 +23,10 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from algorithms.core.cost import cartpole_cost, cartpole_cost_moments
+from algorithms.core.cost import SaturatingCost
 from algorithms.core.gp import GPModel
 from algorithms.core.policy import RBFPolicy
 from algorithms.core.prediction import filtered_step, map_step, unfiltered_step
-from algorithms.problem import COST_WIDTH, POLE_LENGTH
 
 
 class UnfilteredRollout(NamedTuple):
@@ -72,8 +73,7 @@ def rollout_unfiltered(
     Seps: jax.Array,
     Sw: jax.Array,
     horizon: int,
-    l: float = POLE_LENGTH,
-    sigma_c: float | tuple[float, ...] = COST_WIDTH,
+    cost: SaturatingCost,
 ) -> UnfilteredRollout:
     """Unfiltered (PILCO, Deisenroth-Peters) prediction from ``X_0 ~ N(mu0, V0)``.
 
@@ -87,9 +87,7 @@ def rollout_unfiltered(
 
     _, (means, covs) = lax.scan(step, (mu0, V0), None, length=horizon)
     means, covs = _stack_first((mu0, V0), (means, covs))
-    cost_mean, cost_var = jax.vmap(lambda m, S: cartpole_cost_moments(m, S, l, sigma_c))(
-        means, covs
-    )
+    cost_mean, cost_var = jax.vmap(cost.moments)(means, covs)
     return UnfilteredRollout(means, covs, cost_mean, cost_var)
 
 
@@ -102,8 +100,7 @@ def rollout_filtered(
     Seps: jax.Array,
     Sw: jax.Array,
     horizon: int,
-    l: float = POLE_LENGTH,
-    sigma_c: float | tuple[float, ...] = COST_WIDTH,
+    cost: SaturatingCost,
 ) -> FilteredRollout:
     """Filtered PILCO prediction: a distribution over beliefs (paper eqs. 5-10).
 
@@ -121,9 +118,7 @@ def rollout_filtered(
     start = (mu0, jnp.zeros_like(V0), V0)
     _, rest = lax.scan(step, start, None, length=horizon)
     mu_m, Sig_m, Vbar = _stack_first(start, rest)
-    cost_mean, cost_var = jax.vmap(lambda m, S: cartpole_cost_moments(m, S, l, sigma_c))(
-        mu_m, Sig_m + Vbar
-    )
+    cost_mean, cost_var = jax.vmap(cost.moments)(mu_m, Sig_m + Vbar)
     return FilteredRollout(mu_m, Sig_m, Vbar, cost_mean, cost_var)
 
 
@@ -136,8 +131,7 @@ def rollout_map(
     Seps: jax.Array,
     Sw: jax.Array,
     horizon: int,
-    l: float = POLE_LENGTH,
-    sigma_c: float | tuple[float, ...] = COST_WIDTH,
+    cost: SaturatingCost,
 ) -> MapRollout:
     """Dallaire's MAP prediction: ``m_{t+1} = E_f f([m_t; pi(m_t)])`` with point costs ``c(m_t)``.
 
@@ -155,24 +149,27 @@ def rollout_map(
     means = jnp.concatenate([mu0[None], means], axis=0)
     _, last_action = map_step(model, policy, last)
     actions = jnp.concatenate([actions, last_action[None]], axis=0)
-    return MapRollout(means, actions, cartpole_cost(means, l, sigma_c))
+    return MapRollout(means, actions, cost.value(means))
 
 
-def expected_cost_unfiltered(policy, model, mu0, V0, Seps, Sw, horizon: int, **cost_kw):
+def expected_cost_unfiltered(policy, model, mu0, V0, Seps, Sw, horizon: int,
+                             cost: SaturatingCost) -> jax.Array:
     """Total expected cost ``sum_t E[c(X_t)]`` of the unfiltered prediction (a scalar)."""
-    return jnp.sum(rollout_unfiltered(policy, model, mu0, V0, Seps, Sw, horizon, **cost_kw)
+    return jnp.sum(rollout_unfiltered(policy, model, mu0, V0, Seps, Sw, horizon, cost)
                    .cost_mean)
 
 
-def expected_cost_filtered(policy, model, mu0, V0, Seps, Sw, horizon: int, **cost_kw):
+def expected_cost_filtered(policy, model, mu0, V0, Seps, Sw, horizon: int,
+                           cost: SaturatingCost) -> jax.Array:
     """Total expected cost of the filtered prediction (a scalar)."""
-    return jnp.sum(rollout_filtered(policy, model, mu0, V0, Seps, Sw, horizon, **cost_kw)
+    return jnp.sum(rollout_filtered(policy, model, mu0, V0, Seps, Sw, horizon, cost)
                    .cost_mean)
 
 
-def total_cost_map(policy, model, mu0, V0, Seps, Sw, horizon: int, **cost_kw):
+def total_cost_map(policy, model, mu0, V0, Seps, Sw, horizon: int,
+                   cost: SaturatingCost) -> jax.Array:
     """Total (deterministic) cost of the MAP prediction (a scalar)."""
-    return jnp.sum(rollout_map(policy, model, mu0, V0, Seps, Sw, horizon, **cost_kw).cost)
+    return jnp.sum(rollout_map(policy, model, mu0, V0, Seps, Sw, horizon, cost).cost)
 
 
 value_and_grad_unfiltered = jax.jit(

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from algorithms.core.cost import cartpole_cost_moments
+from algorithms.core.cost import SaturatingCost
 from algorithms.core.policy import RBFPolicy
 from algorithms.core.rollout import rollout_filtered, rollout_map, rollout_unfiltered
 from algorithms.dynamics import Dynamics
@@ -39,7 +39,7 @@ class Prediction(NamedTuple):
 def _arguments(dynamics: Dynamics, problem: ControlProblem) -> tuple:
     return (dynamics.model, jnp.asarray(problem.mu0), jnp.asarray(problem.V0),
             dynamics.obs_noise_cov, dynamics.process_noise_cov, problem.horizon,
-            problem.pole_length, problem.cost_width)
+            problem.cost)
 
 
 def unfiltered(policy: RBFPolicy, dynamics: Dynamics, problem: ControlProblem) -> Prediction:
@@ -69,12 +69,11 @@ def scored(prediction: Prediction, problem: ControlProblem) -> Prediction:
     width) from its state moments: each method's predicted cost is the moment-matched cost of
     its ``N(state_mean, state_cov)`` (a point cost at zero covariance), so a prediction made
     for a learner's cost can be compared with executions scored by the task's."""
-    mean, var = _cost_moments(problem.pole_length, problem.cost_width, prediction.state_mean,
-                              prediction.state_cov)
+    mean, var = _cost_moments(problem.cost, prediction.state_mean, prediction.state_cov)
     return prediction._replace(cost_mean=mean, cost_var=var)
 
 
-@partial(jax.jit, static_argnums=(0, 1))
-def _cost_moments(pole_length, cost_width, state_mean, state_cov):
-    return jax.vmap(lambda m, S: cartpole_cost_moments(m, S, pole_length, cost_width))(
-        state_mean, state_cov)
+@partial(jax.jit, static_argnums=0)
+def _cost_moments(cost: SaturatingCost, state_mean: jax.Array, state_cov: jax.Array):
+    """The cost's moments row by row: ``state_mean (T+1, D)``, ``state_cov (T+1, D, D)``."""
+    return jax.vmap(cost.moments)(state_mean, state_cov)

@@ -100,7 +100,7 @@ def policy_gain(policy: Any, goal: np.ndarray, index: int = 1) -> float:
     import jax
     import jax.numpy as jnp
 
-    from algorithms.core.policy import policy_action
+    from algorithms.core import policy_action
 
     goal = jnp.asarray(goal, dtype=jnp.float64)
 

@@ -44,7 +44,7 @@ from algorithms.checkpoint import (
     checkpoint_name,
     load_checkpoint,
 )
-from algorithms.core.direct_coordinates import compile_count as direct_compile_count
+from algorithms.core import direct_compile_count
 from algorithms.dynamics import DynamicsFit, learn_dynamics
 from algorithms.methods import get_method, load_plugin
 from algorithms.policy import PolicyParams, initial_policy_params

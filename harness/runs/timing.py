@@ -22,11 +22,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from algorithms.core.direct_config import DirectConfig
-from algorithms.core.direct_coordinates import direct_loss_and_gradient
-from algorithms.core.direct_train import train_direct
-from algorithms.core.gp import GPModel
-from algorithms.core.train import GPTrainConfig
+from algorithms.core import (
+    DirectConfig,
+    GPModel,
+    GPTrainConfig,
+    direct_loss_and_gradient,
+    train_direct,
+)
 from algorithms.dynamics import Dynamics
 from algorithms.methods import get_method
 from algorithms.policy import PolicyConfig, initial_policy_params
