@@ -84,6 +84,10 @@ class ControlProblem:
         cost_width: ``sigma_c`` (m), in the cost; a tuple of widths makes the cost their
             scale mixture (:func:`saturating_cost`).
         dt: control period (s).
+        frame_loss: probability that the camera loses a frame after the first (``dropout:P``
+            cameras, ``harness/simulation/cameras.py``; the flags of lost frames are observed,
+            so a learner knows this rate); Filtered PILCO's prediction plans with it
+            (``docs/belief-prediction.md`` §2a). 0: every frame arrives.
     """
 
     initial_mean: tuple[float, ...] = (0.0, math.pi, 0.0, 0.0)
@@ -95,8 +99,13 @@ class ControlProblem:
     pole_length: float = POLE_LENGTH
     cost_width: CostWidth = COST_WIDTH
     dt: float = CONTROL_TIMESTEP
+    frame_loss: float = 0.0
 
     def __post_init__(self) -> None:
+        loss = self.frame_loss
+        if isinstance(loss, bool) or not isinstance(loss, int | float) or not 0 <= loss <= 1:
+            raise ValueError(f"frame_loss must be a probability in [0, 1], got {loss!r}")
+        object.__setattr__(self, "frame_loss", float(loss))
         mean = np.asarray(self.initial_mean, dtype=np.float64)
         cov = np.asarray(self.initial_cov, dtype=np.float64)
         if mean.ndim != 1 or cov.shape != (mean.size, mean.size):
@@ -174,8 +183,10 @@ class ControlProblem:
         return phi
 
     def to_record(self) -> dict:
-        """A JSON-able description (for configs and checkpoints)."""
-        return {
+        """A JSON-able description (for configs and checkpoints); ``frame_loss`` only when
+        frames are lost, so records written before it existed keep their identity."""
+        loss = {"frame_loss": self.frame_loss} if self.frame_loss else {}
+        return {**loss,
             "initial_mean": list(self.initial_mean),
             "initial_cov": [list(row) for row in self.initial_cov],
             "horizon": self.horizon,
@@ -198,6 +209,7 @@ class ControlProblem:
             cost_width=(tuple(float(w) for w in record["cost_width"])
                         if isinstance(record["cost_width"], list) else float(record["cost_width"])),
             dt=float(record["dt"]),
+            frame_loss=float(record.get("frame_loss", 0.0)),
         )
 
 

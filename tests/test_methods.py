@@ -267,3 +267,43 @@ def test_the_belief_controller_is_the_filter_with_the_policy_on_mean_and_log_sd(
         m, V = core.filter_predict(dynamics.model, m, V, u, dynamics.process_noise_cov)
     assert len({round(float(core.policy_action(policy, np.concatenate([m, s]))[0]), 6)
                 for s in (np.zeros(4), -3 * np.ones(4))}) == 2  # the sd inputs matter
+
+
+def test_the_filtered_prediction_of_a_camera_that_loses_frames():
+    """``ControlProblem.frame_loss = p``: the rollout's first update is the lossless one (z_0
+    always arrives) and every later step is the filtered step with the lossy update
+    (``docs/belief-prediction.md`` §2a), step for step; losing more frames leaves the beliefs
+    less certain (a larger expected belief covariance at every later step); p = 0 is the
+    paper's prediction; the task's camera sets p and the record keeps it only when > 0."""
+    from dataclasses import replace as replace_field
+
+    from harness.simulation.env import TaskConfig
+
+    dynamics = _dynamics()
+    params = initial_policy_params(PROBLEM, PolicyConfig(num_basis=12), 9)
+    policy = rbf_policy(params, PROBLEM)
+    args = (dynamics.model, jnp.asarray(PROBLEM.mu0), jnp.asarray(PROBLEM.V0),
+            dynamics.obs_noise_cov, dynamics.process_noise_cov, PROBLEM.horizon, PROBLEM.cost)
+    plain = core.rollout_filtered(policy, *args)
+    lossy = core.rollout_filtered(policy, *args, frame_loss=0.4)
+    more = core.rollout_filtered(policy, *args, frame_loss=0.8)
+    carry = (jnp.asarray(PROBLEM.mu0), jnp.zeros((4, 4)), jnp.asarray(PROBLEM.V0))
+    for t in range(4):
+        carry = core.filtered_step(dynamics.model, policy, *carry, dynamics.obs_noise_cov,
+                                   dynamics.process_noise_cov, frame_loss=0.0 if t == 0 else 0.4)
+        for a, b in zip(carry, (lossy.mu_m[t + 1], lossy.Sig_m[t + 1], lossy.Vbar[t + 1]),
+                        strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
+    np.testing.assert_array_equal(lossy.Vbar[1], plain.Vbar[1])
+    traces = [np.trace(np.asarray(r.Vbar), axis1=1, axis2=2)[2:] for r in (plain, lossy, more)]
+    assert np.all(traces[0] < traces[1]) and np.all(traces[1] < traces[2])
+    prediction = predict(get_method("filtered-pilco"), params, dynamics,
+                         replace_field(PROBLEM, frame_loss=0.4))
+    np.testing.assert_allclose(prediction.cost_mean, lossy.cost_mean, rtol=1e-12)
+    assert TaskConfig(camera="dropout:0.25").problem().frame_loss == 0.25
+    assert "frame_loss" not in PROBLEM.to_record()
+    record = replace_field(PROBLEM, frame_loss=0.25).to_record()
+    assert type(PROBLEM).from_record(record).frame_loss == 0.25
+    for bad in (-0.1, 1.5, True):
+        with pytest.raises(ValueError, match="frame_loss"):
+            replace_field(PROBLEM, frame_loss=bad)

@@ -8,7 +8,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from algorithms.core.belief import belief_update
+from algorithms.core.belief import belief_update, lossy_belief_update
 from algorithms.core.gp import GPModel, gp_predict
 from algorithms.core.linalg import small_matmul, symmetrize, zero_action_block
 from algorithms.core.moments import gp_moments, gp_moments_hierarchical
@@ -71,9 +71,13 @@ class FilteredStepParts(NamedTuple):
     V_next: jax.Array  # Vbar_{t+1|t} including Sw
 
 
-def filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw) -> FilteredStepParts:
+def filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw,
+                        frame_loss: float = 0.0) -> FilteredStepParts:
     """:func:`filtered_step` returning all intermediates."""
-    mu_u, Sig_u, V_u = belief_update(mu_m, Sig_m, Vbar, Seps)
+    if frame_loss == 0.0:
+        mu_u, Sig_u, V_u = belief_update(mu_m, Sig_m, Vbar, Seps)
+    else:
+        mu_u, Sig_u, V_u = lossy_belief_update(mu_m, Sig_m, Vbar, Seps, frame_loss)
     # The policy sees the belief mean only, so its input covariance is Sigma^m_{t|t}, not
     # Sigma^m + Vbar (docs/belief-prediction.md §3); a BeliefPolicy sees the belief's
     # deterministic log standard deviations too.
@@ -90,16 +94,19 @@ def filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw) -> FilteredS
     )
 
 
-def filtered_step(model: GPModel, policy: RBFPolicy, mu_m, Sig_m, Vbar, Seps, Sw):
+def filtered_step(model: GPModel, policy: RBFPolicy, mu_m, Sig_m, Vbar, Seps, Sw,
+                  frame_loss: float = 0.0):
     """Filtered PILCO prediction step: the update with a random observation (paper eq. 7), the
     policy on the belief mean, the GP step at a hierarchically uncertain input (appendix E).
     (Its counterpart during execution, with a real observation, is
     :func:`algorithms.core.belief.execution_filter_step`.)
 
-    Args: all at ``t|t-1``: mu_m ``(D,)``, Sig_m, Vbar, Seps, Sw ``(D, D)``.
+    Args: all at ``t|t-1``: mu_m ``(D,)``, Sig_m, Vbar, Seps, Sw ``(D, D)``; frame_loss: the
+        probability that this step's frame is lost (a Python float; the update is then
+        :func:`~algorithms.core.belief.lossy_belief_update`).
     Returns: ``mu_m, Sig_m, Vbar`` at ``t+1|t`` (``Vbar`` includes ``Sw``).
     """
-    parts = filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw)
+    parts = filtered_step_parts(model, policy, mu_m, Sig_m, Vbar, Seps, Sw, frame_loss)
     return parts.mu_next, parts.Sig_next, parts.V_next
 
 

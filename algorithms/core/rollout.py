@@ -91,7 +91,7 @@ def rollout_unfiltered(
     return UnfilteredRollout(means, covs, cost_mean, cost_var)
 
 
-@partial(jax.jit, static_argnames=("horizon",))
+@partial(jax.jit, static_argnames=("horizon", "frame_loss"))
 def rollout_filtered(
     policy: RBFPolicy,
     model: GPModel,
@@ -101,22 +101,32 @@ def rollout_filtered(
     Sw: jax.Array,
     horizon: int,
     cost: SaturatingCost,
+    frame_loss: float = 0.0,
 ) -> FilteredRollout:
     """Filtered PILCO prediction: a distribution over beliefs (paper eqs. 5-10).
 
     Starts from ``(mu^m, Sigma^m, Vbar)_{0|-1} = (mu0, 0, V0)``, the prior updated with ``z_0``
     before ``u_0`` as in execution (``docs/timeline.md``); each step is update, policy on the
     belief mean, hierarchical GP step. The cost is taken on ``N(mu^m, Sigma^m + Vbar)`` at
-    ``t|t-1``, the implied distribution of the latent state.
+    ``t|t-1``, the implied distribution of the latent state. ``frame_loss`` (a Python float):
+    the probability that a frame after ``z_0`` is lost (``docs/belief-prediction.md`` §2a).
     """
 
-    @partial(jax.checkpoint, prevent_cse=False)  # safe in a scan body (no CSE across steps)
-    def step(carry, _):
-        nxt = filtered_step(model, policy, *carry, Seps, Sw)
-        return nxt, nxt
+    def step_with(loss):
+        @partial(jax.checkpoint, prevent_cse=False)  # safe in a scan body (no CSE across steps)
+        def step(carry, _):
+            nxt = filtered_step(model, policy, *carry, Seps, Sw, frame_loss=loss)
+            return nxt, nxt
+
+        return step
 
     start = (mu0, jnp.zeros_like(V0), V0)
-    _, rest = lax.scan(step, start, None, length=horizon)
+    if frame_loss == 0.0:
+        _, rest = lax.scan(step_with(0.0), start, None, length=horizon)
+    else:  # z_0 always arrives (cameras.py), the later frames with probability 1 - frame_loss
+        first, _ = step_with(0.0)(start, None)
+        _, later = lax.scan(step_with(frame_loss), first, None, length=horizon - 1)
+        rest = _stack_first(first, later)
     mu_m, Sig_m, Vbar = _stack_first(start, rest)
     cost_mean, cost_var = jax.vmap(cost.moments)(mu_m, Sig_m + Vbar)
     return FilteredRollout(mu_m, Sig_m, Vbar, cost_mean, cost_var)

@@ -50,8 +50,10 @@ def unfiltered(policy: RBFPolicy, dynamics: Dynamics, problem: ControlProblem) -
 
 def filtered(policy: RBFPolicy, dynamics: Dynamics, problem: ControlProblem) -> Prediction:
     """Filtered PILCO's distribution over beliefs; the latent state is
-    ``N(mu^m, Sigma^m + Vbar)`` (``docs/belief-prediction.md``)."""
-    out = rollout_filtered(policy, *_arguments(dynamics, problem))
+    ``N(mu^m, Sigma^m + Vbar)`` (``docs/belief-prediction.md``; with the problem's
+    ``frame_loss``, the update of a camera that loses frames, §2a)."""
+    out = rollout_filtered(policy, *_arguments(dynamics, problem),
+                           frame_loss=problem.frame_loss)
     return Prediction(out.cost_mean, out.cost_var, out.mu_m, out.Sig_m + out.Vbar)
 
 

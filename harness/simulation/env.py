@@ -156,6 +156,7 @@ class TaskConfig:
             pole_length=self.pole_length,
             cost_width=self.cost_width,
             dt=CONTROL_TIMESTEP,
+            frame_loss=Camera.parse(self.camera).drop_probability,
         )
 
 
