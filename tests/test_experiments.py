@@ -265,11 +265,18 @@ def test_the_learning_benchmark_runs_its_deciding_rows_seed_by_seed_first():
 
     seeds = tuple(range(1, 11))
     ids = [job.job_id for job in jobs_of(experiment_spec("learning-benchmark", "paper", seeds))]
+    rows = {row.name: row for row in BENCHMARK_ROWS}
     expected = {f"{row.name}-seed{seed}" for row in BENCHMARK_ROWS
-                for seed in seeds[:row.seed_count]}
+                for seed in row.seeds_of(seeds)}
     assert len(ids) == len(set(ids)) and set(ids) == expected
     first = [i for i in ids if i.rsplit("-seed", 1)[0] in BENCHMARK_FIRST]
     assert ids[:len(first)] == first
-    order = [(int(i.rsplit("-seed", 1)[1]), BENCHMARK_FIRST.index(i.rsplit("-seed", 1)[0]))
-             for i in first]
+    # Seed-major: the k-th seed of every deciding row before the (k+1)-th of any (a row with
+    # an explicit seed list runs its seeds in that list's order).
+    order = []
+    for job_id in first:
+        name, seed = job_id.rsplit("-seed", 1)
+        order.append((rows[name].seeds_of(seeds).index(int(seed)), BENCHMARK_FIRST.index(name)))
     assert order == sorted(order)
+    assert rows["learning-policy-restarts"].seeds_of(seeds) == (4, 8, 5, 3, 9, 7, 10)
+    assert rows["learning-policy-restarts"].seeds_of((1, 2, 3)) == (3,)

@@ -421,7 +421,7 @@ def test_learning_benchmark_report_gives_each_row_its_success_rate_and_unfinishe
     assert list(rows) == [row.name for row in BENCHMARK_ROWS]
     for row in BENCHMARK_ROWS:
         cells = rows[row.name]
-        if row.name == "tuned":
+        if row.name == "tuned" or not row.seeds_of((1,)):  # unfinished, or no seed 1
             assert cells[2] == "not run"
             continue
         summaries = [json.loads(line) for line in
