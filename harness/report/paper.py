@@ -168,72 +168,119 @@ def _row(quantity: str, paper: str, measured: str | None, judged: tuple[str, str
     return Comparison(quantity, paper, measured, agrees, note)
 
 
+NEED_COMMON_DATASET = "needs a common-dataset folder"
+
+
 def comparison_rows(measured: Measured) -> list[Comparison]:
     """The paper-vs-measured table, one row per stated number (module docstring)."""
+    return [*_z_rows(measured), *_gain_rows(measured), *_dataset_rows(measured),
+            _learnt_row(measured), _sweep_row(measured), *_time_rows(measured),
+            *_exponent_rows(measured)]
+
+
+def _z_rows(measured: Measured) -> list[Comparison]:
+    """The minimum rank-sum z of Filtered PILCO against each other method (common-dataset)."""
     from harness.report.figures import method_label
 
-    rows: list[Comparison] = []
-    cd = measured.presets.get("common-dataset")
-    need_cd = "needs a common-dataset folder"
+    rows = []
     for method, paper in PAPER_Z_MIN.items():
         ours = None if measured.z_min is None else measured.z_min.get(method)
         rows.append(_row(f"min rank-sum z over t = T/2..T, Filtered PILCO vs "
                          f"{method_label(method)}", f"{paper:.2f}",
                          None if ours is None else f"{ours:.2f}",
-                         None if ours is None else judge_z(ours, paper), cd, need_cd))
+                         None if ours is None else judge_z(ours, paper),
+                         measured.presets.get("common-dataset"), NEED_COMMON_DATASET))
+    return rows
+
+
+def _gain_rows(measured: Measured) -> list[Comparison]:
+    """Each policy's linearised gain at the goal (common-dataset)."""
+    from harness.report.figures import method_label
+
+    rows = []
     for method, paper in PAPER_GAIN.items():
         ours = None if measured.gains is None else measured.gains.get(method)
         rows.append(_row(f"policy gain d u / d theta at the goal, {method_label(method)} "
                          "(N/rad)", f"{paper:.1f}", None if ours is None else f"{ours:.1f}",
-                         None if ours is None else judge_gain(ours, paper), cd, need_cd))
-    labels = {"episodes": "data set: episodes (1 random + 10 PILCO)",
-              "seconds": "data set: seconds of interaction", "N": "data set: transitions N",
-              "M": "dynamics pseudo-inputs M", "P": "policy RBF centres P",
-              "T": "horizon T (timesteps per episode)"}
+                         None if ours is None else judge_gain(ours, paper),
+                         measured.presets.get("common-dataset"), NEED_COMMON_DATASET))
+    return rows
+
+
+DATASET_LABELS = {"episodes": "data set: episodes (1 random + 10 PILCO)",
+                  "seconds": "data set: seconds of interaction", "N": "data set: transitions N",
+                  "M": "dynamics pseudo-inputs M", "P": "policy RBF centres P",
+                  "T": "horizon T (timesteps per episode)"}
+
+
+def _dataset_rows(measured: Measured) -> list[Comparison]:
+    """The sizes of the common data set, its model and policy against the paper's."""
+    rows = []
     for key, paper in PAPER_DATASET.items():
         ours = None if measured.dataset is None else measured.dataset.get(key)
-        rows.append(_row(labels[key], f"{paper:g}", None if ours is None else f"{ours:g}",
-                         None if ours is None else judge_exact(ours, paper), cd, need_cd))
+        rows.append(_row(DATASET_LABELS[key], f"{paper:g}", None if ours is None else f"{ours:g}",
+                         None if ours is None else judge_exact(ours, paper),
+                         measured.presets.get("common-dataset"), NEED_COMMON_DATASET))
+    return rows
+
+
+def _learnt_row(measured: Measured) -> Comparison:
+    """The episode by which Filtered PILCO learnt in the full-RL experiment (compared only
+    at the paper's noise factor k = 3)."""
     rl = measured.presets.get("full-rl")
     if measured.learnt is None:
-        rows.append(_row("full RL: Filtered PILCO learnt by episode", "7", None, None, rl,
-                         "needs a full-rl folder"))
-    else:
-        episode, noise, seeds, episodes = measured.learnt
-        agrees, note = judge_episode(episode, PAPER_LEARNT_EPISODE, episodes)
-        note = (f"first episode whose seed-mean (over {seeds} seed(s)) mean cost over "
-                f"t = T/2..T is below 0.2; {note}")
-        if not math.isclose(noise, PAPER_NOISE_FACTOR):
-            agrees, note = "n/a", f"{note}; run at k = {noise:g}, not the paper's k = 3"
-        rows.append(_row("full RL (k = 3): Filtered PILCO learnt by episode",
-                         str(PAPER_LEARNT_EPISODE), "never" if episode is None else str(episode),
-                         (agrees, note), rl, ""))
+        return _row("full RL: Filtered PILCO learnt by episode", "7", None, None, rl,
+                    "needs a full-rl folder")
+    episode, noise, seeds, episodes = measured.learnt
+    agrees, note = judge_episode(episode, PAPER_LEARNT_EPISODE, episodes)
+    note = (f"first episode whose seed-mean (over {seeds} seed(s)) mean cost over "
+            f"t = T/2..T is below 0.2; {note}")
+    if not math.isclose(noise, PAPER_NOISE_FACTOR):
+        agrees, note = "n/a", f"{note}; run at k = {noise:g}, not the paper's k = 3"
+    return _row("full RL (k = 3): Filtered PILCO learnt by episode", str(PAPER_LEARNT_EPISODE),
+                "never" if episode is None else str(episode), (agrees, note), rl, "")
+
+
+def _sweep_row(measured: Measured) -> Comparison:
+    """The noise sweep's claim: alike at low noise, Filtered PILCO ahead as k grows."""
     sweep = measured.sweep
-    rows.append(_row("noise sweep: alike at low noise, Filtered PILCO ahead as k grows "
-                     "(final empirical loss)", "Filtered PILCO ahead at high k",
-                     None if not sweep else ", ".join(
-                         f"k = {k:g}: {p:.1f} / {f:.1f}" for k, (p, f) in sorted(sweep.items())),
-                     None if not sweep else judge_sweep(sweep),
-                     measured.presets.get("noise-sweep"), "needs a noise-sweep folder"))
+    return _row("noise sweep: alike at low noise, Filtered PILCO ahead as k grows "
+                "(final empirical loss)", "Filtered PILCO ahead at high k",
+                None if not sweep else ", ".join(
+                    f"k = {k:g}: {p:.1f} / {f:.1f}" for k, (p, f) in sorted(sweep.items())),
+                None if not sweep else judge_sweep(sweep),
+                measured.presets.get("noise-sweep"), "needs a noise-sweep folder")
+
+
+def _time_rows(measured: Measured) -> list[Comparison]:
+    """The training times of the data set and of one policy (common-dataset)."""
+    rows = []
     for key, quantity in (("dataset", "training time: PILCO on the data set (hours)"),
                           ("policy", "training time: re-optimising one policy (hours)")):
         ours = None if measured.hours is None else measured.hours.get(key)
         rows.append(_row(quantity, f"{PAPER_HOURS[key]:g}",
                          None if ours is None else f"{ours:.3g}",
-                         None if ours is None else judge_time(ours, PAPER_HOURS[key]), cd,
-                         need_cd))
+                         None if ours is None else judge_time(ours, PAPER_HOURS[key]),
+                         measured.presets.get("common-dataset"), NEED_COMMON_DATASET))
+    return rows
+
+
+def _exponent_rows(measured: Measured) -> list[Comparison]:
+    """The fitted growth exponents of the timing experiment against the stated complexities."""
+    from harness.report.figures import method_label
+
     tm = measured.presets.get("timing")
     if measured.exponents is None:
-        rows.append(_row("growth exponents (timing)", "see the timing section", None, None, tm,
-                         "needs a timing folder"))
-    else:
-        for (group, variable), ours in measured.exponents.items():
-            paper = (PAPER_EXPONENTS["dynamics"] if group == "dynamics" else
-                     PAPER_EXPONENTS["dallaire"] if group == "dallaire" else
-                     PAPER_EXPONENTS["policy"])[variable]
-            what = ("dynamics learning" if group == "dynamics"
-                    else f"policy optimisation, {method_label(group)}")
-            rows.append(_row(f"growth exponent of {what} in {variable}", f"{paper:g}",
-                             "—" if ours is None else f"{ours:.2f}",
-                             judge_exponent(ours, paper), tm, ""))
+        return [_row("growth exponents (timing)", "see the timing section", None, None, tm,
+                     "needs a timing folder")]
+    rows = []
+    for (group, variable), ours in measured.exponents.items():
+        paper = (PAPER_EXPONENTS["dynamics"] if group == "dynamics" else
+                 PAPER_EXPONENTS["dallaire"] if group == "dallaire" else
+                 PAPER_EXPONENTS["policy"])[variable]
+        what = ("dynamics learning" if group == "dynamics"
+                else f"policy optimisation, {method_label(group)}")
+        rows.append(_row(f"growth exponent of {what} in {variable}", f"{paper:g}",
+                         "—" if ours is None else f"{ours:.2f}",
+                         judge_exponent(ours, paper), tm, ""))
     return rows

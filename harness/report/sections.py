@@ -158,116 +158,207 @@ def collect_common_dataset(experiment: Experiment) -> CommonDataset:
                          float(dynamics_record.get("wall_time_s", 0.0)), steps)
 
 
+@dataclass(frozen=True)
+class CommonDatasetStatistics:
+    """What the common-data-set section reports, computed once from the policy jobs.
+
+    Attributes:
+        t: the timesteps ``0..T``; start: the first timestep of the window ``T/2..T``;
+        n: the executions per method (the same n environments for every method).
+        summaries: method -> :func:`~harness.report.statistics.execution_summary`.
+        z: other method -> rank-sum z per timestep against Filtered PILCO; z_min: its minimum
+            over the window.
+        gains: method -> d u / d theta of its policy at the goal (N/rad).
+        tests: other method -> the paired signed-rank test of the window means against
+            Filtered PILCO; adjusted: its Holm-adjusted p.
+    """
+
+    t: np.ndarray
+    start: int
+    n: int
+    summaries: dict[str, dict[str, float]]
+    z: dict[str, np.ndarray]
+    z_min: dict[str, float]
+    gains: dict[str, float]
+    tests: dict[str, dict[str, float]]
+    adjusted: dict[str, float]
+
+    @property
+    def window(self) -> str:
+        """The window of the statistics, as the text writes it."""
+        return f"t = {self.start}..{len(self.t) - 1}"
+
+
+def _common_dataset_statistics(data: CommonDataset) -> CommonDatasetStatistics:
+    """Every statistic of the section: per-method summaries, the per-timestep rank-sum z and
+    the paired tests against Filtered PILCO, and the policy gains."""
+    jobs = data.jobs
+    filtered = jobs["filtered-pilco"].latent_cost
+    others = {m: job for m, job in jobs.items() if m != "filtered-pilco"}
+    z = {m: ranksum_z(job.latent_cost, filtered) for m, job in others.items()}
+    tests = {m: paired_window_test(job.latent_cost, filtered) for m, job in others.items()}
+    adjusted = dict(zip(tests, holm_adjusted([r["pvalue"] for r in tests.values()]),
+                        strict=True))
+    return CommonDatasetStatistics(
+        t=np.arange(data.steps + 1), start=window_start(data.steps),
+        n=next(iter(jobs.values())).latent_cost.shape[0],
+        summaries={m: execution_summary(job.latent_cost) for m, job in jobs.items()},
+        z=z, z_min={m: window_minimum(values) for m, values in z.items()},
+        gains={m: policy_gain(job.policy, job.goal) for m, job in jobs.items()},
+        tests=tests, adjusted=adjusted)
+
+
 def render_common_dataset(data: CommonDataset, out: Path, document: Document,
                           measured: Measured) -> Arrays:
-    T, jobs = data.steps, data.jobs
-    t = np.arange(T + 1)
-    start = window_start(T)
-    n = next(iter(jobs.values())).latent_cost.shape[0]
-    summaries = {m: execution_summary(job.latent_cost) for m, job in jobs.items()}
-    z = {m: ranksum_z(job.latent_cost, jobs["filtered-pilco"].latent_cost)
-         for m, job in jobs.items() if m != "filtered-pilco"}
-    z_min = {m: window_minimum(values) for m, values in z.items()}
-    gains = {m: policy_gain(job.policy, job.goal) for m, job in jobs.items()}
+    """The common-data-set section (paper section 6.1): its finding first, then the cost
+    figures and the per-method table, the rank-sum z, the paired test and the policy gains."""
+    stats = _common_dataset_statistics(data)
+    windows = {m: stats.summaries[m]["window_mean"] for m in data.jobs}
+    document.add(Heading(1, "Common data set (paper section 6.1)"),
+                 Paragraph(_common_dataset_intro(data, stats)),
+                 Paragraph(_common_dataset_finding(windows, stats.tests, stats.adjusted,
+                                                   stats.z_min, stats.window)),
+                 *_common_dataset_cost_figures(data, stats, out),
+                 _common_dataset_method_table(data, stats),
+                 *_wilcoxon_blocks(stats, out),
+                 *_paired_test_blocks(stats),
+                 *_policy_gain_blocks(data, stats))
+    _record_common_dataset(data, stats, measured)
+    return _common_dataset_arrays(data, stats)
 
-    document.add(Heading(1, "Common data set (paper section 6.1)"), Paragraph(
+
+def _common_dataset_intro(data: CommonDataset, stats: CommonDatasetStatistics) -> str:
+    """How the data set was collected and the policies optimised and executed."""
+    dataset = data.dataset
+    return (
         f"One PILCO learning run of 1 random + {data.experiment.sizes.dataset_episodes} "
-        f"episodes collected the data ({data.dataset['episodes']:g} episodes, N = "
-        f"{data.dataset['N']:g} transitions, {data.dataset['seconds']:.3g} s of interaction); "
+        f"episodes collected the data ({dataset['episodes']:g} episodes, N = "
+        f"{dataset['N']:g} transitions, {dataset['seconds']:.3g} s of interaction); "
         "one dynamics model was learnt from all of it (Direct method, M = "
-        f"{data.dataset['M']:g} pseudo-inputs); each method optimised its policy (P = "
-        f"{data.dataset['P']:g} RBF centres) from the same random start with its own "
-        f"prediction and was executed n = {n} times in the same n environments (paired). "
-        f"Horizon T = {T}; the window of the statistics is t = {start}..{T}."))
-    conclusion_at = len(document.blocks)  # the finding opens the section, once computed
-    path, relative = _figure_path(out, "common-dataset_fig5_predicted_cost")
+        f"{dataset['M']:g} pseudo-inputs); each method optimised its policy (P = "
+        f"{dataset['P']:g} RBF centres) from the same random start with its own "
+        f"prediction and was executed n = {stats.n} times in the same n environments (paired). "
+        f"Horizon T = {data.steps}; the window of the statistics is {stats.window}.")
+
+
+def _common_dataset_cost_figures(data: CommonDataset, stats: CommonDatasetStatistics,
+                                 out: Path) -> list[Image]:
+    """Paper Fig. 5 (each method's predicted cost) and Fig. 6 (the empirical cost)."""
+    jobs, t, start = data.jobs, stats.t, stats.start
+    path, fig5 = _figure_path(out, "common-dataset_fig5_predicted_cost")
     fig.band_figure(path, [_method_band(m, i, t, job.predicted_cost_mean,
                                         np.sqrt(np.maximum(job.predicted_cost_var, 0.0)))
                            for i, (m, job) in enumerate(jobs.items())],
                     "Predicted cost per timestep (paper Fig. 5)", "timestep t", "cost", start)
-    document.add(Image(relative, "paper Fig. 5: predicted cost per timestep, mean ± 1 sd of "
-                                 "each method's own prediction (Dallaire's MAP prediction has "
-                                 "no variance; PILCO and Deisenroth & Peters make the same "
-                                 "prediction, so their curves coincide: solid and dotted)"))
-    path, relative = _figure_path(out, "common-dataset_fig6_empirical_cost")
+    path, fig6 = _figure_path(out, "common-dataset_fig6_empirical_cost")
     fig.band_figure(path, [_method_band(m, i, t, *mean_sd(job.latent_cost))
                            for i, (m, job) in enumerate(jobs.items())],
                     "Empirical cost per timestep (paper Fig. 6)", "timestep t", "cost", start)
-    document.add(Image(relative, f"paper Fig. 6: empirical cost per timestep, mean ± 1 sd "
-                                 f"over the n = {n} executions"))
-    document.add(Table(
+    return [Image(fig5, "paper Fig. 5: predicted cost per timestep, mean ± 1 sd of "
+                        "each method's own prediction (Dallaire's MAP prediction has "
+                        "no variance; PILCO and Deisenroth & Peters make the same "
+                        "prediction, so their curves coincide: solid and dotted)"),
+            Image(fig6, f"paper Fig. 6: empirical cost per timestep, mean ± 1 sd "
+                        f"over the n = {stats.n} executions")]
+
+
+def _common_dataset_method_table(data: CommonDataset, stats: CommonDatasetStatistics) -> Table:
+    """Per method: predicted and empirical total cost, window cost, balanced fraction, time."""
+    summaries = stats.summaries
+    return Table(
         ["method", "predicted total cost", "empirical total cost (mean ± sd)",
-         f"mean empirical cost t = {start}..{T}", f"fraction balanced (< {BALANCED_COST:g})",
+         f"mean empirical cost {stats.window}", f"fraction balanced (< {BALANCED_COST:g})",
          "policy optimisation (s)", "iterations"],
         [[fig.method_label(m), fmt(job.predicted_total),
           pm(summaries[m]["total_mean"], summaries[m]["total_sd"]),
           fmt(summaries[m]["window_mean"], 3), fmt(summaries[m]["balanced_fraction"]),
-          seconds(job.policy_s), str(job.iterations)] for m, job in jobs.items()],
+          seconds(job.policy_s), str(job.iterations)] for m, job in data.jobs.items()],
         "Per method (total cost: the sum of the costs over t = 0..T; balanced: an execution "
         "whose mean cost over the window is below 0.2; the optimisation time includes JAX "
-        "compilation where the persistent cache did not hold it):"))
+        "compilation where the persistent cache did not hold it):")
 
-    document.add(Heading(2, "Wilcoxon rank-sum test"), Paragraph(
-        "At every timestep t, `scipy.stats.ranksums(other_costs[:, t], filtered_costs[:, t])"
-        ".statistic` over the n executions of each method (positive: Filtered PILCO's costs "
-        f"are lower; |z| > 1.96 is significant at 5 %). The table gives its minimum over "
-        f"t = {start}..{T}."))
-    document.add(Table(
-        ["Filtered PILCO vs", f"min z, t = {start}..{T}", "at t", f"z at t = {T}",
-         "paper min z"],
-        [[fig.method_label(m), fmt(z_min[m]), str(start + int(np.argmin(values[start:]))),
-          fmt(float(values[-1])), fmt(PAPER_Z_MIN.get(m))] for m, values in z.items()]))
+
+def _wilcoxon_blocks(stats: CommonDatasetStatistics, out: Path) -> list[Any]:
+    """The paper's statistic: the per-timestep rank-sum z, its table and figure."""
+    start, T = stats.start, len(stats.t) - 1
     path, relative = _figure_path(out, "common-dataset_wilcoxon_z")
-    fig.z_figure(path, t, z, start)
-    document.add(Image(relative, "Wilcoxon rank-sum z of each method's costs against "
-                                 "Filtered PILCO's, per timestep"))
-    tests = {m: paired_window_test(job.latent_cost, jobs["filtered-pilco"].latent_cost)
-             for m, job in jobs.items() if m != "filtered-pilco"}
-    adjusted = dict(zip(tests, holm_adjusted([r["pvalue"] for r in tests.values()]),
-                        strict=True))
-    document.add(Heading(2, "Pre-specified paired test"), Paragraph(
-        f"The per-timestep z above is the paper's statistic; its minimum over a window is "
-        f"not a test with a known error rate. The test fixed in advance for each comparison: "
-        f"the Wilcoxon signed-rank test (`scipy.stats.wilcoxon`, two-sided) of each "
-        f"execution's mean cost over t = {start}..{T}, paired by execution (the methods ran "
-        f"in the same n = {n} environments), with Holm's correction over the "
-        f"{len(tests)} comparisons (`statsmodels.stats.multitest.multipletests`)."))
-    document.add(Table(
-        ["Filtered PILCO vs", "median paired difference (other − Filtered PILCO)",
-         "signed-rank statistic", "p", "Holm-adjusted p", "significant at 5 %"],
-        [[fig.method_label(m), fmt(r["median_difference"], 3), fmt(r["statistic"], 1),
-          f"{r['pvalue']:.2g}", f"{adjusted[m]:.2g}",
-          "yes" if adjusted[m] < 0.05 else "no"] for m, r in tests.items()]))
+    fig.z_figure(path, stats.t, stats.z, start)
+    return [
+        Heading(2, "Wilcoxon rank-sum test"), Paragraph(
+            "At every timestep t, `scipy.stats.ranksums(other_costs[:, t], "
+            "filtered_costs[:, t]).statistic` over the n executions of each method (positive: "
+            "Filtered PILCO's costs are lower; |z| > 1.96 is significant at 5 %). The table "
+            f"gives its minimum over {stats.window}."),
+        Table(["Filtered PILCO vs", f"min z, {stats.window}", "at t", f"z at t = {T}",
+               "paper min z"],
+              [[fig.method_label(m), fmt(stats.z_min[m]),
+                str(start + int(np.argmin(values[start:]))), fmt(float(values[-1])),
+                fmt(PAPER_Z_MIN.get(m))] for m, values in stats.z.items()]),
+        Image(relative, "Wilcoxon rank-sum z of each method's costs against "
+                        "Filtered PILCO's, per timestep")]
 
-    windows = {m: summaries[m]["window_mean"] for m in jobs}
-    document.blocks.insert(conclusion_at, Paragraph(
-        _common_dataset_finding(windows, tests, adjusted, z_min, f"t = {start}..{T}")))
+
+def _paired_test_blocks(stats: CommonDatasetStatistics) -> list[Any]:
+    """The test fixed in advance: signed-rank of the paired window means, Holm-corrected."""
+    tests, adjusted = stats.tests, stats.adjusted
+    return [
+        Heading(2, "Pre-specified paired test"), Paragraph(
+            "The per-timestep z above is the paper's statistic; its minimum over a window is "
+            "not a test with a known error rate. The test fixed in advance for each "
+            "comparison: the Wilcoxon signed-rank test (`scipy.stats.wilcoxon`, two-sided) of "
+            f"each execution's mean cost over {stats.window}, paired by execution (the "
+            f"methods ran in the same n = {stats.n} environments), with Holm's correction "
+            f"over the {len(tests)} comparisons (`statsmodels.stats.multitest.multipletests`)."),
+        Table(["Filtered PILCO vs", "median paired difference (other − Filtered PILCO)",
+               "signed-rank statistic", "p", "Holm-adjusted p", "significant at 5 %"],
+              [[fig.method_label(m), fmt(r["median_difference"], 3), fmt(r["statistic"], 1),
+                f"{r['pvalue']:.2g}", f"{adjusted[m]:.2g}",
+                "yes" if adjusted[m] < 0.05 else "no"] for m, r in tests.items()])]
+
+
+def _policy_gain_blocks(data: CommonDataset, stats: CommonDatasetStatistics) -> list[Any]:
+    """Each policy's linearised gain at the goal against the paper's."""
+    jobs = data.jobs
     same = _same_policy(jobs["pilco"].policy, jobs["deisenroth-peters"].policy)
-    document.add(Heading(2, "Linearised policy gain at the goal"), Paragraph(
-        "d u / d theta (N/rad) of the deterministic policy `policy_action(policy, x)` at the "
-        "upright goal x = [0, 0, 0, 0], by `jax.grad` (theta = 0 upright; a negative gain "
-        "pushes the cart under a falling pole). PILCO and Deisenroth & Peters optimise the same "
-        "prediction from the same start: their optimised policies are "
-        f"{'identical' if same else 'different (they should be identical)'} here."))
-    document.add(Table(["method", "d u / d theta (N/rad)", "paper"],
-                       [[fig.method_label(m), fmt(gains[m], 1), fmt(PAPER_GAIN.get(m), 1)]
-                        for m in jobs]))
+    return [
+        Heading(2, "Linearised policy gain at the goal"), Paragraph(
+            "d u / d theta (N/rad) of the deterministic policy `policy_action(policy, x)` at "
+            "the upright goal x = [0, 0, 0, 0], by `jax.grad` (theta = 0 upright; a negative "
+            "gain pushes the cart under a falling pole). PILCO and Deisenroth & Peters "
+            "optimise the same prediction from the same start: their optimised policies are "
+            f"{'identical' if same else 'different (they should be identical)'} here."),
+        Table(["method", "d u / d theta (N/rad)", "paper"],
+              [[fig.method_label(m), fmt(stats.gains[m], 1), fmt(PAPER_GAIN.get(m), 1)]
+               for m in jobs])]
 
-    measured.z_min, measured.gains, measured.dataset = z_min, gains, dict(data.dataset)
+
+def _record_common_dataset(data: CommonDataset, stats: CommonDatasetStatistics,
+                           measured: Measured) -> None:
+    """What the paper-vs-measured table compares: z minima, gains, the data set, hours."""
+    measured.z_min, measured.gains = stats.z_min, stats.gains
+    measured.dataset = dict(data.dataset)
+    policy_s = float(np.mean([job.policy_s for job in data.jobs.values()]))
     measured.hours = {"dataset": data.dataset_timing["wall_s"] / 3600.0,
-                      "policy": float(np.mean([job.policy_s for job in jobs.values()])) / 3600}
-    arrays: Arrays = {"methods": np.array(list(jobs)), "t": t, "window_start": np.array(start)}
-    for m, job in jobs.items():
+                      "policy": policy_s / 3600}
+
+
+def _common_dataset_arrays(data: CommonDataset, stats: CommonDatasetStatistics) -> Arrays:
+    """The raw arrays of ``data/common-dataset.npz``: each method's costs and gain, and the
+    z and paired test of each comparison."""
+    arrays: Arrays = {"methods": np.array(list(data.jobs)), "t": stats.t,
+                      "window_start": np.array(stats.start)}
+    for m, job in data.jobs.items():
         arrays[f"{m}/latent_cost"] = job.latent_cost
         arrays[f"{m}/predicted_cost_mean"] = job.predicted_cost_mean
         arrays[f"{m}/predicted_cost_var"] = job.predicted_cost_var
         arrays[f"{m}/predicted_total"] = np.array(job.predicted_total)
-        arrays[f"{m}/policy_gain"] = np.array(gains[m])
-        if m in z:
-            arrays[f"z/{m}"] = z[m]
-            arrays[f"paired_test/{m}"] = np.array([tests[m]["median_difference"],
-                                                   tests[m]["statistic"], tests[m]["pvalue"],
-                                                   adjusted[m]])
+        arrays[f"{m}/policy_gain"] = np.array(stats.gains[m])
+        if m in stats.z:
+            test = stats.tests[m]
+            arrays[f"z/{m}"] = stats.z[m]
+            arrays[f"paired_test/{m}"] = np.array([test["median_difference"],
+                                                   test["statistic"], test["pvalue"],
+                                                   stats.adjusted[m]])
     return arrays
 
 
@@ -335,63 +426,158 @@ def collect_full_rl(experiment: Experiment) -> FullRL:
     return FullRL(experiment, {m: sorted(runs[m], key=lambda r: r.seed) for m in order})
 
 
-def render_full_rl(data: FullRL, out: Path, document: Document, measured: Measured) -> Arrays:
-    runs = data.runs
-    seeds = sorted({run.seed for group in runs.values() for run in group})
-    noise = next(iter(runs.values()))[0].noise_factor
-    steps = next(iter(runs.values()))[0].mean_cost.shape[1] - 1
-    start = window_start(steps)
-    episodes = {m: group[0].episodes for m, group in runs.items()}
-    predicted = {m: _stack(group, "predicted_total") for m, group in runs.items()}  # (S, E)
-    empirical = {m: _stack(group, "total_cost").mean(axis=2) for m, group in runs.items()}
-    window = {m: _stack(group, "window_mean").mean(axis=2) for m, group in runs.items()}
+@dataclass(frozen=True)
+class LearningCurves:
+    """The full-rl section's per-episode curves, per method, stacked over its seeds.
 
-    document.add(Heading(1, "Full reinforcement learning (paper section 6.2)"), Paragraph(
-        f"Each method learnt from its own data at noise factor k = {noise:g}: 1 random episode, "
-        f"then {len(next(iter(episodes.values())))} learning episodes, for {len(seeds)} seed(s) "
-        f"({', '.join(map(str, seeds))}); each episode's controller was evaluated on "
-        f"{next(iter(runs.values()))[0].total_cost.shape[1]} executions. Loss: the sum of the "
-        f"costs over t = 0..{steps}. Bands: mean ± 1 standard error over the seeds (the "
-        f"paper's Fig. 8), thin lines: each seed; tables: mean ± 1 sd."))
-    conclusion_at = len(document.blocks)  # the finding opens the section, once computed
-    path, relative = _figure_path(out, "full-rl_fig7_predicted_loss")
-    fig.band_figure(path, [_method_band(m, i, episodes[m], *mean_se(predicted[m]),
-                                        members=predicted[m]) for i, m in enumerate(runs)],
-                    "Predicted loss per episode (paper Fig. 7)", "episode", "predicted loss",
-                    markers=True)
-    document.add(Image(relative, "paper Fig. 7: predicted loss (the optimised policy's "
-                                 "predicted total cost) per episode, mean ± 1 standard error "
-                                 "over seeds; thin lines: each seed"))
-    path, relative = _figure_path(out, "full-rl_fig8_empirical_loss")
-    fig.band_figure(path, [_method_band(m, i, episodes[m], *mean_se(empirical[m]),
-                                        members=empirical[m]) for i, m in enumerate(runs)],
-                    "Empirical loss per episode (paper Fig. 8)", "episode", "empirical loss",
-                    markers=True)
-    document.add(Image(relative, "paper Fig. 8: empirical loss (mean over the evaluation's "
-                                 "executions) per episode, mean ± 1 standard error over seeds "
-                                 "as the paper's; thin lines: each seed"))
-    learnt = {m: first_below(episodes[m], window[m].mean(axis=0)) for m in runs}
-    per_seed = {m: {run.seed: first_below(episodes[m], window[m][i])
-                    for i, run in enumerate(group)} for m, group in runs.items()}
-    document.add(Table(
-        ["method", *[f"seed {s}" for s in seeds], "seed-mean curve", "seeds that learnt"],
+    Attributes:
+        seeds: every seed run (sorted); noise: the noise factor k; steps: T; start: the first
+            timestep of the window ``T/2..T``.
+        episodes: method -> the learning episodes' numbers ``(E,)``.
+        predicted: method -> predicted loss ``(S, E)``; empirical: method -> empirical loss,
+            the mean over the executions ``(S, E)``; window: method -> the executions' mean
+            cost over the window ``(S, E)``.
+        learnt: method -> the first episode its seed-mean window cost fell below the
+            threshold (None: never); per_seed: method -> seed -> that episode for the seed.
+    """
+
+    seeds: list[int]
+    noise: float
+    steps: int
+    start: int
+    episodes: dict[str, np.ndarray]
+    predicted: dict[str, np.ndarray]
+    empirical: dict[str, np.ndarray]
+    window: dict[str, np.ndarray]
+    learnt: dict[str, int | None]
+    per_seed: dict[str, dict[int, int | None]]
+
+    @property
+    def learning_episodes(self) -> int:
+        """The number of learning episodes each run had."""
+        return len(next(iter(self.episodes.values())))
+
+
+def _learning_curves(data: FullRL) -> LearningCurves:
+    """The curves and first-learnt episodes of every method's runs."""
+    runs = data.runs
+    first = next(iter(runs.values()))[0]
+    steps = first.mean_cost.shape[1] - 1
+    episodes = {m: group[0].episodes for m, group in runs.items()}
+    window = {m: _stack(group, "window_mean").mean(axis=2) for m, group in runs.items()}
+    return LearningCurves(
+        seeds=sorted({run.seed for group in runs.values() for run in group}),
+        noise=first.noise_factor, steps=steps, start=window_start(steps), episodes=episodes,
+        predicted={m: _stack(group, "predicted_total") for m, group in runs.items()},
+        empirical={m: _stack(group, "total_cost").mean(axis=2) for m, group in runs.items()},
+        window=window,
+        learnt={m: first_below(episodes[m], window[m].mean(axis=0)) for m in runs},
+        per_seed={m: {run.seed: first_below(episodes[m], window[m][i])
+                      for i, run in enumerate(group)} for m, group in runs.items()})
+
+
+def render_full_rl(data: FullRL, out: Path, document: Document, measured: Measured) -> Arrays:
+    """The full-RL section (paper section 6.2): its finding first, then the loss figures and
+    the tables of the first-learnt episodes, the final episode and the success rates."""
+    runs = data.runs
+    curves = _learning_curves(data)
+    document.add(Heading(1, "Full reinforcement learning (paper section 6.2)"),
+                 Paragraph(_full_rl_intro(data, curves)),
+                 Paragraph(_full_rl_finding(data, curves)),
+                 *_full_rl_figures(data, curves, out),
+                 _first_learnt_table(data, curves),
+                 _full_rl_final_table(data, curves),
+                 _full_rl_success_table(data, curves))
+    if "filtered-pilco" in runs:
+        measured.learnt = (curves.learnt["filtered-pilco"], curves.noise,
+                           len(runs["filtered-pilco"]), len(curves.episodes["filtered-pilco"]))
+    arrays = _run_arrays([run for group in runs.values() for run in group])
+    arrays["methods"], arrays["seeds"] = np.array(list(runs)), np.array(curves.seeds)
+    return arrays
+
+
+def _full_rl_intro(data: FullRL, curves: LearningCurves) -> str:
+    """What was run: noise factor, episodes, seeds, executions; what the bands show."""
+    seeds = curves.seeds
+    return (
+        f"Each method learnt from its own data at noise factor k = {curves.noise:g}: 1 random "
+        f"episode, then {curves.learning_episodes} learning episodes, for {len(seeds)} "
+        f"seed(s) ({', '.join(map(str, seeds))}); each episode's controller was evaluated on "
+        f"{next(iter(data.runs.values()))[0].total_cost.shape[1]} executions. Loss: the sum "
+        f"of the costs over t = 0..{curves.steps}. Bands: mean ± 1 standard error over the "
+        f"seeds (the paper's Fig. 8), thin lines: each seed; tables: mean ± 1 sd.")
+
+
+def _full_rl_finding(data: FullRL, curves: LearningCurves) -> str:
+    """The section's finding in numbers: seeds that learnt, and the seed-mean curve's first
+    episode below the threshold, against the paper's claim."""
+    rates = ", ".join(
+        f"{fig.method_label(m)} "
+        f"{_rate_text(sum(e is not None for e in curves.per_seed[m].values()), len(group))}"
+        for m, group in data.runs.items())
+    firsts = ", ".join(f"{fig.method_label(m)} {_episode_text(curves.learnt[m])}"
+                       for m in data.runs)
+    return (f"**Finding.** Seeds that learnt (evaluation mean cost over t = "
+            f"{curves.start}..{curves.steps} below {BALANCED_COST:g}) by the last of the "
+            f"{curves.learning_episodes} episodes: {rates}; first episode of the seed-mean "
+            f"curve below it: {firsts}. The paper: Filtered PILCO learnt by episode 7 at "
+            f"k = 3, the others later or not at all.")
+
+
+def _full_rl_figures(data: FullRL, curves: LearningCurves, out: Path) -> list[Image]:
+    """Paper Fig. 7 (predicted loss per episode) and Fig. 8 (empirical loss per episode)."""
+    images = []
+    for loss, name, title, caption in (
+            (curves.predicted, "full-rl_fig7_predicted_loss",
+             ("Predicted loss per episode (paper Fig. 7)", "episode", "predicted loss"),
+             "paper Fig. 7: predicted loss (the optimised policy's predicted total cost) per "
+             "episode, mean ± 1 standard error over seeds; thin lines: each seed"),
+            (curves.empirical, "full-rl_fig8_empirical_loss",
+             ("Empirical loss per episode (paper Fig. 8)", "episode", "empirical loss"),
+             "paper Fig. 8: empirical loss (mean over the evaluation's executions) per "
+             "episode, mean ± 1 standard error over seeds as the paper's; thin lines: each "
+             "seed")):
+        path, relative = _figure_path(out, name)
+        fig.band_figure(path, [_method_band(m, i, curves.episodes[m], *mean_se(loss[m]),
+                                            members=loss[m]) for i, m in enumerate(data.runs)],
+                        *title, markers=True)
+        images.append(Image(relative, caption))
+    return images
+
+
+def _first_learnt_table(data: FullRL, curves: LearningCurves) -> Table:
+    """The first episode below the threshold per seed and of the seed-mean curve."""
+    per_seed = curves.per_seed
+    return Table(
+        ["method", *[f"seed {s}" for s in curves.seeds], "seed-mean curve",
+         "seeds that learnt"],
         [[fig.method_label(m),
-          *[_episode_text(per_seed[m][s]) if s in per_seed[m] else "—" for s in seeds],
-          _episode_text(learnt[m]),
+          *[_episode_text(per_seed[m][s]) if s in per_seed[m] else "—" for s in curves.seeds],
+          _episode_text(curves.learnt[m]),
           f"{sum(e is not None for e in per_seed[m].values())}/{len(group)}"]
-         for m, group in runs.items()],
-        f"First episode at which the mean cost over t = {start}..{steps} (mean over the "
-        f"executions) fell below {BALANCED_COST:g} (episode 0 is the random one):"))
-    document.add(Table(
+         for m, group in data.runs.items()],
+        f"First episode at which the mean cost over t = {curves.start}..{curves.steps} (mean "
+        f"over the executions) fell below {BALANCED_COST:g} (episode 0 is the random one):")
+
+
+def _full_rl_final_table(data: FullRL, curves: LearningCurves) -> Table:
+    """The final episode's losses, window cost and balanced fraction per method."""
+    return Table(
         ["method", "seeds", "final predicted loss", "final empirical loss",
-         f"final mean cost t = {start}..{steps}", "final fraction balanced"],
-        [[fig.method_label(m), str(len(group)), pm(*mean_sd(predicted[m][:, -1])),
-          pm(*mean_sd(empirical[m][:, -1])), fmt(float(window[m][:, -1].mean()), 3),
+         f"final mean cost t = {curves.start}..{curves.steps}", "final fraction balanced"],
+        [[fig.method_label(m), str(len(group)), pm(*mean_sd(curves.predicted[m][:, -1])),
+          pm(*mean_sd(curves.empirical[m][:, -1])),
+          fmt(float(curves.window[m][:, -1].mean()), 3),
           fmt(float(np.mean(_stack(group, "window_mean")[:, -1] < BALANCED_COST)))]
-         for m, group in runs.items()],
-        "The final episode (mean ± sd over seeds; balanced over all executions of all seeds):"))
-    final_empirical = {m: empirical[m][:, -1] for m in runs}
-    document.add(Table(
+         for m, group in data.runs.items()],
+        "The final episode (mean ± sd over seeds; balanced over all executions of all seeds):")
+
+
+def _full_rl_success_table(data: FullRL, curves: LearningCurves) -> Table:
+    """Seeds below the threshold per episode, with intervals of the final rate and loss."""
+    window = curves.window
+    final_empirical = {m: curves.empirical[m][:, -1] for m in data.runs}
+    return Table(
         ["method", "seeds below 0.2 at each episode", "final episode: rate (95 % interval)",
          "final empirical loss: mean (95 % bootstrap interval)"],
         [[fig.method_label(m),
@@ -400,27 +586,11 @@ def render_full_rl(data: FullRL, out: Path, document: Document, measured: Measur
           _rate_text(int(np.sum(window[m][:, -1] < BALANCED_COST)), len(group)),
           f"{fmt(float(final_empirical[m].mean()))} "
           f"({_interval_text(bootstrap_mean_interval(final_empirical[m]))})"]
-         for m, group in runs.items()],
+         for m, group in data.runs.items()],
         f"Success per episode: the number of seeds whose evaluation's mean cost over "
-        f"t = {start}..{steps} is below {BALANCED_COST:g} (Clopper-Pearson interval of the "
-        f"final rate; percentile bootstrap over seeds, `scipy.stats.bootstrap`):"))
-    document.blocks.insert(conclusion_at, Paragraph(
-        f"**Finding.** Seeds that learnt (evaluation mean cost over t = {start}..{steps} "
-        f"below {BALANCED_COST:g}) by the last of the {len(next(iter(episodes.values())))} "
-        f"episodes: " + ", ".join(
-            f"{fig.method_label(m)} "
-            f"{_rate_text(sum(e is not None for e in per_seed[m].values()), len(group))}"
-            for m, group in runs.items())
-        + "; first episode of the seed-mean curve below it: " + ", ".join(
-            f"{fig.method_label(m)} {_episode_text(learnt[m])}" for m in runs)
-        + ". The paper: Filtered PILCO learnt by episode 7 at k = 3, the others later or "
-        "not at all."))
-    if "filtered-pilco" in runs:
-        measured.learnt = (learnt["filtered-pilco"], noise, len(runs["filtered-pilco"]),
-                           len(episodes["filtered-pilco"]))
-    arrays = _run_arrays([run for group in runs.values() for run in group])
-    arrays["methods"], arrays["seeds"] = np.array(list(runs)), np.array(seeds)
-    return arrays
+        f"t = {curves.start}..{curves.steps} is below {BALANCED_COST:g} (Clopper-Pearson "
+        f"interval of the final rate; percentile bootstrap over seeds, "
+        f"`scipy.stats.bootstrap`):")
 
 
 @dataclass(frozen=True)
@@ -445,72 +615,131 @@ def _method_rank(method: str) -> int:
     return PAPER_METHODS.index(method) if method in PAPER_METHODS else len(PAPER_METHODS)
 
 
+@dataclass(frozen=True)
+class SweepLosses:
+    """The noise sweep's losses per (method, k), stacked over the seeds.
+
+    Attributes:
+        levels: the noise factors k (ascending); methods: in the report's order; seeds: every
+            seed run (sorted); steps: T; start: the first timestep of the window ``T/2..T``.
+        pooled: (method, k) -> empirical loss of every execution of every seed ``(E, S n)``.
+        predicted: (method, k) -> predicted loss ``(S, E)``.
+    """
+
+    levels: list[float]
+    methods: list[str]
+    seeds: list[int]
+    steps: int
+    start: int
+    pooled: dict[tuple[str, float], np.ndarray]
+    predicted: dict[tuple[str, float], np.ndarray]
+
+
+def _sweep_losses(data: NoiseSweep) -> SweepLosses:
+    """The empirical and predicted losses of every (method, k) of the sweep."""
+    runs = data.runs
+    steps = next(iter(runs.values()))[0].mean_cost.shape[1] - 1
+    return SweepLosses(
+        levels=sorted({k for _, k in runs}),
+        methods=sorted({m for m, _ in runs}, key=_method_rank),
+        seeds=sorted({run.seed for group in runs.values() for run in group}),
+        steps=steps, start=window_start(steps),
+        pooled={key: np.concatenate(list(_stack(group, "total_cost")), axis=1)
+                for key, group in runs.items()},
+        predicted={key: _stack(group, "predicted_total") for key, group in runs.items()})
+
+
 def render_noise_sweep(data: NoiseSweep, out: Path, document: Document,
                        measured: Measured) -> Arrays:
-    runs = data.runs
-    levels = sorted({k for _, k in runs})
-    methods = sorted({m for m, _ in runs}, key=_method_rank)
-    colors = {m: fig.method_color(m, i) for i, m in enumerate(methods)}
-    steps = next(iter(runs.values()))[0].mean_cost.shape[1] - 1
-    start = window_start(steps)
-    pooled = {key: np.concatenate(list(_stack(group, "total_cost")), axis=1)  # (E, S n)
-              for key, group in runs.items()}
-    predicted = {key: _stack(group, "predicted_total") for key, group in runs.items()}
-    seeds = sorted({run.seed for group in runs.values() for run in group})
+    """The noise-sweep section (paper section 6.3): its conclusion first (when both PILCO
+    and Filtered PILCO ran), then Fig. 9, Fig. 10 and the final episode per noise factor."""
+    losses = _sweep_losses(data)
+    document.add(Heading(1, "Noise sweep (paper section 6.3)"),
+                 Paragraph(_sweep_intro(data, losses)))
+    sweep = _final_loss_pairs(data, losses)
+    if sweep is not None:
+        measured.sweep = sweep
+        document.add(Paragraph(_sweep_conclusion(sweep)))
+    document.add(*_sweep_figures(data, losses, out), _sweep_table(data, losses))
+    arrays = _run_arrays([run for group in data.runs.values() for run in group])
+    arrays["methods"], arrays["noise_levels"] = np.array(losses.methods), np.array(losses.levels)
+    arrays["seeds"] = np.array(losses.seeds)
+    return arrays
 
-    document.add(Heading(1, "Noise sweep (paper section 6.3)"), Paragraph(
-        f"PILCO and Filtered PILCO learning at noise factors k = "
-        f"{', '.join(f'{k:g}' for k in levels)} for {len(seeds)} seed(s); "
-        f"{len(next(iter(runs.values()))[0].episodes)} learning episode(s) each. Bands and "
-        "error bars: ± 1 sd over all executions of all seeds (empirical) or over seeds "
-        "(predicted)."))
-    conclusion_at = len(document.blocks)  # the conclusion opens the section, once known
+
+def _sweep_intro(data: NoiseSweep, losses: SweepLosses) -> str:
+    """What was run: noise factors, seeds, episodes; what the bands show."""
+    return (f"PILCO and Filtered PILCO learning at noise factors k = "
+            f"{', '.join(f'{k:g}' for k in losses.levels)} for {len(losses.seeds)} seed(s); "
+            f"{len(next(iter(data.runs.values()))[0].episodes)} learning episode(s) each. "
+            "Bands and error bars: ± 1 sd over all executions of all seeds (empirical) or "
+            "over seeds (predicted).")
+
+
+def _final_loss_pairs(data: NoiseSweep, losses: SweepLosses
+                      ) -> dict[float, tuple[float, float]] | None:
+    """k -> (PILCO's, Filtered PILCO's) final-episode empirical loss, at every k both ran;
+    None when the sweep lacks one of the two methods."""
+    if not {"pilco", "filtered-pilco"} <= set(losses.methods):
+        return None
+    pooled = losses.pooled
+    return {k: (float(pooled[("pilco", k)][-1].mean()),
+                float(pooled[("filtered-pilco", k)][-1].mean()))
+            for k in losses.levels if ("pilco", k) in data.runs
+            and ("filtered-pilco", k) in data.runs}
+
+
+def _sweep_figures(data: NoiseSweep, losses: SweepLosses, out: Path) -> list[Image]:
+    """Paper Fig. 9 (empirical loss per episode, a panel per k) and Fig. 10 (final-episode
+    loss against k)."""
+    runs, methods = data.runs, losses.methods
     panels = {f"k = {k:g}": [_method_band(m, i, runs[(m, k)][0].episodes,
-                                          *mean_sd(pooled[(m, k)], axis=1))
-                             for i, m in enumerate(methods) if (m, k) in runs] for k in levels}
-    path, relative = _figure_path(out, "noise-sweep_fig9_empirical_loss")
+                                          *mean_sd(losses.pooled[(m, k)], axis=1))
+                             for i, m in enumerate(methods) if (m, k) in runs]
+              for k in losses.levels}
+    path, fig9 = _figure_path(out, "noise-sweep_fig9_empirical_loss")
     fig.panels_figure(path, panels, "Empirical loss per episode (paper Fig. 9)", "episode",
                       "empirical loss")
-    document.add(Image(relative, "paper Fig. 9: empirical loss per episode for each noise "
-                                 "factor k, PILCO against Filtered PILCO"))
+    path, fig10 = _figure_path(out, "noise-sweep_fig10_final_loss")
+    fig.sweep_figure(path, _final_loss_bands(data, losses),
+                     "Final-episode loss against noise (paper Fig. 10)")
+    return [Image(fig9, "paper Fig. 9: empirical loss per episode for each noise "
+                        "factor k, PILCO against Filtered PILCO"),
+            Image(fig10, "paper Fig. 10: final-episode empirical (solid) and predicted "
+                         "(dashed) loss against the noise factor k")]
+
+
+def _final_loss_bands(data: NoiseSweep, losses: SweepLosses) -> list[fig.Band]:
+    """Per method, its final-episode empirical and predicted loss (mean ± sd) against k."""
     bands = []
-    for m in methods:
-        ks = np.array([k for k in levels if (m, k) in runs])
-        final = [mean_sd(pooled[(m, k)][-1]) for k in ks]
-        bands.append(fig.Band(f"{fig.method_label(m)}, empirical", ks,
-                              np.array([f[0] for f in final]), np.array([f[1] for f in final]),
-                              colors[m], "-", fig.method_style(m)[1]))
-        final = [mean_sd(predicted[(m, k)][:, -1]) for k in ks]
-        bands.append(fig.Band(f"{fig.method_label(m)}, predicted", ks,
-                              np.array([f[0] for f in final]), np.array([f[1] for f in final]),
-                              colors[m], "--", fig.method_style(m)[1]))
-    path, relative = _figure_path(out, "noise-sweep_fig10_final_loss")
-    fig.sweep_figure(path, bands, "Final-episode loss against noise (paper Fig. 10)")
-    document.add(Image(relative, "paper Fig. 10: final-episode empirical (solid) and predicted "
-                                 "(dashed) loss against the noise factor k"))
+    for i, m in enumerate(losses.methods):
+        color, marker = fig.method_color(m, i), fig.method_style(m)[1]
+        ks = np.array([k for k in losses.levels if (m, k) in data.runs])
+        for kind, style, final in (
+                ("empirical", "-", [mean_sd(losses.pooled[(m, k)][-1]) for k in ks]),
+                ("predicted", "--", [mean_sd(losses.predicted[(m, k)][:, -1]) for k in ks])):
+            bands.append(fig.Band(f"{fig.method_label(m)}, {kind}", ks,
+                                  np.array([f[0] for f in final]),
+                                  np.array([f[1] for f in final]), color, style, marker))
+    return bands
+
+
+def _sweep_table(data: NoiseSweep, losses: SweepLosses) -> Table:
+    """The final episode per (k, method): losses, window cost, balanced, first learnt."""
     rows = []
-    for (m, k), group in runs.items():
+    for (m, k), group in data.runs.items():
         windows = _stack(group, "window_mean")[:, -1]  # (S, n)
         rows.append([f"{k:g}", fig.method_label(m), str(len(group)),
-                     pm(*mean_sd(predicted[(m, k)][:, -1])), pm(*mean_sd(pooled[(m, k)][-1])),
+                     pm(*mean_sd(losses.predicted[(m, k)][:, -1])),
+                     pm(*mean_sd(losses.pooled[(m, k)][-1])),
                      fmt(float(windows.mean()), 3), fmt(float(np.mean(windows < BALANCED_COST))),
                      ", ".join(_episode_text(first_below(r.episodes, r.window_mean.mean(axis=1)))
                                for r in group)])
-    document.add(Table(
+    return Table(
         ["k", "method", "seeds", "final predicted loss", "final empirical loss",
-         f"final mean cost t = {start}..{steps}", "final fraction balanced",
+         f"final mean cost t = {losses.start}..{losses.steps}", "final fraction balanced",
          "first episode below 0.2 (per seed)"], rows,
-        "The final episode per noise factor (empirical: mean ± sd over all executions):"))
-    if {"pilco", "filtered-pilco"} <= set(methods):
-        measured.sweep = {k: (float(pooled[("pilco", k)][-1].mean()),
-                              float(pooled[("filtered-pilco", k)][-1].mean()))
-                          for k in levels if ("pilco", k) in runs
-                          and ("filtered-pilco", k) in runs}
-        document.blocks.insert(conclusion_at, Paragraph(_sweep_conclusion(measured.sweep)))
-    arrays = _run_arrays([run for group in runs.values() for run in group])
-    arrays["methods"], arrays["noise_levels"] = np.array(methods), np.array(levels)
-    arrays["seeds"] = np.array(seeds)
-    return arrays
+        "The final episode per noise factor (empirical: mean ± sd over all executions):")
 
 
 # -- timing -----------------------------------------------------------------------------------
@@ -659,8 +888,36 @@ def _median_first_text(first: list[int | None], episodes: int) -> str:
 
 def render_learning_benchmark(data: LearningBenchmark, out: Path, document: Document,
                               measured: Measured) -> Arrays:
+    """The learning-benchmark section: its finding first, then the seeds learnt by each
+    episode, the table of every row and the jobs not finished yet."""
+    document.add(Heading(1, "Learning benchmark"), Paragraph(_benchmark_intro(data)),
+                 Paragraph(_benchmark_finding(data)),
+                 *_learnt_by_episode_images(data, out),
+                 Table(["row", "method", "learnt", "95 % interval",
+                        "median first episode (every seed; one that never learnt counts as "
+                        "later than all)",
+                        "first episode per seed", "episode time (dynamics / policy / evaluation)"],
+                       [_benchmark_row(name, row, runs)
+                        for name, (row, runs) in data.rows.items()],
+                       "Seeds that learnt within the run's episodes:"),
+                 *_unfinished_paragraphs(data.unfinished))
+    return _benchmark_arrays(data)
+
+
+def _first_learnt(runs: list[BenchmarkRun]) -> list[int | None]:
+    """Per run, the first episode its evaluation fell below the threshold (None: never)."""
+    return [first_below(r.episodes, r.window_mean) for r in runs]
+
+
+def _phase_seconds(runs: list[BenchmarkRun]) -> np.ndarray:
+    """``(E, 3)``: seconds of each phase (:data:`PHASES`) of every episode of every run."""
+    return np.concatenate([r.phase_s for r in runs]) if runs else np.zeros((0, 3))
+
+
+def _benchmark_intro(data: LearningBenchmark) -> str:
+    """What each row runs, when a seed counts as learnt, and what the times are."""
     sizes = data.experiment.sizes
-    document.add(Heading(1, "Learning benchmark"), Paragraph(
+    return (
         f"Which learner configurations learn the swing-up: each row runs one method from a "
         f"random episode through {sizes.sweep_episodes} learning episode(s) per seed; a seed "
         f"*learnt* at the first episode whose evaluation "
@@ -668,59 +925,76 @@ def render_learning_benchmark(data: LearningBenchmark, out: Path, document: Docu
         f"executions) has a mean cost over t = T/2..T "
         f"below {BALANCED_COST:g}. Rows from `paper` down add one learner option each "
         f"(harness/runs/experiments.py, BENCHMARK_ROWS). Success intervals: 95 % "
-        f"Clopper-Pearson. Times: median seconds per learning episode on one core."))
-    conclusion_at = len(document.blocks)
-    table, arrays, rates = [], {}, {}
-    for name, (row, runs) in data.rows.items():
-        first = [first_below(r.episodes, r.window_mean) for r in runs]
-        learnt = [e for e in first if e is not None]
-        low, high = success_interval(len(learnt), len(runs))
-        if runs:
-            rates[name] = _rate_text(len(learnt), len(runs))
-        phases = np.concatenate([r.phase_s for r in runs]) if runs else np.zeros((0, 3))
-        median = np.median(phases, axis=0) if len(phases) else np.full(3, np.nan)
-        table.append([
-            name, f"{row.algorithm} k = {row.noise_factor:g}",
-            f"{len(learnt)}/{len(runs)}" if runs else "not run",
-            _interval_text((low, high)) if runs else "—",
-            _median_first_text(first, max((len(r.window_mean) for r in runs), default=0)),
-            ", ".join(f"{r.seed}: {_episode_text(e)}" for r, e in zip(runs, first, strict=True)),
+        f"Clopper-Pearson. Times: median seconds per learning episode on one core.")
+
+
+def _benchmark_finding(data: LearningBenchmark) -> str:
+    """The section's finding: each row's success rate, against the target for a default."""
+    rates = {name: _rate_text(sum(e is not None for e in _first_learnt(runs)), len(runs))
+             for name, (_, runs) in data.rows.items() if runs}
+    return ("**Finding.** Seeds that learnt within the episodes run (95 % interval): "
+            + ("; ".join(f"`{name}` {rate}" for name, rate in rates.items()) or "no row run yet")
+            + ". The target for a default learner: at least 9 of 10 seeds, as Filtered PILCO "
+            "learnt by episode 7 in the paper.")
+
+
+def _benchmark_row(name: str, row: Any, runs: list[BenchmarkRun]) -> list[str]:
+    """One row's table cells: its success count and interval, first-learnt episodes and its
+    median episode time split into phases."""
+    first = _first_learnt(runs)
+    learnt = [e for e in first if e is not None]
+    cells = [name, f"{row.algorithm} k = {row.noise_factor:g}"]
+    median_first = _median_first_text(first, max((len(r.window_mean) for r in runs), default=0))
+    per_seed = ", ".join(f"{r.seed}: {_episode_text(e)}" for r, e in zip(runs, first, strict=True))
+    if not runs:
+        return [*cells, "not run", "—", median_first, per_seed, "—"]
+    median = np.median(_phase_seconds(runs), axis=0)
+    return [*cells, f"{len(learnt)}/{len(runs)}",
+            _interval_text(success_interval(len(learnt), len(runs))), median_first, per_seed,
             f"{seconds(float(median.sum()))} ({seconds(median[0])} / {seconds(median[1])} / "
-            f"{seconds(median[2])})" if runs else "—"])
+            f"{seconds(median[2])})"]
+
+
+def _learnt_by_episode_images(data: LearningBenchmark, out: Path) -> list[Image]:
+    """The figure of the fraction of each row's seeds learnt by each episode (none when no
+    row has run)."""
+    curves = {}
+    for name, (_, runs) in data.rows.items():
+        if runs:
+            episodes = np.arange(1, max(len(r.window_mean) for r in runs) + 1)
+            first = _first_learnt(runs)
+            curves[name] = (episodes, np.array([np.mean([f is not None and f <= e
+                                                         for f in first])
+                                                for e in episodes]))
+    if not curves:
+        return []
+    path, relative = _figure_path(out, "learning-benchmark_learnt_by_episode")
+    fig.learnt_by_episode_figure(path, curves, "Seeds learnt by each episode")
+    return [Image(relative, "the fraction of each row's seeds whose evaluation had "
+                            f"fallen below {BALANCED_COST:g} by each learning episode")]
+
+
+def _unfinished_paragraphs(unfinished: tuple[str, ...]) -> list[Paragraph]:
+    """The jobs not finished yet, the first ten by name (none when all are finished)."""
+    if not unfinished:
+        return []
+    more = len(unfinished) - 10
+    return [Paragraph(
+        f"Not finished yet ({len(unfinished)} jobs; the experiment resumes with the "
+        f"same command): {', '.join(unfinished[:10])}"
+        f"{f' and {more} more' if more > 0 else ''}.")]
+
+
+def _benchmark_arrays(data: LearningBenchmark) -> Arrays:
+    """The raw arrays of ``data/learning-benchmark.npz``, per row that ran: the window mean
+    per seed and episode (NaN-padded to the longest run), the seeds and the phase seconds."""
+    arrays: Arrays = {}
+    for name, (_, runs) in data.rows.items():
         if runs:
             width = max(len(r.window_mean) for r in runs)
             pad = [np.pad(r.window_mean, (0, width - len(r.window_mean)),
                           constant_values=np.nan) for r in runs]
             arrays[f"{name}_window_mean"] = np.stack(pad)
             arrays[f"{name}_seeds"] = np.array([r.seed for r in runs])
-            arrays[f"{name}_phase_s"] = phases
-    curves = {}
-    for name, (_, runs) in data.rows.items():
-        if runs:
-            episodes = np.arange(1, max(len(r.window_mean) for r in runs) + 1)
-            first = [first_below(r.episodes, r.window_mean) for r in runs]
-            curves[name] = (episodes, np.array([np.mean([f is not None and f <= e
-                                                         for f in first])
-                                                for e in episodes]))
-    if curves:
-        path, relative = _figure_path(out, "learning-benchmark_learnt_by_episode")
-        fig.learnt_by_episode_figure(path, curves, "Seeds learnt by each episode")
-        document.add(Image(relative, "the fraction of each row's seeds whose evaluation had "
-                                     f"fallen below {BALANCED_COST:g} by each learning episode"))
-    document.add(Table(
-        ["row", "method", "learnt", "95 % interval",
-         "median first episode (every seed; one that never learnt counts as later than all)",
-         "first episode per seed", "episode time (dynamics / policy / evaluation)"], table,
-        "Seeds that learnt within the run's episodes:"))
-    document.blocks.insert(conclusion_at, Paragraph(
-        "**Finding.** Seeds that learnt within the episodes run (95 % interval): "
-        + ("; ".join(f"`{name}` {rate}" for name, rate in rates.items()) or "no row run yet")
-        + ". The target for a default learner: at least 9 of 10 seeds, as Filtered PILCO "
-        "learnt by episode 7 in the paper."))
-    if data.unfinished:
-        shown = ", ".join(data.unfinished[:10])
-        more = len(data.unfinished) - 10
-        document.add(Paragraph(
-            f"Not finished yet ({len(data.unfinished)} jobs; the experiment resumes with the "
-            f"same command): {shown}{f' and {more} more' if more > 0 else ''}."))
+            arrays[f"{name}_phase_s"] = _phase_seconds(runs)
     return arrays
