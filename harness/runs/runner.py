@@ -26,6 +26,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,7 @@ from harness.records.files import (
 from harness.runs.experiments import (
     EXPERIMENT_FILE,
     EXPERIMENT_KIND,
+    ExperimentSpec,
     Job,
     experiment_spec,
     is_done,
@@ -51,6 +53,28 @@ from harness.runs.experiments import (
 EXECUTORS = ("local", "ray")
 
 
+@dataclass(frozen=True)
+class Execution:
+    """How an experiment's jobs run, the options of :func:`run_experiment` that travel
+    together to its pool and scheduler.
+
+    Attributes:
+        workers: processes (local) or parallel Ray tasks.
+        executor: ``"local"`` or ``"ray"`` (module docstring).
+        address: the Ray cluster's address (None: a new local Ray instance).
+        plugins: plugin modules (``algorithms.methods.load_plugin``) each job loads first.
+        progress: show progress bars (else one line per finished job through ``log``).
+        log: where the lines without progress bars go.
+    """
+
+    workers: int
+    executor: str
+    address: str | None
+    plugins: tuple[str, ...]
+    progress: bool
+    log: Callable[[str], None]
+
+
 def run_experiment(name: str, out_dir: Path | str, *, preset: str | None = None,
                    seeds: tuple[int, ...] | None = None, config_file: Path | str | None = None,
                    workers: int | None = None,
@@ -60,7 +84,9 @@ def run_experiment(name: str, out_dir: Path | str, *, preset: str | None = None,
     """Run experiment ``name`` into ``out_dir``; returns the records of all its jobs.
 
     ``preset`` (default: the experiment's) and ``config_file`` give its learner and sizes
-    (:func:`~harness.runs.experiments.experiment_spec`).
+    (:func:`~harness.runs.experiments.experiment_spec`); ``workers`` (default: one per usable
+    core), ``executor``, ``address``, ``plugins``, ``progress`` and ``log`` how its jobs run
+    (:class:`Execution`; ``log`` defaults to standard error).
 
     Raises:
         ValueError: unknown experiment, preset or executor; ``out_dir`` holding another
@@ -70,58 +96,89 @@ def run_experiment(name: str, out_dir: Path | str, *, preset: str | None = None,
         raise ValueError(f"unknown executor {executor!r}; executors: {', '.join(EXECUTORS)}")
     spec = experiment_spec(name, preset, seeds, config_file)
     out_dir = Path(out_dir)
+    jobs = _prepare_folder(out_dir, spec, plugins)
+    execution = Execution(max(1, workers or len(_allowed_cpus()) or 1), executor, address,
+                          tuple(plugins), progress, log or _print_to_stderr)
+    pending = [job for job in jobs if not is_done(out_dir, job)]
+    if not pending:
+        execution.log(f"{name}: all {len(jobs)} jobs already done in {out_dir}")
+        return _records(out_dir, jobs)
+    failures = _run_pending(jobs, pending, out_dir, execution)
+    if failures:
+        raise ValueError(f"{len(failures)} job(s) of {name} failed (finished jobs are kept; "
+                         "run again to retry): " + "; ".join(failures))
+    return _records(out_dir, jobs)
+
+
+def _print_to_stderr(line: str) -> None:
+    """The default ``log``: one line on standard error, at once."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def _prepare_folder(out_dir: Path, spec: ExperimentSpec, plugins: tuple[str, ...]) -> list[Job]:
+    """Create ``out_dir``'s ``experiment.json`` or check that it holds this experiment (grown
+    by new seeds where :func:`_grow_seeds` allows); returns the experiment's jobs."""
     record = {**spec.to_record(), "plugins": list(plugins), "versions": software_versions()}
     _grow_seeds(out_dir, record)
     load_or_create_config(out_dir, record, EXPERIMENT_KIND, file_name="experiment.json",
                           normalise=spec_record_with_defaults)
-    jobs = jobs_of(spec)
-    workers = max(1, workers or len(_allowed_cpus()) or 1)
-    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
-    pending = [job for job in jobs if not is_done(out_dir, job)]
+    return jobs_of(spec)
+
+
+def _run_pending(jobs: list[Job], pending: list[Job], out_dir: Path,
+                 execution: Execution) -> list[str]:
+    """Run the ``pending`` of the experiment's ``jobs`` on a new pool; returns one line per
+    job that failed or could not run. An interruption (Ctrl-C, SIGTERM) stops the workers
+    without waiting for them; the finished jobs stay stored."""
     done = {job.job_id for job in jobs} - {job.job_id for job in pending}
-    if not pending:
-        log(f"{name}: all {len(jobs)} jobs already done in {out_dir}")
-        return _records(out_dir, jobs)
-    submit, close = (_local_pool(workers) if executor == "local"
-                     else _ray_pool(workers, address))
-    failures: list[str] = []
+    submit, close = (_local_pool(execution.workers) if execution.executor == "local"
+                     else _ray_pool(execution.workers, execution.address))
     interrupted = True  # until the loop ends normally: stop the workers, do not wait for them
     previous_handler = _stop_on_sigterm()
     try:
-        with _progress(progress, jobs, done, out_dir) as (advance, show):
-            running: dict[Any, Job] = {}
-            while pending or running:
-                ready = [job for job in pending if set(job.depends_on) <= done]
-                for job in ready:
-                    pending.remove(job)
-                    running[submit(job, str(out_dir), tuple(plugins))] = job
-                if not running:  # the remaining jobs depend on failed ones
-                    failures.extend(f"{job.job_id}: not run (a job it needs failed)"
-                                    for job in pending)
-                    break
-                finished, _ = concurrent.futures.wait(
-                    list(running), timeout=2.0, return_when=concurrent.futures.FIRST_COMPLETED)
-                advance(None)
-                for future in finished:
-                    job = running.pop(future)
-                    try:
-                        future.result()
-                    except Exception as error:  # reported after the others finish
-                        failures.append(f"{job.job_id}: {type(error).__name__}: {error}")
-                        (show if progress else log)(f"job {job.job_id} failed: {error}")
-                        continue
-                    done.add(job.job_id)
-                    advance(job)
-                    (show if progress else log)(f"job {job.job_id} done")
+        with _progress(execution.progress, jobs, done, out_dir) as (advance, show):
+            failures = _schedule(
+                pending, done, lambda job: submit(job, str(out_dir), execution.plugins),
+                advance, show if execution.progress else execution.log)
         interrupted = False
     finally:
         close(interrupted)
         if previous_handler is not None:
             signal.signal(signal.SIGTERM, previous_handler)
-    if failures:
-        raise ValueError(f"{len(failures)} job(s) of {name} failed (finished jobs are kept; "
-                         "run again to retry): " + "; ".join(failures))
-    return _records(out_dir, jobs)
+    return failures
+
+
+def _schedule(pending: list[Job], done: set[str], submit: Callable[[Job], Any],
+              advance: Callable[[Job | None], None], say: Callable[[str], None]) -> list[str]:
+    """Submit each of ``pending`` once the jobs it depends on are ``done``, and wait for them
+    all; returns one line per job that failed (reported after the others finish) or was not
+    run because a job it needs failed. ``advance`` follows the progress, ``say`` tells of
+    each finished job."""
+    failures: list[str] = []
+    running: dict[Any, Job] = {}
+    while pending or running:
+        ready = [job for job in pending if set(job.depends_on) <= done]
+        for job in ready:
+            pending.remove(job)
+            running[submit(job)] = job
+        if not running:  # the remaining jobs depend on failed ones
+            failures.extend(f"{job.job_id}: not run (a job it needs failed)" for job in pending)
+            break
+        finished, _ = concurrent.futures.wait(
+            list(running), timeout=2.0, return_when=concurrent.futures.FIRST_COMPLETED)
+        advance(None)
+        for future in finished:
+            job = running.pop(future)
+            try:
+                future.result()
+            except Exception as error:  # reported after the others finish
+                failures.append(f"{job.job_id}: {type(error).__name__}: {error}")
+                say(f"job {job.job_id} failed: {error}")
+                continue
+            done.add(job.job_id)
+            advance(job)
+            say(f"job {job.job_id} done")
+    return failures
 
 
 def _grow_seeds(out_dir: Path, record: dict[str, Any]) -> None:
