@@ -73,17 +73,59 @@ class Checkpoint:
                                                  jnp.asarray(self.problem.V0)))
 
 
+@dataclass(frozen=True)
+class CheckpointContent:
+    """What :func:`write_checkpoint` stores: the episode, method and controller kind, and the
+    problem, policy parameters and dynamics the controller is rebuilt from.
+
+    ``direct_params``: the Direct fit's parameters (None for other fits), kept for warm
+    starts; ``pseudo_noise_std``: the policy's pseudo-noise (``algorithms.policy.rbf_policy``).
+    """
+
+    episode: int
+    method: str
+    controller: str
+    problem: ControlProblem
+    policy_params: PolicyParams
+    dynamics: Dynamics
+    direct_params: DirectParams | None = None
+    pseudo_noise_std: float = 0.01
+
+
+def write_checkpoint(path: Path | str, content: CheckpointContent,
+                     extra: dict | None = None) -> Path:
+    """Write ``content`` to ``path`` atomically (a temporary file renamed into place), with
+    ``extra`` added to its ``meta``; returns the path."""
+    policy = rbf_policy(content.policy_params, content.problem, content.pseudo_noise_std)
+    arrays = {name: np.asarray(value, dtype=np.float64)
+              for name, value in _checkpoint_arrays(content, policy).items()}
+    arrays["meta"] = np.asarray(json.dumps(_checkpoint_meta(content, policy, extra),
+                                           sort_keys=True))
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return write_bytes_atomically(Path(path), buffer.getvalue())
+
+
 def save_checkpoint(path: Path | str, *, episode: int, method: str, controller: str,
                     problem: ControlProblem, policy_params: PolicyParams, dynamics: Dynamics,
                     direct_params: DirectParams | None = None, pseudo_noise_std: float = 0.01,
                     extra: dict | None = None) -> Path:
-    """Write a checkpoint atomically (a temporary file renamed into place)."""
-    path = Path(path)
-    policy = rbf_policy(policy_params, problem, pseudo_noise_std)
-    arrays: dict[str, np.ndarray] = {
-        "policy/centers": policy_params.centers,
-        "policy/targets": policy_params.targets,
-        "policy/log_lengthscales": policy_params.log_lengthscales,
+    """Write a checkpoint atomically (a temporary file renamed into place): the keyword form
+    of :func:`write_checkpoint` (the keywords are the fields of :class:`CheckpointContent`)."""
+    content = CheckpointContent(
+        episode=episode, method=method, controller=controller, problem=problem,
+        policy_params=policy_params, dynamics=dynamics, direct_params=direct_params,
+        pseudo_noise_std=pseudo_noise_std)
+    return write_checkpoint(path, content, extra)
+
+
+def _checkpoint_arrays(content: CheckpointContent, policy: RBFPolicy) -> dict[str, object]:
+    """The arrays of a checkpoint by name (module docstring), before conversion to float64."""
+    params, dynamics = content.policy_params, content.dynamics
+    arrays: dict[str, object] = {
+        "policy/centers": params.centers,
+        "policy/targets": params.targets,
+        "policy/log_lengthscales": params.log_lengthscales,
         "policy/weights": policy.weights,
         "policy/lengthscales": policy.lengthscales,
         "policy/umax": np.asarray(policy.umax),
@@ -92,21 +134,22 @@ def save_checkpoint(path: Path | str, *, episode: int, method: str, controller: 
     }
     for field in _array_fields(GPModel):
         arrays[f"dynamics/model/{field.name}"] = getattr(dynamics.model, field.name)
-    if direct_params is not None:
+    if content.direct_params is not None:
         for field in fields(DirectParams):
-            arrays[f"direct/{field.name}"] = getattr(direct_params, field.name)
-    meta = {
-        "format": FORMAT, "version": VERSION, "episode": int(episode), "method": method,
-        "controller": controller, "problem": problem.to_record(),
+            arrays[f"direct/{field.name}"] = getattr(content.direct_params, field.name)
+    return arrays
+
+
+def _checkpoint_meta(content: CheckpointContent, policy: RBFPolicy, extra: dict | None) -> dict:
+    """The checkpoint's ``meta`` record (module docstring), with ``extra`` added."""
+    return {
+        "format": FORMAT, "version": VERSION, "episode": int(content.episode),
+        "method": content.method, "controller": content.controller,
+        "problem": content.problem.to_record(),
         "policy_input_idx": list(policy.input_idx), "policy_angle_idx": list(policy.angle_idx),
-        "pseudo_noise_std": float(pseudo_noise_std),
-        "dynamics_angle_inputs": list(dynamics.model.angle_inputs), **(extra or {}),
+        "pseudo_noise_std": float(content.pseudo_noise_std),
+        "dynamics_angle_inputs": list(content.dynamics.model.angle_inputs), **(extra or {}),
     }
-    arrays = {name: np.asarray(value, dtype=np.float64) for name, value in arrays.items()}
-    arrays["meta"] = np.asarray(json.dumps(meta, sort_keys=True))
-    buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
-    return write_bytes_atomically(path, buffer.getvalue())
 
 
 def _array_fields(cls):
