@@ -278,5 +278,5 @@ def test_the_learning_benchmark_runs_its_deciding_rows_seed_by_seed_first():
         name, seed = job_id.rsplit("-seed", 1)
         order.append((rows[name].seeds_of(seeds).index(int(seed)), BENCHMARK_FIRST.index(name)))
     assert order == sorted(order)
-    assert rows["learning-policy-restarts"].seeds_of(seeds) == (4, 8, 5, 3, 9, 7, 10)
+    assert rows["learning-policy-restarts"].seeds_of(seeds) == (4, 8, 5, 3, 9)
     assert rows["learning-policy-restarts"].seeds_of((1, 2, 3)) == (3,)

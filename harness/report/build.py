@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from harness.records.files import write_bytes_atomically, write_npz_atomically
-from harness.report import sections
+from harness.report import cameras, sections
 from harness.report.document import Code, Document, Heading, Paragraph, Table, to_html, to_markdown
 from harness.report.figures import method_label
 from harness.report.load import Experiment, load_experiment
@@ -30,6 +30,7 @@ SECTIONS: dict[str, tuple[Callable[[Experiment], Any], Callable[..., dict[str, n
     "timing": (sections.collect_timing, sections.render_timing),
     "learning-benchmark": (sections.collect_learning_benchmark,
                            sections.render_learning_benchmark),
+    "cameras": (cameras.collect_cameras, cameras.render_cameras),
 }
 
 

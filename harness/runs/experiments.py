@@ -140,22 +140,30 @@ BENCHMARK_ROWS = (
     BenchmarkRow("learning-long-fit", "filtered-pilco", 3.0, _learner(iterations=300),
                  seed_count=3),
     # Two fresh policy starts when the search ends above 0.75 a step (the pole left hanging),
-    # on the seeds where ``learning``'s searches did so at least once: on the others (1, 2, 6)
-    # no restart runs, so this row is ``learning`` step for step there.
+    # on seeds where ``learning``'s searches did so at least once (on seeds 1, 2, 6 no restart
+    # runs, so the row is ``learning`` step for step there); stopped after five of the seven
+    # such seeds (docs/findings.md, 2026-12-22).
     BenchmarkRow("learning-policy-restarts", "filtered-pilco", 3.0,
                  {**_learner(), "search": {"restarts": 2, "restart_above": 0.75}},
-                 seeds=(4, 8, 5, 3, 9, 7, 10)),
+                 seeds=(4, 8, 5, 3, 9)),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
 )
 
 BENCHMARK_FIRST = ("learning", "learning-refresh", "learning-restart", "learning-long-fit",
-                   "learning-policy-restarts", "pilco-k1-learning")
+                   "pilco-k1-learning")
 
-EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark")
+EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark",
+               "cameras")
 DEFAULT_SEEDS = {"common-dataset": (0,), "full-rl": tuple(range(10)), "noise-sweep": (0,),
-                 "timing": (0,), "learning-benchmark": tuple(range(1, 11))}
+                 "timing": (0,), "learning-benchmark": tuple(range(1, 11)),
+                 "cameras": (0, 1, 2)}
+# The cameras experiment (beyond the paper): each observation model of
+# harness/simulation/cameras.py at the experiment's noise factor, for PILCO, Filtered PILCO and
+# Filtered PILCO with the policy on the whole belief.
+CAMERAS = ("gaussian", "finite-difference", "dropout:0.2", "outliers:0.05:10")
+CAMERA_METHODS = ("pilco", "filtered-pilco", "filtered-pilco-belief")
 
 
 def experiment_spec(name: str, preset: str | None = None, seeds: tuple[int, ...] | None = None,
@@ -170,8 +178,8 @@ def experiment_spec(name: str, preset: str | None = None, seeds: tuple[int, ...]
     seeds = DEFAULT_SEEDS[name] if seeds is None else tuple(int(s) for s in seeds)
     if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct integers >= 0, got {seeds}")
-    if preset == "smoke" and seeds == DEFAULT_SEEDS[name] and name in ("full-rl",
-                                                                       "learning-benchmark"):
+    if preset == "smoke" and seeds == DEFAULT_SEEDS[name] and name in (
+            "full-rl", "learning-benchmark", "cameras"):
         seeds = seeds[:1]  # a smoke test of the pipeline, not of the seeds
     if name == "learning-benchmark" and preset not in ("paper", "smoke"):
         raise ValueError("learning-benchmark sets the learner options of each of its rows "
@@ -200,6 +208,12 @@ def jobs_of(spec: ExperimentSpec) -> list[Job]:
                 for seed in spec.seeds for method in PAPER_METHODS]
     if spec.name == "learning-benchmark":
         return _benchmark_jobs(spec)
+    if spec.name == "cameras":
+        return [_learning_job(f"{method}-{camera_label(camera)}-seed{seed}",
+                              replace(config.run_config(method, sizes.noise_factor,
+                                                        sizes.sweep_episodes, seed),
+                                      camera=camera))
+                for seed in spec.seeds for camera in CAMERAS for method in CAMERA_METHODS]
     if spec.name == "noise-sweep":
         return [_learning_job(f"{method}-k{_noise_label(k)}-seed{seed}",
                               config.run_config(method, k, sizes.sweep_episodes, seed))
@@ -246,6 +260,11 @@ def spec_record_with_defaults(found: dict[str, Any]) -> dict[str, Any]:
     (:func:`~harness.runs.experiment_config.migrate_experiment_record`), so that an
     experiment folder of an older version resumes; unreadable records unchanged."""
     return migrate_experiment_record(found)
+
+
+def camera_label(camera: str) -> str:
+    """A camera spec as part of a job id (``"dropout:0.2"`` -> ``"dropout-0.2"``)."""
+    return camera.replace(":", "-")
 
 
 def _noise_label(k: float) -> str:
