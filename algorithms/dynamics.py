@@ -23,6 +23,12 @@ x_{t+1}``, the camera noise ``Sigma_eps`` the filters assume and the process noi
 
 Data are padded to a capacity (a multiple of ``pad_multiple`` trajectories), so a run of
 ``N`` episodes compiles the objectives about ``N / pad_multiple`` times, not ``N`` times.
+
+A camera that loses frames (``dropout:P``) holds an older reading at a lost frame; with its
+delivered-frame flags every fit leaves those readings out: the Direct objective predicts
+through a lost frame without a term or an update, the autoregressive GPs (FITC's and the
+Direct initialisation's) see only transitions between delivered frames, and the kinematic
+noise estimate only residuals of delivered frames (``docs/direct-method.md``, "Lost frames").
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_init import (
     DirectWarmStart,
     autoregressive_data,
+    check_delivered_transitions,
     fit_autoregressive_gp,
     fitc_effective_noise_var,
     identity_mean,
@@ -217,7 +224,8 @@ def capacity_for(num_trajectories: int, pad_multiple: int) -> int:
 
 def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config: DynamicsConfig,
                    previous: DynamicsFit | None = None, seed: int = 0,
-                   fit_index: int = 0, obs_noise_std=None) -> DynamicsFit:
+                   fit_index: int = 0, obs_noise_std=None, *,
+                   valid: np.ndarray | None = None) -> DynamicsFit:
     """Learn the dynamics of the trajectories ``Z (R, T+1, D)``, ``U (R, T, F)``.
 
     Args:
@@ -230,17 +238,21 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         fit_index: how many fits came before this one in the run (``fresh_fits`` schedule).
         obs_noise_std: ``(D,)`` the camera's noise, needed with ``config.obs_noise="known"``
             (ignored otherwise; with ``"estimated"`` it is estimated from ``Z``).
+        valid: ``(R, T+1)`` bool, the frames a camera that loses frames delivered (None: all;
+            module docstring); the report then counts the ``lost_frames``.
     """
     start = time.perf_counter()
     Z = np.asarray(Z, dtype=np.float64)
     U = np.asarray(U, dtype=np.float64)
     if Z.ndim != 3 or U.ndim != 3 or U.shape[:2] != (Z.shape[0], Z.shape[1] - 1):
         raise ValueError(f"Z must be (R, T+1, D) and U (R, T, F); got {Z.shape}, {U.shape}")
+    valid = _checked_flags(valid, Z)
     capacity = capacity_for(Z.shape[0], config.pad_multiple)
     if config.method == "fitc":
-        return _learn_fitc(Z, U, _prior_mean(problem, config), config, capacity, seed, start)
+        return _learn_fitc(Z, U, _prior_mean(problem, config), config, capacity, seed, start,
+                           valid)
     if config.obs_noise == "estimated":
-        obs_noise_std = kinematic_noise_std(Z, problem.dt, POSITION_VELOCITY_PAIRS)
+        obs_noise_std = kinematic_noise_std(Z, problem.dt, POSITION_VELOCITY_PAIRS, valid)
     fresh_config = config.direct_config(config.iterations, obs_noise_std)
     direct_config, warm = fresh_config, None
     if (previous is not None and previous.direct_params is not None
@@ -255,7 +267,7 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
         results.append(train_direct(
             Z, U, direct_config if attempt == 0 else fresh_config, m0=problem.mu0,
             S0=problem.V0, seed=fit_seed, warm_start=warm if attempt == 0 else None,
-            pad_to=capacity, prior_mean=_prior_mean(problem, config)))
+            pad_to=capacity, prior_mean=_prior_mean(problem, config), valid=valid))
     losses = [r.final_loss if np.isfinite(r.final_loss) else np.inf for r in results]
     chosen = int(np.argmin(losses))
     result = results[chosen]
@@ -277,10 +289,27 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     }
     if config.obs_noise != "learnt":
         report["obs_noise"] = config.obs_noise
+    report.update(_frame_facts(valid))
     if config.restarts:
         report["fit_losses"] = [float(r.final_loss) for r in results]
         report["chosen_fit"] = chosen
     return DynamicsFit(dynamics, result.params, report)
+
+
+def _checked_flags(valid, Z: np.ndarray) -> np.ndarray | None:
+    """The delivered-frame flags as an ``(R, T+1)`` bool array for ``Z (R, T+1, D)``, or None."""
+    if valid is None:
+        return None
+    valid = np.asarray(valid)
+    if valid.dtype != bool or valid.shape != Z.shape[:2]:
+        raise ValueError(f"valid must be an {Z.shape[:2]} bool array (a flag per frame of Z); "
+                         f"got {valid.dtype} {valid.shape}")
+    return valid
+
+
+def _frame_facts(valid: np.ndarray | None) -> dict:
+    """The report's count of ``lost_frames`` where there are flags (nothing otherwise)."""
+    return {} if valid is None else {"lost_frames": int(valid.size - np.count_nonzero(valid))}
 
 
 def _prior_mean(problem: ControlProblem, config: DynamicsConfig) -> np.ndarray:
@@ -289,8 +318,12 @@ def _prior_mean(problem: ControlProblem, config: DynamicsConfig) -> np.ndarray:
     return identity_mean(problem.state_dim, problem.state_dim + problem.action_dim)
 
 
-def _learn_fitc(Z, U, phi, config: DynamicsConfig, capacity: int, seed: int, start: float):
-    X, Y = autoregressive_data(Z, U)
+def _learn_fitc(Z, U, phi, config: DynamicsConfig, capacity: int, seed: int, start: float,
+                valid=None):
+    """The ``"fitc"`` fit (module docstring) on the transitions between delivered frames."""
+    X, Y = autoregressive_data(Z, U, valid)
+    if valid is not None:
+        check_delivered_transitions(X.shape[0], config.num_inducing)
     model, train_report = fit_autoregressive_gp(X, Y, config.ar_config(), phi,
                                                 config.kernel_angles, seed=seed,
                                                 pad_to=capacity * (Z.shape[1] - 1))
@@ -307,6 +340,7 @@ def _learn_fitc(Z, U, phi, config: DynamicsConfig, capacity: int, seed: int, sta
         "trajectories": int(Z.shape[0]),
         "padded_trajectories": capacity,
     }
+    report.update(_frame_facts(valid))
     return DynamicsFit(Dynamics(model, noise, noise), None, report)
 
 

@@ -62,8 +62,8 @@ _RUN_OPTIONS: tuple[tuple[str, str, str, dict], ...] = (
      {"type": _positive_int, "help": "control steps per episode (paper: 60)"}),
     ("task", "--camera", "camera",
      {"metavar": "SPEC", "help": "observation model: gaussian (the paper's), "
-                                 "finite-difference, outliers:P:S (harness/simulation/"
-                                 "cameras.py)"}),
+                                 "finite-difference, outliers:P:S, dropout:P (harness/"
+                                 "simulation/cameras.py)"}),
     ("run", "--seed", "seed", {"type": _non_negative_int, "help": "the run's seed (0)"}),
     ("run", "--evaluations", "evaluation_executions",
      {"type": _non_negative_int, "help": "executions evaluating each episode's controller "

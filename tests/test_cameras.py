@@ -126,7 +126,7 @@ def test_camera_specs_round_trip_and_bad_ones_are_refused():
         make_env(camera="pinhole")
 
 
-def test_runs_take_the_camera_and_refuse_one_that_loses_frames(tmp_path):
+def test_runs_take_the_camera_one_that_loses_frames_included(tmp_path):
     import json
 
     from harness.cli import main
@@ -139,8 +139,11 @@ def test_runs_take_the_camera_and_refuse_one_that_loses_frames(tmp_path):
     before_cameras = {key: value for key, value in RunConfig(algorithm="pilco").to_record()
                       .items() if key != "camera"}
     assert RunConfig.from_record(before_cameras, episodes=1).camera == "gaussian"
-    with pytest.raises(ValueError, match="loses frames"):
-        RunConfig(algorithm="pilco", camera="dropout:0.2")
+    lossy = RunConfig(algorithm="pilco", camera="dropout:0.20")
+    assert lossy.camera == lossy.task.camera == "dropout:0.2"
+    assert RunConfig.from_record(lossy.to_record(), episodes=1).camera == "dropout:0.2"
+    with pytest.raises(ValueError, match="unknown camera"):
+        RunConfig(algorithm="pilco", camera="pinhole")
     assert "camera" not in SimulationConfig(episodes=1, noise_factor=3.0, seed=0).record("")
     out = tmp_path / "fd"
     assert main(["simulate", "--episodes", "1", "--steps", "5", "--camera",
@@ -149,9 +152,9 @@ def test_runs_take_the_camera_and_refuse_one_that_loses_frames(tmp_path):
     episode = read_episode(out / "episode_0000.mcap")
     np.testing.assert_allclose(episode.observation[1:, 2:],
                                np.diff(episode.observation[:, :2], axis=0) / DT, atol=1e-9)
-    assert main(["run", "--algorithm", "pilco", "--camera", "dropout:0.2", "--out",
-                 str(tmp_path / "lost"), "--no-progress"]) == 2
-    assert not (tmp_path / "lost").exists()
+    assert main(["run", "--algorithm", "pilco", "--camera", "pinhole", "--out",
+                 str(tmp_path / "pinhole"), "--no-progress"]) == 2
+    assert not (tmp_path / "pinhole").exists()
 
 
 def test_a_simulated_camera_that_loses_frames_logs_them_as_lost(tmp_path):

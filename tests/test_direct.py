@@ -157,6 +157,92 @@ def test_lost_frames_give_the_exact_likelihood_of_the_delivered_ones():
         direct_nll(model, Z[0], U[0], m0, S0, Sw, Seps, np.ones(T, bool))[1], plain)
 
 
+def test_the_objective_with_flags_is_the_likelihood_of_the_delivered_frames():
+    """``direct_loss_and_gradient(valid=...)``, the training's compiled objective: in the
+    linear-Gaussian limit it is the dense marginal likelihood of the delivered frames (the
+    flags reach it); all-delivered flags give the objective without flags, value and
+    gradient, to rounding (a different compiled graph, so not bit for bit)."""
+    rng = np.random.default_rng(12)
+    D, F, N, T, R = 3, 1, 6, 10, 2
+    A = 0.9 * np.linalg.qr(rng.standard_normal((D, D)))[0]
+    B, c = rng.standard_normal((D, F)), 0.1 * rng.standard_normal(D)
+    params = _random_params(rng, D, F, N, signal_std=1e-8, beta_scale=0.0,
+                            phi=np.hstack([A, B]), b=c)
+    pseudo_inputs = jnp.asarray(rng.standard_normal((N, D + F)))
+    Seps, Sw = (np.asarray(a) for a in noise_covariances(params))
+    m0, S0 = rng.standard_normal(D), 0.2 * np.eye(D)
+    U = rng.uniform(-1.0, 1.0, (R, T - 1, F))
+    Z = rng.standard_normal((R, T, D))
+    valid = np.ones((R, T), bool)
+    valid[0, [3, 4, 8]] = False
+    valid[1, [1, 9]] = False
+    loss, _ = direct_loss_and_gradient(params, pseudo_inputs, Z, U, m0, S0, valid=valid)
+    exact = sum(_linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z[r], U[r], valid[r])
+                for r in range(R))
+    assert float(loss) == pytest.approx(exact, rel=1e-10)
+
+    params, pseudo_inputs = _random_model_params(rng, D, F, N)
+    plain_loss, plain_grad = direct_loss_and_gradient(params, pseudo_inputs, Z, U, m0, S0)
+    every, every_grad = direct_loss_and_gradient(params, pseudo_inputs, Z, U, m0, S0,
+                                                 valid=np.ones((R, T), bool))
+    assert float(every) == pytest.approx(float(plain_loss), rel=1e-12)
+    for name, grad in plain_grad.items():
+        np.testing.assert_allclose(every_grad[name], grad, rtol=1e-10, atol=1e-12, err_msg=name)
+
+
+def _lossy_episodes(episodes: int, steps: int, seed: int, probability: float = 0.3):
+    """Random-force episodes at k = 3 through the ``dropout:P`` camera (a lost frame holds the
+    last reading): Z ``(R, T+1, 4)``, U ``(R, T, 1)``, the flags ``(R, T+1)``."""
+    from harness.runs.simulate import SimulationConfig, run_random_episodes
+
+    config = SimulationConfig(episodes=episodes, noise_factor=3.0, seed=seed, steps=steps,
+                              camera=f"dropout:{probability}")
+    runs = run_random_episodes(config, range(episodes))
+    return runs.observation, runs.action, runs.frame_valid
+
+
+def test_training_ignores_the_readings_of_lost_frames():
+    """``train_direct(valid=...)`` on episodes of a camera that loses frames: the lost frames'
+    held readings replaced by garbage give the same training bit for bit (the AR GP, the
+    coordinates' units and the objective never see them; one padding trajectory included),
+    and the same objective and gradient at its result. Negative control: without flags the
+    garbage enters the loss."""
+    from dataclasses import fields
+
+    Z, U, valid = _lossy_episodes(3, 12, seed=6)
+    assert 3 < np.count_nonzero(~valid) < valid.size / 2
+    garbage = Z.copy()
+    garbage[~valid] = 50.0 * np.random.default_rng(1).standard_normal(garbage[~valid].shape)
+    config = DirectConfig(
+        max_iterations=4,
+        ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
+    )
+    prior = {"m0": PRIOR_MEAN, "S0": PRIOR_COV}
+    held = train_direct(Z, U, config, seed=3, pad_to=4, valid=valid, **prior)
+    other = train_direct(garbage, U, config, seed=3, pad_to=4, valid=valid, **prior)
+    assert held.final_loss < held.loss_history[0]
+    np.testing.assert_array_equal(other.loss_history, held.loss_history)
+    np.testing.assert_array_equal(other.pseudo_inputs, held.pseudo_inputs)
+    for field in fields(DirectParams):
+        np.testing.assert_array_equal(getattr(other.params, field.name),
+                                      getattr(held.params, field.name), err_msg=field.name)
+    results = [direct_loss_and_gradient(held.params, held.pseudo_inputs, data, U, held.m0,
+                                        held.S0, config, valid) for data in (Z, garbage)]
+    assert float(results[0][0]) == pytest.approx(held.final_loss, rel=1e-9)
+    assert float(results[1][0]) == float(results[0][0])
+    for name, grad in results[0][1].items():
+        np.testing.assert_array_equal(results[1][1][name], grad, err_msg=name)
+    unflagged = direct_loss_and_gradient(held.params, held.pseudo_inputs, garbage, U, held.m0,
+                                         held.S0, config)[0]
+    assert float(unflagged) > float(results[0][0]) + 1e3
+    with pytest.raises(ValueError, match="bool array"):
+        train_direct(Z, U, config, valid=valid[:, 1:], **prior)
+    alternate = np.ones_like(valid)
+    alternate[:, 1::2] = False
+    with pytest.raises(ValueError, match="no transition between two delivered frames"):
+        train_direct(Z, U, config, valid=alternate, **prior)
+
+
 def test_direct_loss_gradient_matches_finite_differences():
     rng = np.random.default_rng(4)
     D, F, N, T, R = 2, 1, 7, 6, 2

@@ -16,12 +16,18 @@ from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_coordinates import (
     _as_numpy,
     _loss_and_gradient,
+    _objective_data,
     _template_coordinates,
     _training_coordinates,
 )
 from algorithms.core.direct_params import DirectParams
 from algorithms.core.direct_train import train_direct
-from algorithms.core.direct_workers import DirectWorkerPool, _worker_cpus, shard_bounds
+from algorithms.core.direct_workers import (
+    DirectWorkerPool,
+    _worker_cpus,
+    padded_shard,
+    shard_bounds,
+)
 from algorithms.core.train import GPTrainConfig
 
 
@@ -112,6 +118,52 @@ def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
     # Same objective up to the order of summation: the optimiser takes the same first steps.
     np.testing.assert_allclose(first.loss_history[:3], alone.loss_history[:3], rtol=1e-7)
     assert first.final_loss < first.loss_history[0]
+
+
+def test_worker_shards_carry_the_frame_flags_and_add_up_to_the_flagged_objective():
+    """With the delivered-frame flags of a camera that loses frames, each shard carries its
+    trajectories' flags beside their weights (a padding trajectory: weight 0, every frame
+    delivered), and the shards add up to the objective with the flags; a training on two
+    processes follows the in-process one."""
+    rng = np.random.default_rng(13)
+    params, pseudo_inputs, Z, U, m0, S0 = _problem(rng)
+    valid = rng.random(Z.shape[:2]) > 0.3
+    valid[:, 0] = True
+    shard = padded_shard(Z, U, 2, 3, 2, valid)
+    np.testing.assert_array_equal(shard.weights, [1.0, 0.0])
+    np.testing.assert_array_equal(shard.Z, Z[[2, 2]])
+    np.testing.assert_array_equal(shard.valid, [valid[2], np.ones(Z.shape[1], bool)])
+    assert padded_shard(Z, U, 0, 2, 2).valid is None
+    config = DirectConfig(ar_config=GPTrainConfig(kind="fitc", num_inducing=6))
+    free, fixed = _training_coordinates(params, pseudo_inputs, config)
+    data, flags = _objective_data(Z, U, m0, S0, valid=valid)
+    expected_value, expected_grad = _loss_and_gradient(free, fixed, *data, 1.0, 2000.0, 30.0,
+                                                       **flags)
+    plain_value = _loss_and_gradient(free, fixed, *data, 1.0, 2000.0, 30.0)[0]
+    assert abs(float(plain_value) - float(expected_value)) > 1.0  # the flags matter
+    template = _template_coordinates(Z, U, config, None)
+    with DirectWorkerPool(Z, U, m0, S0, shard_bounds(3, 2), 2000.0, 30.0, *template,
+                          valid=valid) as pool:  # the second shard padded to two
+        pool.set_fixed(_as_numpy(fixed))
+        value, grad = pool.evaluate(_as_numpy(free))
+    assert value == pytest.approx(float(expected_value), rel=1e-12)
+    for name, expected in expected_grad.items():
+        np.testing.assert_allclose(grad[name], expected, rtol=1e-9, atol=1e-10, err_msg=name)
+
+    from harness.runs.simulate import SimulationConfig, run_random_episodes
+
+    runs = run_random_episodes(SimulationConfig(episodes=3, noise_factor=3.0, seed=5, steps=12,
+                                                camera="dropout:0.3"), range(3))
+    Z, U, valid = runs.observation, runs.action, runs.frame_valid
+    config = DirectConfig(
+        max_iterations=4,
+        ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
+    )
+    prior = dict(zip(("m0", "S0"), direct_train.default_prior(Z), strict=True))
+    alone = train_direct(Z, U, config, seed=3, valid=valid, **prior)
+    parallel = train_direct(Z, U, DirectConfig(**{**config.__dict__, "workers": 2}), seed=3,
+                            valid=valid, **prior)
+    np.testing.assert_allclose(parallel.loss_history[:3], alone.loss_history[:3], rtol=1e-7)
 
 
 @pytest.mark.skipif(len(runtime.allowed_cpus()) < 2 or not hasattr(os, "sched_getaffinity"),

@@ -131,3 +131,46 @@ def test_a_known_camera_noise_needs_its_values_and_the_direct_method(data):
             DirectConfig(obs_noise_std=bad)
     with pytest.raises(ValueError, match="noise_factor > 0"):
         RunConfig(algorithm="pilco", noise_factor=0.0, dynamics=known_config)
+
+
+def test_the_fits_leave_the_readings_of_lost_frames_out():
+    """``learn_dynamics(valid=...)`` on episodes of a camera that loses frames: with the camera
+    noise estimated (a fresh, then a warm-continued Direct fit) and with the ``"fitc"``
+    dynamics, the lost frames' held readings replaced by garbage change nothing; the noise
+    held is the flagged kinematic estimate and the report counts the lost frames."""
+    from algorithms.core.noise_estimate import kinematic_noise_std
+    from algorithms.problem import POSITION_VELOCITY_PAIRS
+    from harness.runs.simulate import SimulationConfig, run_random_episodes
+
+    runs = run_random_episodes(SimulationConfig(episodes=3, noise_factor=3.0, seed=9, steps=12,
+                                                camera="dropout:0.3"), range(3))
+    Z, U, valid = runs.observation, runs.action, runs.frame_valid
+    garbage = Z.copy()
+    garbage[~valid] = 50.0 * np.random.default_rng(2).standard_normal(garbage[~valid].shape)
+    problem = ControlProblem(horizon=12)
+
+    def facts(fit):
+        return {k: v for k, v in fit.report.items() if k not in ("wall_time_s", "init_time_s")}
+
+    estimated = replace(SMALL, obs_noise="estimated")
+    reports = []
+    for observations in (Z, garbage):
+        first = learn_dynamics(observations[:2], U[:2], problem, estimated, seed=3,
+                               valid=valid[:2])
+        fit = learn_dynamics(observations, U, problem, estimated, first, seed=4, fit_index=1,
+                             valid=valid)
+        fitc = learn_dynamics(observations, U, problem, replace(SMALL, method="fitc"), seed=3,
+                              valid=valid)
+        reports.append([facts(first), facts(fit), facts(fitc)])
+    assert reports[1] == reports[0]
+    first, fit, fitc = reports[0]
+    assert fit["warm_start"] == "continue"
+    assert fit["lost_frames"] == fitc["lost_frames"] == np.count_nonzero(~valid) > 0
+    assert first["lost_frames"] == np.count_nonzero(~valid[:2])
+    np.testing.assert_allclose(fit["obs_noise_std"], kinematic_noise_std(
+        Z, problem.dt, POSITION_VELOCITY_PAIRS, valid), rtol=1e-12)
+    plain = learn_dynamics(garbage, U, problem, replace(SMALL, method="fitc"), seed=3)
+    assert "lost_frames" not in plain.report
+    assert plain.report["final_loss"] != fitc["final_loss"]  # without flags the garbage enters
+    with pytest.raises(ValueError, match="bool array"):
+        learn_dynamics(Z, U, problem, SMALL, valid=valid[:, 1:])

@@ -154,3 +154,86 @@ def test_the_direct_fit_holds_the_estimate_of_all_data_so_far():
         DynamicsConfig(obs_noise="guessed")
     with pytest.raises(ValueError, match="do not learn one"):
         DynamicsConfig(method="fitc", obs_noise="estimated")
+
+
+def _dropout_episodes(seed: int, probability: float = 0.3, episodes: int = 12):
+    """Random-force episodes at k = 3 through the ``dropout:P`` camera: Z ``(R, 61, 4)``, the
+    flags ``(R, 61)``, the latent states."""
+    from harness.runs.simulate import SimulationConfig, run_random_episodes
+
+    config = SimulationConfig(episodes=episodes, noise_factor=3.0, seed=seed, steps=60,
+                              camera=f"dropout:{probability}")
+    runs = run_random_episodes(config, range(episodes))
+    return runs.observation, runs.frame_valid, runs.latent_state
+
+
+def test_the_likelihood_of_the_delivered_residuals_is_their_dense_gaussian_marginal():
+    """Residuals of delivered frames only: the banded likelihood of the kept series equals the
+    dense Gaussian marginal of the kept entries of each row (the submatrix of the full
+    tridiagonal covariance), and all-delivered flags give the plain likelihood."""
+    from algorithms.core.noise_estimate import delivered_residuals
+
+    rng = np.random.default_rng()
+    R, T = 3, 12
+    Z = rng.normal(size=(R, T + 1, 2)) * [0.03, 0.9]
+    valid = rng.random((R, T + 1)) > 0.3
+    valid[:, :4] = True  # at least one run of kept residuals
+    r_full = trapezoid_residuals(Z, DT, 0, 1)
+    r, linked = delivered_residuals(Z, DT, 0, 1, valid)
+    kept = valid[:, 1:] & valid[:, :-1]
+    np.testing.assert_array_equal(r, r_full[kept])
+    for _ in range(3):
+        log_std = np.log(rng.uniform([0.005, 0.1], [0.1, 2.0]))
+        sp2, sv2 = np.exp(2 * log_std)
+        g0, g1 = 2 * sp2 + 0.5 * DT**2 * sv2, -sp2 + 0.25 * DT**2 * sv2
+        C = np.diag(np.full(T, g0)) + np.diag(np.full(T - 1, g1), 1) \
+            + np.diag(np.full(T - 1, g1), -1)
+        dense = -sum(scipy.stats.multivariate_normal(np.zeros(k.sum()), C[np.ix_(k, k)])
+                     .logpdf(row[k]) for row, k in zip(r_full, kept, strict=True))
+        constant = 0.5 * r.size * np.log(2 * np.pi)
+        assert residual_nll(log_std, r, DT, linked) + constant == pytest.approx(dense, rel=1e-10)
+        every = delivered_residuals(Z, DT, 0, 1, np.ones_like(valid))
+        assert residual_nll(log_std, *every[:1], DT, every[1]) == pytest.approx(
+            residual_nll(log_std, r_full, DT), rel=1e-12)
+
+
+def test_recovers_the_cartpole_camera_noise_through_a_camera_that_loses_frames():
+    """k = 3, each frame lost with probability 0.3 (the camera holds the last reading): with
+    the flags the estimate recovers the camera noise and does not depend on the readings at
+    lost frames; all-delivered flags give the estimate without flags. Negative control: the
+    estimate that takes the held readings for frames is far off."""
+    seed = int(np.random.default_rng().integers(2**31))
+    Z, valid, _ = _dropout_episodes(seed)
+    truth = observation_noise_std(3.0)
+    est = kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS, valid)
+    # Spread (sd) of est / truth over 12 episodes at P = 0.3, measured over 300 seeds: 5.9,
+    # 6.0, 11.6 and 10.7 % (the velocities' twice that without losses: only about 0.7^3 of the
+    # lag-one pairs, which tell the velocity noise from the position noise, remain); the
+    # tolerances are 4 of them, as without lost frames (largest error seen: 0.44, cart velocity).
+    error = np.abs(est / truth - 1)
+    assert np.all(error < [0.24, 0.24, 0.47, 0.43]), (seed, est, truth)
+    garbage = Z.copy()
+    garbage[~valid] = np.random.default_rng(seed).normal(size=garbage[~valid].shape) * 100.0
+    np.testing.assert_array_equal(
+        kinematic_noise_std(garbage, DT, POSITION_VELOCITY_PAIRS, valid), est)
+    # The all-delivered series has the plain likelihood up to the order of summation; the
+    # optimiser then ends within its tolerance (xatol 1e-6 in log std) of the plain estimate.
+    plain = kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS)
+    np.testing.assert_allclose(
+        kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS, np.ones_like(valid)), plain,
+        rtol=1e-5)
+    # Without flags, over 100 seeds: the angle's noise 3.5 times the truth on average, the
+    # largest error of an estimate never below 1.5.
+    assert np.max(np.abs(plain / truth - 1)) > 1.0, (seed, plain, truth)
+
+
+def test_flags_that_do_not_fit_get_a_clear_error():
+    Z = np.zeros((2, 5, 4))
+    with pytest.raises(ValueError, match="bool array"):
+        kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS, np.ones((2, 4), bool))
+    with pytest.raises(ValueError, match="bool array"):
+        kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS, np.ones((2, 5)))
+    alternate = np.ones((2, 5), bool)
+    alternate[:, 2] = False  # no three delivered frames in a row
+    with pytest.raises(ValueError, match="three consecutive delivered frames"):
+        kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS, alternate)

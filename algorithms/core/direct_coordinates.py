@@ -35,18 +35,19 @@ from algorithms.core.trig import kernel_inputs
 _LINEAR_MEAN_FIELDS = ("phi", "b")
 
 
-def coordinate_scales(params: DirectParams, Z, U, config: DirectConfig) -> dict:
+def coordinate_scales(params: DirectParams, Z, U, config: DirectConfig, valid=None) -> dict:
     """Units of the optimiser's coordinates (module docstring), numpy arrays keyed like them.
 
     ``sigma_a = sqrt(sigma_eps_a^2 + sigma_w_a^2)`` of ``params`` (at the initialisation: the
     AR GP's noise) is the unit of ``pseudo_residuals_a`` and ``b_a``, ``sigma_a / rms(x_j)`` that
-    of ``phi_aj`` (``x = [z_t, u_t]``, root mean square over the data); 1 for the logarithms and
-    the input standard deviation for learnt pseudo-inputs. In these units the curvature of the
-    objective is of the same order in every coordinate.
+    of ``phi_aj`` (``x = [z_t, u_t]``, root mean square over the data: with the delivered-frame
+    flags ``valid (R, T)``, over the transitions between delivered frames); 1 for the
+    logarithms and the input standard deviation for learnt pseudo-inputs. In these units the
+    curvature of the objective is of the same order in every coordinate.
     """
     noise = np.sqrt(np.exp(2.0 * np.asarray(params.log_obs_noise_std))
                     + np.exp(2.0 * np.asarray(params.log_process_noise_std)))
-    X, _ = autoregressive_data(np.asarray(Z), np.asarray(U))
+    X, _ = autoregressive_data(np.asarray(Z), np.asarray(U), valid)
     rms = np.sqrt(np.mean(X**2, axis=0))
     std = np.asarray(kernel_inputs(X, Z.shape[2], config.angle_inputs)).std(axis=0)
     rms = np.where(rms > 0, rms, 1.0)
@@ -128,10 +129,13 @@ def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array
 
 
 def _coordinate_loss(free, fixed, Z, U, m0, S0, weights, barrier_weight, snr_limit, snr_power,
-                     angle_inputs=()):
+                     angle_inputs=(), valid=None):
+    """:func:`direct_loss` at the optimiser's coordinates ``free`` (``fixed`` the rest);
+    ``valid (R, T)``: the delivered frames, a keyword the callers pass only when there are
+    flags (:func:`_objective_data`)."""
     params, inputs = _split_coordinates(free, fixed)
     return direct_loss(params, inputs, Z, U, m0, S0, snr_limit, snr_power, barrier_weight,
-                       weights, angle_inputs)
+                       weights, angle_inputs, valid)
 
 
 # One module-level jitted function: calls with the same shapes and the same free/fixed split
@@ -147,12 +151,15 @@ def compile_count() -> int:
     return int(_loss_and_gradient._cache_size())
 
 
-def _objective_data(Z, U, m0, S0, weights=None) -> tuple:
-    """The data arguments of the compiled objective: ``Z, U, m0, S0`` and the trajectory
-    weights ``(R,)`` (ones by default), as float64 arrays."""
+def _objective_data(Z, U, m0, S0, weights=None, valid=None) -> tuple[tuple, dict]:
+    """The data arguments of the compiled objective: positional ``Z, U, m0, S0`` and the
+    trajectory weights ``(R,)`` (ones by default) as float64 arrays, and keyword ones:
+    ``{"valid": (R, T) bool}`` for the delivered-frame flags, ``{}`` without them (so that the
+    objective without flags is traced, compiled and cached exactly as before they existed)."""
     Z = jnp.asarray(Z, dtype=jnp.float64)
     weights = jnp.ones(Z.shape[0]) if weights is None else jnp.asarray(weights, dtype=jnp.float64)
-    return (Z, *(jnp.asarray(a, dtype=jnp.float64) for a in (U, m0, S0)), weights)
+    flags = {} if valid is None else {"valid": jnp.asarray(valid, dtype=bool)}
+    return (Z, *(jnp.asarray(a, dtype=jnp.float64) for a in (U, m0, S0)), weights), flags
 
 
 def _template_coordinates(Z, U, config: DirectConfig, init_model: GPModel | None):
@@ -183,17 +190,19 @@ def direct_loss_and_gradient(
     m0,
     S0,
     config: DirectConfig | None = None,
+    valid=None,
 ) -> tuple[jax.Array, dict]:
     """The Direct objective and its gradient in the coordinates :func:`train_direct` optimises.
 
     The same compiled function as the training (shared across calls with equal shapes).
-    Args: as :func:`~algorithms.core.direct_params.direct_loss`. Returns: the loss and the
-    gradient as a dict of arrays keyed by coordinate (``pseudo_residuals`` in place of
-    ``beta``), in the coordinates' own units (:func:`train_direct` also divides them by
-    :func:`coordinate_scales`).
+    Args: as :func:`~algorithms.core.direct_params.direct_loss` (``valid (R, T)``: the
+    delivered frames, or None). Returns: the loss and the gradient as a dict of arrays keyed
+    by coordinate (``pseudo_residuals`` in place of ``beta``), in the coordinates' own units
+    (:func:`train_direct` also divides them by :func:`coordinate_scales`).
     """
     config = DirectConfig() if config is None else config
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
-    return _loss_and_gradient(free, fixed, *_objective_data(Z, U, m0, S0), 1.0,
+    data, flags = _objective_data(Z, U, m0, S0, valid=valid)
+    return _loss_and_gradient(free, fixed, *data, 1.0, **flags,
                               snr_limit=config.snr_limit, snr_power=config.snr_power,
                               angle_inputs=config.angle_inputs)

@@ -43,14 +43,35 @@ class DirectWarmStart:
     refresh_pseudo_inputs: bool = True
 
 
-def autoregressive_data(Z: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs ``([z_t, u_t], z_{t+1})`` of all trajectories.
+def autoregressive_data(Z: np.ndarray, U: np.ndarray, valid: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``([z_t, u_t], z_{t+1})`` of all trajectories ``Z (R, T, D)``, ``U (R, T-1, F)``.
 
-    Returns: ``X (R(T-1), D+F)``, ``Y (R(T-1), D)``.
+    ``valid (R, T)`` bool: the delivered frames of a camera that loses frames; only the pairs
+    whose two frames were delivered are kept (a lost frame holds an older reading, which is
+    not the state it stands for). Returns: ``X (n, D+F)``, ``Y (n, D)``, ``n = R(T-1)``
+    without flags.
     """
     R, T, D = Z.shape
     X = np.concatenate([Z[:, :-1], U], axis=2).reshape(R * (T - 1), -1)
-    return X, Z[:, 1:].reshape(R * (T - 1), D)
+    Y = Z[:, 1:].reshape(R * (T - 1), D)
+    if valid is None:
+        return X, Y
+    kept = (np.asarray(valid)[:, :-1] & np.asarray(valid)[:, 1:]).reshape(R * (T - 1))
+    return X[kept], Y[kept]
+
+
+def check_delivered_transitions(count: int, num_inducing: int) -> None:
+    """Refuse an autoregressive FITC fit on ``count`` transitions between delivered frames
+    that are fewer than its ``num_inducing`` inducing inputs, which start at data points: with
+    the flags of a camera that loses frames a transition needs both frames delivered, so an
+    episode of ``T`` steps at a loss probability ``P`` gives about ``T (1 - P)^2``."""
+    if count < num_inducing:
+        raise ValueError(
+            f"only {count} transitions between delivered frames (the camera lost the others' "
+            f"frames) for the {num_inducing} inducing inputs of the autoregressive GP, which "
+            "start at data points: learn from more episodes (random_episodes) or with fewer "
+            "inducing inputs (--dynamics-inducing)")
 
 
 def fit_autoregressive_gp(X, Y, config: GPTrainConfig, phi, angle_inputs=(), seed: int = 0,
@@ -108,19 +129,23 @@ def _fitc_effective_noise_var(model: GPModel, X: jax.Array) -> jax.Array:
 
 def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel | None,
                     warm_start: DirectWarmStart | None = None, capacity: int | None = None,
-                    prior_mean=None):
+                    prior_mean=None, valid=None):
     """Initial parameters, pseudo-inputs and the AR GP: the authors' initialisation, or a warm
     start (see :class:`DirectWarmStart`).
 
     With ``init_model``, its ``noise_var`` is taken as the GP's own noise variance (as an AR GP's)
-    and split equally between observation and process noise.
+    and split equally between observation and process noise. ``valid (R, T)``: the delivered
+    frames; the AR GP sees only the transitions between delivered frames
+    (:func:`autoregressive_data`), padded to the same ``capacity (T - 1)`` points.
     """
     D = Z.shape[2]
     d = D + U.shape[2]
     ar_model = None
     need_ar = init_model is None and (warm_start is None or warm_start.refresh_pseudo_inputs)
     if need_ar:
-        X, Y = autoregressive_data(Z, U)
+        X, Y = autoregressive_data(Z, U, valid)
+        if valid is not None and config.ar_config.kind == "fitc":
+            check_delivered_transitions(X.shape[0], config.ar_config.num_inducing)
         phi = identity_mean(D, d) if prior_mean is None else np.asarray(prior_mean, float)
         if phi.shape != (D, d):
             raise ValueError(f"prior_mean must be ({D}, {d}), got {phi.shape}")
@@ -142,7 +167,7 @@ def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel |
     if ar_model is None:
         noise_var = np.asarray(model.noise_var, dtype=np.float64)
     else:
-        noise_var = fitc_effective_noise_var(ar_model, autoregressive_data(Z, U)[0])
+        noise_var = fitc_effective_noise_var(ar_model, autoregressive_data(Z, U, valid)[0])
     half_noise = 0.5 * noise_var  # sigma_AR^2 / 2 each (the authors' initialisation)
     params = params_from_model(model, half_noise, half_noise, config.pseudo_noise_ratio)
     return _with_known_obs_noise(params, config), jnp.asarray(model.inputs), ar_model

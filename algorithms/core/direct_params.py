@@ -140,19 +140,21 @@ def direct_loss(
     barrier_weight: float = 1.0,
     trajectory_weights: jax.Array | None = None,
     angle_inputs: tuple[int, ...] = (),
+    valid: jax.Array | None = None,
 ) -> jax.Array:
     """The Direct objective: summed forward-filter NLL plus the SNR barrier.
 
     Args: pseudo_inputs ``(Nbar, d)``, Z ``(R, T, D)``, U ``(R, T-1, F)``, m0 ``(D,)``,
         S0 ``(D, D)`` prior on ``x_1``; ``barrier_weight`` scales the barrier and
         ``trajectory_weights (R,)`` the trajectories' NLLs (workers: the barrier on one shard
-        only, 0 for padding trajectories); ``angle_inputs`` as :func:`direct_model`. Returns a
-        scalar.
+        only, 0 for padding trajectories); ``angle_inputs`` as :func:`direct_model`;
+        ``valid (R, T)`` bool: the delivered frames of a camera that loses frames (None: all),
+        whose lost ones add no term and no update (:func:`~algorithms.core.direct.direct_nll`),
+        so the readings held there do not enter. Returns a scalar.
     """
     Seps, Sw = noise_covariances(params)
     nll = direct_nll_batch(direct_model(params, pseudo_inputs, angle_inputs), Z, U, m0, S0, Sw,
-                           Seps,
-                           trajectory_weights)
+                           Seps, trajectory_weights, valid=valid)
     return nll + barrier_weight * snr_barrier(params, snr_limit, snr_power)
 
 

@@ -122,6 +122,19 @@ def _validate_data(Z, U, m0, S0):
     return Z, U, m0, S0
 
 
+def _validate_flags(valid, Z: np.ndarray) -> np.ndarray | None:
+    """The delivered-frame flags as an ``(R, T)`` bool array for ``Z (R, T, D)``, or None."""
+    if valid is None:
+        return None
+    valid = np.asarray(valid)
+    if valid.dtype != bool or valid.shape != Z.shape[:2]:
+        raise ValueError(f"valid must be an {Z.shape[:2]} bool array (the delivered frames of "
+                         f"Z), got {valid.dtype} {valid.shape}")
+    if not np.any(valid[:, 1:] & valid[:, :-1]):
+        raise ValueError("valid leaves no transition between two delivered frames to learn from")
+    return valid
+
+
 def _check_finite_params(name: str, params: DirectParams) -> None:
     for f in fields(params):
         if not bool(jnp.all(jnp.isfinite(getattr(params, f.name)))):
@@ -140,6 +153,7 @@ def train_direct(
     warm_start: DirectWarmStart | None = None,
     pad_to: int | None = None,
     prior_mean=None,
+    valid=None,
 ) -> DirectResult:
     """Learn the dynamics GP and the noise of noisy trajectories by the Direct method.
 
@@ -163,13 +177,19 @@ def train_direct(
         prior_mean: ``(D, d)`` the AR GP's fixed linear mean ``phi`` and so the Direct
             method's starting one (default :func:`identity_mean`; e.g. with Euler terms
             ``position += dt * velocity``).
+        valid: ``(R, T)`` bool, which frames a camera that loses frames delivered (None: all).
+            A lost frame's reading (the camera holds an older one) enters nowhere: the
+            objective adds no term and no update there, the initialisation's AR GP and the
+            coordinates' units use only transitions between delivered frames. Its values
+            must still be finite.
     Returns: a :class:`DirectResult`.
-    Raises: ValueError for mismatched shapes, non-finite data, ``pad_to < R`` or a
-        non-finite loss.
+    Raises: ValueError for mismatched shapes, non-finite data, ``pad_to < R``, flags of
+        another shape or without a delivered transition, or a non-finite loss.
     """
     start = time.perf_counter()
     config = DirectConfig() if config is None else config
     Z, U, m0, S0 = _validate_data(Z, U, m0, S0)
+    valid = _validate_flags(valid, Z)
     capacity = Z.shape[0] if pad_to is None else int(pad_to)
     if capacity < Z.shape[0]:
         raise ValueError(f"pad_to = {pad_to} is below the {Z.shape[0]} trajectories")
@@ -184,35 +204,37 @@ def train_direct(
             pool = stack.enter_context(DirectWorkerPool(
                 Z, U, m0, S0, bounds[1:], config.snr_limit, config.snr_power, *template,
                 with_barrier=False, shard_size=shard_size, angle_inputs=config.angle_inputs,
+                valid=valid,
             ))
-        own_shard = padded_shard(Z, U, *bounds[0], shard_size)
+        own_shard = padded_shard(Z, U, *bounds[0], shard_size, valid)
         return _train_direct(Z, U, m0, S0, config, seed, init_model, warm_start, capacity,
-                             pool, own_shard, template, start, prior_mean)
+                             pool, own_shard, template, start, prior_mean, valid)
 
 
 def _train_direct(
     Z, U, m0, S0, config, seed, init_model, warm_start, capacity, pool, own_shard, template,
-    start, prior_mean=None
+    start, prior_mean=None, valid=None
 ) -> DirectResult:
     static = {"snr_limit": config.snr_limit, "snr_power": config.snr_power,
               "angle_inputs": config.angle_inputs}
-    own_data = _objective_data(*own_shard[:2], m0, S0, own_shard[2])
+    own_data, flags = _objective_data(own_shard.Z, own_shard.U, m0, S0, own_shard.weights,
+                                      own_shard.valid)
     if pool is not None:
         # This process's shard (the first, with the barrier), traced now while the workers
         # start; it is compiled (or loaded from the cache) once they have compiled theirs.
-        own_program = _loss_and_gradient.lower(*template, *own_data, 1.0, **static)
+        own_program = _loss_and_gradient.lower(*template, *own_data, 1.0, **flags, **static)
     params0, pseudo_inputs0, ar_model = _initial_params(
-        Z, U, config, seed, init_model, warm_start, capacity, prior_mean)
+        Z, U, config, seed, init_model, warm_start, capacity, prior_mean, valid)
     _check_finite_params("initialisation", params0)
     init_time = time.perf_counter() - start
 
-    scales = coordinate_scales(params0, Z, U, config)
+    scales = coordinate_scales(params0, Z, U, config, valid)
     free0, fixed = _training_coordinates(params0, pseudo_inputs0, config, scales)
     first_start = time.perf_counter()  # the first evaluation includes the wait for the workers
     if pool is None:
 
         def evaluate(free):
-            return _loss_and_gradient(free, fixed, *own_data, 1.0, **static)
+            return _loss_and_gradient(free, fixed, *own_data, 1.0, **flags, **static)
     else:
         # The workers answer once they have compiled: with the persistent cache on, this
         # process then loads their program (the shards have equal shapes) instead of compiling.
@@ -221,7 +243,7 @@ def _train_direct(
 
         def evaluate(free):
             pool.submit(_as_numpy(free))  # the workers' shards run while this one does
-            value, grad = _loss_and_gradient(free, fixed, *own_data, 1.0, **static)
+            value, grad = _loss_and_gradient(free, fixed, *own_data, 1.0, **flags, **static)
             value, grad = float(value), {name: np.asarray(g) for name, g in grad.items()}
             other_value, other_grad = pool.collect()
             return value + other_value, {name: g + other_grad[name] for name, g in grad.items()}

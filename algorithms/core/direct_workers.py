@@ -18,7 +18,8 @@ nothing: the longest shard sets the pace), so with the persistent compilation ca
 :mod:`algorithms.runtime`) the workers compile one at a time and all but the first load the
 first one's program from the cache, and so does the training's own process once the workers
 have answered: one compilation instead of ``W`` competing for the cores. Timings:
-``docs/performance.md``.
+``docs/performance.md``. With the delivered-frame flags of a camera that loses frames, each
+shard carries its trajectories' flags beside their weights (all True for the padding).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import tempfile
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -44,13 +46,28 @@ from algorithms import runtime
 from algorithms.core.direct_coordinates import _loss_and_gradient, _objective_data
 
 
-def padded_shard(Z, U, start: int, stop: int, size: int):
-    """Trajectories ``start:stop`` of ``Z, U`` padded to ``size`` by repeating the last one,
-    and their weights ``(size,)`` (1, and 0 for the padding): equal shard shapes share one
-    compiled program."""
+class Shard(NamedTuple):
+    """One shard's data: ``Z (size, T, D)``, ``U (size, T-1, F)``, ``weights (size,)`` and the
+    delivered-frame flags ``valid (size, T)`` bool (None for a camera that loses no frames)."""
+
+    Z: np.ndarray
+    U: np.ndarray
+    weights: np.ndarray
+    valid: np.ndarray | None
+
+
+def padded_shard(Z, U, start: int, stop: int, size: int, valid=None) -> Shard:
+    """Trajectories ``start:stop`` of ``Z, U`` (and of the flags ``valid (R, T)``) padded to
+    ``size`` by repeating the last one, and their weights ``(size,)`` (1, and 0 for the
+    padding, whose flags are all True): equal shard shapes share one compiled program."""
     rows = np.minimum(np.arange(start, start + size), stop - 1)
-    weights = (np.arange(start, start + size) < stop).astype(np.float64)
-    return np.asarray(Z)[rows], np.asarray(U)[rows], weights
+    padding = np.arange(start, start + size) >= stop
+    weights = (~padding).astype(np.float64)
+    flags = None
+    if valid is not None:
+        flags = np.asarray(valid, dtype=bool)[rows]
+        flags[padding] = True
+    return Shard(np.asarray(Z)[rows], np.asarray(U)[rows], weights, flags)
 
 
 def shard_bounds(num_trajectories: int, num_shards: int) -> list[tuple[int, int]]:
@@ -110,7 +127,8 @@ def _serve(requests, replies) -> None:
         os.sched_setaffinity(0, {shard["cpu"]})
     runtime.configure(cpu=None if shard["cpu"] is None else "auto",
                       compilation_cache=shard["cache_dir"])
-    data = _objective_data(*(shard[name] for name in ("Z", "U", "m0", "S0", "weights")))
+    data, flags = _objective_data(*(shard[name] for name in ("Z", "U", "m0", "S0", "weights")),
+                                  shard.get("valid"))
     static = {"snr_limit": shard["snr_limit"], "snr_power": shard["snr_power"],
               "angle_inputs": tuple(shard.get("angle_inputs", ()))}
 
@@ -121,15 +139,16 @@ def _serve(requests, replies) -> None:
     # equal shapes, so the first one's program serves the others from the cache.
     program = None
     with contextlib.suppress(Exception):
-        lowered = _loss_and_gradient.lower(shard["template_free"], fixed, *arguments, **static)
+        lowered = _loss_and_gradient.lower(shard["template_free"], fixed, *arguments, **flags,
+                                           **static)
         with _compile_lock(shard["lock_path"] if shard["cache_dir"] else None):
             program = lowered.compile()
 
     def evaluate(free, fixed):
         try:
-            value, grad = program(free, fixed, *arguments)
+            value, grad = program(free, fixed, *arguments, **flags)
         except (TypeError, ValueError):  # no program, or other shapes than the template's
-            value, grad = _loss_and_gradient(free, fixed, *arguments, **static)
+            value, grad = _loss_and_gradient(free, fixed, *arguments, **flags, **static)
         return float(value), {name: np.asarray(g) for name, g in grad.items()}
 
     while True:
@@ -194,12 +213,14 @@ class DirectWorkerPool:
         with_barrier: whether the first worker's shard carries the SNR barrier (False when
             the caller evaluates another shard with it).
         shard_size: the padded size of every shard (default: the largest of ``bounds``).
+        valid: ``(R, T)`` bool, the delivered frames of a camera that loses frames (None:
+            each shard evaluates the objective without flags).
     """
 
     def __init__(self, Z, U, m0, S0, bounds: Sequence[tuple[int, int]], snr_limit: float,
                  snr_power: float, template_free: dict, template_fixed: dict,
                  with_barrier: bool = True, shard_size: int | None = None,
-                 angle_inputs: tuple[int, ...] = ()) -> None:
+                 angle_inputs: tuple[int, ...] = (), valid=None) -> None:
         self._processes: list[subprocess.Popen] = []
         environment = _worker_environment()
         cache_dir = jax.config.jax_compilation_cache_dir
@@ -211,7 +232,7 @@ class DirectWorkerPool:
             for index, ((start, stop), cpu) in enumerate(
                 zip(bounds, _worker_cpus(len(bounds)), strict=True)
             ):
-                shard_Z, shard_U, weights = padded_shard(Z, U, start, stop, shard_size)
+                shard = padded_shard(Z, U, start, stop, shard_size, valid)
                 process = subprocess.Popen(
                     [sys.executable, "-c", _WORKER_COMMAND],
                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=environment,
@@ -219,8 +240,8 @@ class DirectWorkerPool:
                 self._processes.append(process)
                 _set_affinity(process.pid, cpu)
                 _send(process.stdin, {
-                    "cpu": cpu, "Z": shard_Z, "U": shard_U,
-                    "m0": np.asarray(m0), "S0": np.asarray(S0), "weights": weights,
+                    "cpu": cpu, "Z": shard.Z, "U": shard.U, "valid": shard.valid,
+                    "m0": np.asarray(m0), "S0": np.asarray(S0), "weights": shard.weights,
                     "snr_limit": snr_limit, "snr_power": snr_power,
                     "angle_inputs": list(angle_inputs),
                     "barrier_weight": 1.0 if index == 0 and with_barrier else 0.0,

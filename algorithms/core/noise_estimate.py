@@ -21,6 +21,13 @@ and maximises the exact Gaussian likelihood of the residuals over ``(log s_p, lo
 which on the cartpole at ``k = 3`` has about a third less spread than the moments for the
 velocities (``tests/test_noise_estimate.py``).
 
+A camera that loses frames (``dropout:P``) repeats an older reading at a lost frame, so a
+residual that uses one would see the wrong noise: with the delivered-frame flags only the
+residuals whose two frames were both delivered enter (:func:`delivered_residuals`). Two kept
+residuals share a frame only if they are consecutive in their trajectory, so the kept ones
+form runs, each with the tridiagonal Toeplitz covariance above and independent of the others:
+the likelihood stays exact.
+
 No model of the dynamics is needed, so the estimate does not depend on the GP it informs:
 that is what it adds to the Direct method, whose objective on one or two episodes prefers to
 explain the camera noise as dynamics (``docs/direct-method.md``). Residuals never span two
@@ -48,11 +55,33 @@ def trapezoid_residuals(Z: np.ndarray, dt: float, position: int, velocity: int) 
     return np.diff(zp, axis=1) - 0.5 * dt * (zv[:, 1:] + zv[:, :-1])
 
 
-def residual_moments_variances(r: np.ndarray, dt: float) -> tuple[float, float]:
+def delivered_residuals(Z: np.ndarray, dt: float, position: int, velocity: int,
+                        valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The residuals of the pair whose frames were both delivered, as one series ``(n,)``, and
+    ``linked (n,)`` bool: whether each shares a frame with the one before it in the series.
+
+    ``r_t`` uses frames ``t`` and ``t + 1`` of ``Z (R, T+1, D)``; ``valid (R, T+1)`` marks the
+    delivered frames. ``linked`` is True exactly where the previous entry is ``r_{t-1}`` of the
+    same trajectory (never across trajectories or a lost frame), which is where the series'
+    covariance has its lag-one entry ``g1``.
+    """
+    r = trapezoid_residuals(Z, dt, position, velocity)
+    kept = valid[:, 1:] & valid[:, :-1]
+    linked = np.zeros_like(kept)
+    linked[:, 1:] = kept[:, 1:] & kept[:, :-1]
+    return r[kept], linked[kept]
+
+
+def residual_moments_variances(r: np.ndarray, dt: float,
+                               linked: np.ndarray | None = None) -> tuple[float, float]:
     """Moment estimates ``(s_p^2, s_v^2)`` from residuals ``r (R, T)``, floored above 0
-    (:func:`variance_floors`)."""
+    (:func:`variance_floors`); with ``linked`` a series ``r (n,)`` whose lag-one products are
+    taken where ``linked`` (:func:`delivered_residuals`)."""
     g0 = float(np.mean(r * r))
-    g1 = float(np.mean(r[:, 1:] * r[:, :-1]))
+    if linked is None:
+        g1 = float(np.mean(r[:, 1:] * r[:, :-1]))
+    else:
+        g1 = float(np.mean((r[1:] * r[:-1])[linked[1:]]))
     floor_p, floor_v = variance_floors(r, dt)
     return max((g0 - 2.0 * g1) / 4.0, floor_p), max((g0 + 2.0 * g1) / dt**2, floor_v)
 
@@ -64,12 +93,20 @@ def variance_floors(r: np.ndarray, dt: float) -> tuple[float, float]:
     return _FLOOR_FRACTION * g0 / 4.0, _FLOOR_FRACTION * g0 / dt**2
 
 
-def residual_nll(log_std: np.ndarray, r: np.ndarray, dt: float) -> float:
+def residual_nll(log_std: np.ndarray, r: np.ndarray, dt: float,
+                 linked: np.ndarray | None = None) -> float:
     """Negative log-likelihood (less a constant) of residuals ``r (R, T)`` under
     ``(log s_p, log s_v)``: each row ``N(0, C)``, ``C`` tridiagonal Toeplitz (``g0``, ``g1``),
-    positive definite for any positive variances (``|g1| < g0 / 2``)."""
+    positive definite for any positive variances (``|g1| < g0 / 2``). With ``linked``, ``r``
+    is one series ``(n,)`` whose lag-one covariance is ``g1`` where ``linked`` and 0 elsewhere
+    (:func:`delivered_residuals`): a block of such matrices, one per run of linked entries."""
     sp2, sv2 = np.exp(2.0 * np.asarray(log_std, dtype=np.float64))
     g0, g1 = 2.0 * sp2 + 0.5 * dt**2 * sv2, -sp2 + 0.25 * dt**2 * sv2
+    if linked is not None:
+        banded = np.stack([np.where(linked, g1, 0.0), np.full(r.shape[0], g0)])
+        factor = scipy.linalg.cholesky_banded(banded)
+        solved = scipy.linalg.cho_solve_banded((factor, False), r)
+        return 0.5 * float(r @ solved) + float(np.sum(np.log(factor[1])))
     T = r.shape[1]
     banded = np.zeros((2, T))  # upper banded form: superdiagonal, then diagonal
     banded[0, 1:], banded[1] = g1, g0
@@ -78,8 +115,8 @@ def residual_nll(log_std: np.ndarray, r: np.ndarray, dt: float) -> float:
     return 0.5 * float(np.sum(r.T * solved)) + r.shape[0] * float(np.sum(np.log(factor[1])))
 
 
-def kinematic_noise_std(Z: np.ndarray, dt: float,
-                        pairs: Sequence[tuple[int, int]]) -> np.ndarray:
+def kinematic_noise_std(Z: np.ndarray, dt: float, pairs: Sequence[tuple[int, int]],
+                        valid: np.ndarray | None = None) -> np.ndarray:
     """``(D,)`` maximum-likelihood standard deviations of the white observation noise of
     ``Z (R, T+1, D)`` from its trapezoid residuals (module docstring).
 
@@ -88,6 +125,11 @@ def kinematic_noise_std(Z: np.ndarray, dt: float,
         dt: the time between two observations.
         pairs: ``(position index, velocity index)`` pairs naming every state variable once
             (the cartpole: ``((0, 2), (1, 3))``).
+        valid: ``(R, T+1)`` bool, the delivered frames of a camera that loses frames (None:
+            all delivered); only residuals whose two frames were delivered enter, so the
+            readings at lost frames do not matter.
+    Raises: ValueError for bad shapes or values, or flags that leave no two consecutive
+        residuals (three consecutive delivered frames) to identify both variances.
     """
     Z = np.asarray(Z, dtype=np.float64)
     if Z.ndim != 3 or Z.shape[1] < 3:
@@ -100,14 +142,34 @@ def kinematic_noise_std(Z: np.ndarray, dt: float,
     D = Z.shape[2]
     if sorted(i for pair in pairs for i in pair) != list(range(D)):
         raise ValueError(f"pairs must name each of the {D} state variables once, got {pairs}")
+    valid = _checked_flags(valid, Z.shape[:2])
     std = np.empty(D)
     for position, velocity in pairs:
-        r = trapezoid_residuals(Z, dt, position, velocity)
-        start = 0.5 * np.log(residual_moments_variances(r, dt))
-        result = scipy.optimize.minimize(residual_nll, start, args=(r, dt),
+        if valid is None:
+            r, extra = trapezoid_residuals(Z, dt, position, velocity), ()
+        else:
+            r, linked = delivered_residuals(Z, dt, position, velocity, valid)
+            extra = (linked,)
+        start = 0.5 * np.log(residual_moments_variances(r, dt, *extra))
+        result = scipy.optimize.minimize(residual_nll, start, args=(r, dt, *extra),
                                          method="Nelder-Mead",
                                          options={"xatol": 1e-6, "fatol": 1e-9})
-        best = result.x if result.fun <= residual_nll(start, r, dt) else start
+        best = result.x if result.fun <= residual_nll(start, r, dt, *extra) else start
         floors = np.sqrt(variance_floors(r, dt))
         std[position], std[velocity] = np.maximum(np.exp(best), floors)
     return std
+
+
+def _checked_flags(valid, shape: tuple[int, int]) -> np.ndarray | None:
+    """``valid`` as a bool array of ``shape (R, T+1)``, or None; ValueError if it does not fit
+    or leaves no two consecutive residuals."""
+    if valid is None:
+        return None
+    valid = np.asarray(valid)
+    if valid.dtype != bool or valid.shape != shape:
+        raise ValueError(f"valid must be a {shape} bool array (the delivered frames of Z), got "
+                         f"{valid.dtype} {valid.shape}")
+    if not np.any(valid[:, 2:] & valid[:, 1:-1] & valid[:, :-2]):
+        raise ValueError("valid leaves no three consecutive delivered frames: the lag-one "
+                         "moment of the residuals, needed for both variances, is unknown")
+    return valid

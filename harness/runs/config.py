@@ -19,7 +19,7 @@ from algorithms.dynamics import DynamicsConfig
 from algorithms.policy import PolicyConfig
 from algorithms.policy_search import PolicySearchConfig
 from algorithms.problem import ControlProblem
-from harness.simulation.cameras import learnable_camera
+from harness.simulation.cameras import canonical_camera
 from harness.simulation.env import TaskConfig
 
 # The learner's cost width sigma_c (m) by default: None, the task's (the paper's 0.25 m).
@@ -59,9 +59,11 @@ class RunConfig:
             horizon makes the search value a pole still balanced after the episode's end
             (PILCO's cartpole predicts 4 s); the recorded predictions keep the episode's rows.
         camera: the observation model (``harness.simulation.cameras``): ``"gaussian"`` (the
-            paper's), ``"finite-difference"`` or ``"outliers:P:S"``; the learners' models
-            and filters assume the paper's camera either way, which is what such a run
-            measures. Cameras that lose frames are refused until the filters handle them.
+            paper's), ``"finite-difference"``, ``"outliers:P:S"`` or ``"dropout:P"``. The
+            learners' models and predictions assume the paper's camera either way, which is
+            what such a run measures; a lost frame of ``dropout:P`` is known as lost: the
+            execution filter predicts without an update there and the dynamics fits leave
+            its held reading out (``algorithms.dynamics``).
     """
 
     algorithm: str
@@ -83,7 +85,7 @@ class RunConfig:
     camera: str = "gaussian"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "camera", learnable_camera(self.camera))
+        object.__setattr__(self, "camera", canonical_camera(self.camera))
         if isinstance(self.policy_cost_width, tuple | list):
             widths = tuple(self.policy_cost_width)
             if not widths or not all(_positive_number(w) for w in widths):

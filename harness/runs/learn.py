@@ -33,7 +33,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -104,6 +104,34 @@ class EpisodeOutcome:
     summary: dict[str, Any]
     observations: np.ndarray  # (T+1, D)
     actions: np.ndarray  # (T, F)
+    frame_valid: np.ndarray | None = None  # (T+1,) bool, a camera that loses frames
+
+
+@dataclass
+class EpisodeData:
+    """The finished episodes' data the dynamics are learnt from, in episode order: each
+    episode's observations ``(T+1, D)``, actions ``(T, F)`` and delivered-frame flags
+    ``(T+1,)`` (None for a camera that loses no frames)."""
+
+    observations: list[np.ndarray] = field(default_factory=list)
+    actions: list[np.ndarray] = field(default_factory=list)
+    frame_valid: list[np.ndarray | None] = field(default_factory=list)
+
+    def append(self, observations: np.ndarray, actions: np.ndarray,
+               frame_valid: np.ndarray | None) -> None:
+        self.observations.append(observations)
+        self.actions.append(actions)
+        self.frame_valid.append(frame_valid)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``Z (R, T+1, D)``, ``U (R, T, F)`` and the flags ``(R, T+1)`` bool, or None when no
+        episode has flags (an episode without them had every frame delivered)."""
+        Z, U = np.stack(self.observations), np.stack(self.actions)
+        if all(flags is None for flags in self.frame_valid):
+            return Z, U, None
+        valid = np.stack([np.ones(Z.shape[1], dtype=bool) if flags is None
+                          else np.asarray(flags, dtype=bool) for flags in self.frame_valid])
+        return Z, U, valid
 
 
 class LearningRun:
@@ -181,7 +209,7 @@ class LearningRun:
 
     def run(self) -> list[dict[str, Any]]:
         """Run (or finish) every episode; returns the summary lines."""
-        observations, actions = self._finished_data()
+        data = self._finished_data()
         previous_fit, previous_policies = self._warm_starts()
         finished = len(self.summaries)
         with progress_bar(self.progress, self.config.total_episodes, finished) as (advance,
@@ -191,28 +219,26 @@ class LearningRun:
                     outcome = self._random_episode(index)
                 else:
                     outcome, previous_fit, policy = self._learning_episode(
-                        index, np.stack(observations), np.stack(actions), previous_fit,
-                        previous_policies)
+                        index, data, previous_fit, previous_policies)
                     previous_policies.append(policy)
-                observations.append(outcome.observations)
-                actions.append(outcome.actions)
+                data.append(outcome.observations, outcome.actions, outcome.frame_valid)
                 self._append_summary(outcome.summary)
                 (show if self.progress and self._default_log else self.log)(
                     progress_line(outcome.summary, self.config.total_episodes))
                 advance()
         return self.summaries
 
-    def _finished_data(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        observations, actions = [], []
+    def _finished_data(self) -> EpisodeData:
+        """The finished episodes' data, read back from their logs (flags included)."""
+        data = EpisodeData()
         for summary in self.summaries:
             path = self.path(EPISODE_FOLDER, summary["episode"], ".mcap")
             try:
                 episode = read_episode(path)
             except LogFormatError as error:
                 raise ValueError(f"finished episode log {path} is damaged: {error}") from error
-            observations.append(episode.observation)
-            actions.append(episode.action)
-        return observations, actions
+            data.append(episode.observation, episode.action, episode.frame_valid)
+        return data
 
     def _warm_starts(self) -> tuple[DynamicsFit | None, list[PolicyParams]]:
         """The last fit and every policy so far, read back from the checkpoints."""
@@ -239,16 +265,18 @@ class LearningRun:
         summary = {"episode": index, "kind": "random", "algorithm": self.config.algorithm,
                    "episode_cost": cost_summary(runs.cost[0]),
                    "timing": {"episode_s": time.perf_counter() - start}}
-        return EpisodeOutcome(summary, runs.observation[0], runs.action[0])
+        return _outcome(summary, runs)
 
-    def _learning_episode(self, index: int, Z: np.ndarray, U: np.ndarray,
+    def _learning_episode(self, index: int, data: EpisodeData,
                           previous_fit: DynamicsFit | None,
                           previous_policies: list[PolicyParams]):
         config, seed = self.config, self.config.seed
         dynamics_seed = int(stream(seed, "dynamics", index).generate_state(1)[0])
+        Z, U, valid = data.arrays()
         fit = learn_dynamics(Z, U, self.problem, config.dynamics, previous_fit, dynamics_seed,
                              fit_index=index - config.random_episodes,
-                             obs_noise_std=np.sqrt(np.diag(self.task.observation_noise_cov)))
+                             obs_noise_std=np.sqrt(np.diag(self.task.observation_noise_cov)),
+                             valid=valid)
         start_params, start_from = self._policy_start(index, fit, previous_policies)
         step = policy_step(
             self.learner, start_params, fit.dynamics, fit.direct_params,
@@ -301,8 +329,7 @@ class LearningRun:
                 "dynamics_objective_compilations": direct_compile_count(),
             },
         }
-        outcome = EpisodeOutcome(summary, runs.observation[0], runs.action[0])
-        return outcome, fit, search.params
+        return _outcome(summary, runs), fit, search.params
 
     def _policy_start(self, index: int, fit: DynamicsFit, previous: list[PolicyParams]
                       ) -> tuple[PolicyParams, int | None]:
@@ -351,10 +378,17 @@ def _evaluation_seeds(seed: int, episode: int, count: int) -> list[np.random.See
     return stream(seed, "evaluation", episode).spawn(count) if count else []
 
 
+def _outcome(summary: dict[str, Any], runs: Executions) -> EpisodeOutcome:
+    """The outcome of an episode whose execution is the first of ``runs``."""
+    flags = None if runs.frame_valid is None else runs.frame_valid[0]
+    return EpisodeOutcome(summary, runs.observation[0], runs.action[0], flags)
+
+
 def _subset(runs: Executions, rows: slice) -> Executions:
     def pick(array):
         return None if array is None else array[rows]
 
     return replace(runs, latent_state=runs.latent_state[rows], observation=runs.observation[rows],
                    action=runs.action[rows], cost=runs.cost[rows],
-                   belief_mean=pick(runs.belief_mean), belief_cov=pick(runs.belief_cov))
+                   belief_mean=pick(runs.belief_mean), belief_cov=pick(runs.belief_cov),
+                   frame_valid=pick(runs.frame_valid))

@@ -83,8 +83,8 @@ class SimulationConfig:
         noise_factor: camera noise factor ``k``, finite and >= 0.
         seed: run seed, an int >= 0.
         steps: control steps per episode, >= 1.
-        camera: the observation model's spec (``harness.simulation.cameras``); cameras that
-            lose frames are not logged yet (their frame flags have no MCAP field).
+        camera: the observation model's spec (``harness.simulation.cameras``); the logs of
+            a camera that loses frames mark each frame delivered or lost (format 3).
     """
 
     episodes: int

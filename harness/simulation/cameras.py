@@ -104,19 +104,6 @@ def canonical_camera(spec: str) -> str:
     return Camera.parse(spec).spec
 
 
-def learnable_camera(spec: str) -> str:
-    """``spec`` canonically, refusing cameras that lose frames for learning runs: the
-    dynamics fits (the Direct method, the kinematic noise estimate) assume a reading at
-    every frame. Such cameras work with ``make_env``, ``run_executions`` (whose filters skip
-    the update of a lost frame) and ``fpilco simulate`` (whose logs mark the lost frames)."""
-    camera = Camera.parse(spec)
-    if camera.drops_frames:
-        raise ValueError(f"camera {camera.spec!r} loses frames, which the learning runs' "
-                         "dynamics fits do not handle yet; simulate it (fpilco simulate, "
-                         "harness.make_env(camera=...), run_executions)")
-    return camera.spec
-
-
 def _number(spec: str, text: str) -> float:
     try:
         value = float(text)
