@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import jax
@@ -46,7 +46,7 @@ from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_init import (
     DirectWarmStart,
     autoregressive_data,
-    check_delivered_transitions,
+    delivered_inducing,
     fit_autoregressive_gp,
     fitc_effective_noise_var,
     identity_mean,
@@ -322,9 +322,11 @@ def _learn_fitc(Z, U, phi, config: DynamicsConfig, capacity: int, seed: int, sta
                 valid=None):
     """The ``"fitc"`` fit (module docstring) on the transitions between delivered frames."""
     X, Y = autoregressive_data(Z, U, valid)
+    ar_config = config.ar_config()
     if valid is not None:
-        check_delivered_transitions(X.shape[0], config.num_inducing)
-    model, train_report = fit_autoregressive_gp(X, Y, config.ar_config(), phi,
+        ar_config = replace(ar_config, num_inducing=delivered_inducing(X.shape[0],
+                                                                     config.num_inducing))
+    model, train_report = fit_autoregressive_gp(X, Y, ar_config, phi,
                                                 config.kernel_angles, seed=seed,
                                                 pad_to=capacity * (Z.shape[1] - 1))
     half_noise = 0.5 * fitc_effective_noise_var(model, X)

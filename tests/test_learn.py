@@ -388,25 +388,22 @@ def test_a_run_folders_config_json_loads_back_to_its_configuration(tmp_path, fil
     assert {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()} == before
 
 
-def test_a_run_through_a_camera_that_loses_frames_learns_from_the_delivered_ones(tmp_path,
-                                                                                capsys):
+def test_a_run_through_a_camera_that_loses_frames_learns_from_the_delivered_ones(tmp_path):
     """``fpilco run --preset smoke --camera dropout:0.2``: two learning episodes after the
     random one; every log (the random episode's too) marks its lost frames, which repeat the
     reading before; config.json records the camera; each fit's summary counts the lost frames
     of the episodes before it; the checkpoint's controller, given the logged observations and
     flags, gives the logged actions and beliefs; a resumed run reads the same flags back.
     The random episode (20 steps) leaves 9 transitions between delivered frames: fewer than
-    the smoke preset's 12 inducing inputs, which the first fit refuses clearly, so the run
-    takes 8."""
+    the smoke preset's 12 inducing inputs, so the first fit has 9 pseudo-inputs, which the
+    second, a warm start (the smoke preset's one fresh fit), keeps."""
     from harness.runs.learn import LearningRun
     from harness.runs.presets import build_run_config
 
     flags = ["run", "--preset", "smoke", "--algorithm", "filtered-pilco", "--camera",
              "dropout:0.2", "--episodes", "2", "--seed", "4", "--no-progress", "--no-figures"]
-    assert main([*flags, "--out", str(tmp_path / "short")]) == 2
-    assert "only 9 transitions between delivered frames" in capsys.readouterr().err
     out = tmp_path / "lossy"
-    assert main([*flags, "--dynamics-inducing", "8", "--out", str(out)]) == 0
+    assert main([*flags, "--out", str(out)]) == 0
     record = json.loads((out / "config.json").read_text())
     assert record["camera"] == "dropout:0.2"
     summaries = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()]
@@ -430,7 +427,10 @@ def test_a_run_through_a_camera_that_loses_frames_learns_from_the_delivered_ones
             np.testing.assert_allclose(u, episode.action[t], rtol=1e-9, atol=1e-9)
             np.testing.assert_allclose(controller.belief(state)[0], episode.belief_mean[t],
                                        rtol=1e-9, atol=1e-9)
+    pseudo_inputs = [np.load(out / "checkpoints" / f"episode_{i:04d}.npz")
+                     ["dynamics/model/inputs"].shape[0] for i in (1, 2)]
+    assert pseudo_inputs == [9, 9]
     config = build_run_config(config_file=out / "config.json", episodes=2)
-    assert config.dynamics.num_inducing == 8 and config.camera == "dropout:0.2"
+    assert config.camera == "dropout:0.2"
     _, _, valid = LearningRun(config, out, resume=True, progress=False)._finished_data().arrays()
     np.testing.assert_array_equal(valid, np.stack([e.frame_valid for e in episodes]))

@@ -464,3 +464,43 @@ def test_a_run_at_the_papers_sizes_is_compared_whatever_its_learner():
     smoke = _row("z", "4.99", "4.71", judged, "smoke", "")
     assert (paper.agrees, learning.agrees, smoke.agrees) == ("yes", "yes", "n/a (smoke preset)")
     assert "learning preset" in learning.note and "preset" not in paper.note
+
+
+def test_the_cameras_report_gives_each_camera_and_method_its_success_and_loss(
+        smoke_experiment, tmp_path):
+    """``fpilco experiment cameras --preset smoke`` through the report: one row per camera
+    and method with its success count and interval, the loss figure, the arrays equal to the
+    runs' evaluations; the dropout runs learnt from and logged their lost frames."""
+    import scipy.stats
+
+    from harness.records.logs import read_episodes
+    from harness.report.figures import method_label
+    from harness.runs.experiments import CAMERA_METHODS, CAMERAS, camera_label
+
+    folder = smoke_experiment("cameras")
+    out = build_report([folder], tmp_path / "report")
+    markdown = (out / "report.md").read_text()
+    rows = _table(markdown, "camera | method")
+    assert [(r[0], r[1]) for r in rows] == [(f"`{c}`", method_label(m)) for c in CAMERAS
+                                            for m in CAMERA_METHODS]
+    assert (out / "figures" / "cameras_loss.png").read_bytes()[:4] == b"\x89PNG"
+    with np.load(out / "data" / "cameras.npz") as data:
+        for (camera, method), row in zip([(c, m) for c in CAMERAS for m in CAMERA_METHODS],
+                                         rows, strict=True):
+            job = folder / "jobs" / f"{method}-{camera_label(camera)}-seed0"
+            learning = [s for s in map(json.loads, (job / "summary.jsonl").open())
+                        if s["kind"] == "learning"]
+            np.testing.assert_array_equal(data[f"{camera}|{method}_loss"][0],
+                                          [s["evaluation"]["total_mean"] for s in learning])
+            window = [s["evaluation"]["mean_second_half"] for s in learning]
+            learnt = first_below(np.array([s["episode"] for s in learning]), np.array(window))
+            assert row[2] == f"{int(learnt is not None)}/1"
+            interval = scipy.stats.binomtest(int(learnt is not None), 1).proportion_ci(
+                method="exact")
+            assert row[3] == f"{interval.low:.2f}-{interval.high:.2f}"
+            assert json.loads((job / "config.json").read_text()).get("camera",
+                                                                    "gaussian") == camera
+    lost = read_episodes(folder / "jobs" / "filtered-pilco-dropout-0.2-seed0" / "episodes")
+    assert all(e.frame_valid is not None for e in lost)
+    assert any(not e.frame_valid.all() for e in lost)
+    assert "Cameras (beyond the paper)" in markdown and "**Finding.**" in markdown

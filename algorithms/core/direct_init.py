@@ -61,17 +61,17 @@ def autoregressive_data(Z: np.ndarray, U: np.ndarray, valid: np.ndarray | None =
     return X[kept], Y[kept]
 
 
-def check_delivered_transitions(count: int, num_inducing: int) -> None:
-    """Refuse an autoregressive FITC fit on ``count`` transitions between delivered frames
-    that are fewer than its ``num_inducing`` inducing inputs, which start at data points: with
-    the flags of a camera that loses frames a transition needs both frames delivered, so an
-    episode of ``T`` steps at a loss probability ``P`` gives about ``T (1 - P)^2``."""
-    if count < num_inducing:
-        raise ValueError(
-            f"only {count} transitions between delivered frames (the camera lost the others' "
-            f"frames) for the {num_inducing} inducing inputs of the autoregressive GP, which "
-            "start at data points: learn from more episodes (random_episodes) or with fewer "
-            "inducing inputs (--dynamics-inducing)")
+def delivered_inducing(count: int, num_inducing: int) -> int:
+    """The inducing inputs of an autoregressive FITC fit on ``count`` transitions between
+    delivered frames: ``num_inducing``, or ``count`` when fewer (the inducing inputs start at
+    data points). With the flags of a camera that loses frames a transition needs both
+    frames delivered, so an episode of ``T`` steps at a loss probability ``P`` gives about
+    ``T (1 - P)^2``: at the defaults (one random episode of 60 steps, 50 inducing inputs) the
+    first fit of a ``dropout:0.2`` run has about 39. Fewer than 2 transitions: ``ValueError``."""
+    if count < 2:
+        raise ValueError(f"only {count} transitions between delivered frames (the camera lost "
+                         "the others' frames): learn from more episodes (random_episodes)")
+    return min(count, num_inducing)
 
 
 def fit_autoregressive_gp(X, Y, config: GPTrainConfig, phi, angle_inputs=(), seed: int = 0,
@@ -144,15 +144,17 @@ def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel |
     need_ar = init_model is None and (warm_start is None or warm_start.refresh_pseudo_inputs)
     if need_ar:
         X, Y = autoregressive_data(Z, U, valid)
-        if valid is not None and config.ar_config.kind == "fitc":
-            check_delivered_transitions(X.shape[0], config.ar_config.num_inducing)
+        ar_config = config.ar_config
+        if valid is not None and ar_config.kind == "fitc":
+            ar_config = replace(ar_config, num_inducing=delivered_inducing(
+                X.shape[0], ar_config.num_inducing))
         phi = identity_mean(D, d) if prior_mean is None else np.asarray(prior_mean, float)
         if phi.shape != (D, d):
             raise ValueError(f"prior_mean must be ({D}, {d}), got {phi.shape}")
         pad_to = None if capacity is None else capacity * (Z.shape[1] - 1)
         ar_model, _ = fit_autoregressive_gp(
-            X, Y, config.ar_config, phi, config.angle_inputs, seed=seed,
-            pad_to=pad_to if config.ar_config.kind == "fitc" else None)
+            X, Y, ar_config, phi, config.angle_inputs, seed=seed,
+            pad_to=pad_to if ar_config.kind == "fitc" else None)
     if warm_start is not None:
         inputs = jnp.asarray(ar_model.inputs if ar_model is not None
                              else warm_start.model.inputs)

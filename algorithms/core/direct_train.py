@@ -200,7 +200,7 @@ def train_direct(
         if len(bounds) > 1:  # started first: the workers compile during the initialisation
             # This process evaluates the first shard, with the barrier.
             template = _template_coordinates(
-                Z, U, config, init_model if warm_start is None else warm_start.model)
+                Z, U, config, init_model if warm_start is None else warm_start.model, valid)
             pool = stack.enter_context(DirectWorkerPool(
                 Z, U, m0, S0, bounds[1:], config.snr_limit, config.snr_power, *template,
                 with_barrier=False, shard_size=shard_size, angle_inputs=config.angle_inputs,
