@@ -53,6 +53,7 @@ from algorithms.core.direct_init import (
 )
 from algorithms.core.direct_params import DirectParams, direct_model
 from algorithms.core.direct_train import train_direct
+from algorithms.core.frames import checked_frame_flags
 from algorithms.core.gp import GPModel
 from algorithms.core.noise_estimate import kinematic_noise_std
 from algorithms.core.train import GPTrainConfig
@@ -246,7 +247,7 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     U = np.asarray(U, dtype=np.float64)
     if Z.ndim != 3 or U.ndim != 3 or U.shape[:2] != (Z.shape[0], Z.shape[1] - 1):
         raise ValueError(f"Z must be (R, T+1, D) and U (R, T, F); got {Z.shape}, {U.shape}")
-    valid = _checked_flags(valid, Z)
+    valid = checked_frame_flags(valid, Z.shape[:2])
     capacity = capacity_for(Z.shape[0], config.pad_multiple)
     if config.method == "fitc":
         return _learn_fitc(Z, U, _prior_mean(problem, config), config, capacity, seed, start,
@@ -296,15 +297,6 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     return DynamicsFit(dynamics, result.params, report)
 
 
-def _checked_flags(valid, Z: np.ndarray) -> np.ndarray | None:
-    """The delivered-frame flags as an ``(R, T+1)`` bool array for ``Z (R, T+1, D)``, or None."""
-    if valid is None:
-        return None
-    valid = np.asarray(valid)
-    if valid.dtype != bool or valid.shape != Z.shape[:2]:
-        raise ValueError(f"valid must be an {Z.shape[:2]} bool array (a flag per frame of Z); "
-                         f"got {valid.dtype} {valid.shape}")
-    return valid
 
 
 def _frame_facts(valid: np.ndarray | None) -> dict:

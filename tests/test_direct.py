@@ -239,7 +239,7 @@ def test_training_ignores_the_readings_of_lost_frames():
         train_direct(Z, U, config, valid=valid[:, 1:], **prior)
     alternate = np.ones_like(valid)
     alternate[:, 1::2] = False
-    with pytest.raises(ValueError, match="no transition between two delivered frames"):
+    with pytest.raises(ValueError, match="no 2 consecutive delivered frames"):
         train_direct(Z, U, config, valid=alternate, **prior)
 
 

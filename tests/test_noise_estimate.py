@@ -235,5 +235,5 @@ def test_flags_that_do_not_fit_get_a_clear_error():
         kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS, np.ones((2, 5)))
     alternate = np.ones((2, 5), bool)
     alternate[:, 2] = False  # no three delivered frames in a row
-    with pytest.raises(ValueError, match="three consecutive delivered frames"):
+    with pytest.raises(ValueError, match="no 3 consecutive delivered frames"):
         kinematic_noise_std(Z, DT, POSITION_VELOCITY_PAIRS, alternate)

@@ -37,6 +37,7 @@ from algorithms.core.direct_coordinates import (
 from algorithms.core.direct_init import DirectWarmStart, _initial_params, default_prior
 from algorithms.core.direct_params import DirectParams, direct_model, noise_covariances
 from algorithms.core.direct_workers import DirectWorkerPool, padded_shard, shard_bounds
+from algorithms.core.frames import checked_frame_flags
 from algorithms.core.gp import GPModel
 from algorithms.core.optimize import LBFGSConfig, minimize
 
@@ -122,19 +123,6 @@ def _validate_data(Z, U, m0, S0):
     return Z, U, m0, S0
 
 
-def _validate_flags(valid, Z: np.ndarray) -> np.ndarray | None:
-    """The delivered-frame flags as an ``(R, T)`` bool array for ``Z (R, T, D)``, or None."""
-    if valid is None:
-        return None
-    valid = np.asarray(valid)
-    if valid.dtype != bool or valid.shape != Z.shape[:2]:
-        raise ValueError(f"valid must be an {Z.shape[:2]} bool array (the delivered frames of "
-                         f"Z), got {valid.dtype} {valid.shape}")
-    if not np.any(valid[:, 1:] & valid[:, :-1]):
-        raise ValueError("valid leaves no transition between two delivered frames to learn from")
-    return valid
-
-
 def _check_finite_params(name: str, params: DirectParams) -> None:
     for f in fields(params):
         if not bool(jnp.all(jnp.isfinite(getattr(params, f.name)))):
@@ -189,7 +177,7 @@ def train_direct(
     start = time.perf_counter()
     config = DirectConfig() if config is None else config
     Z, U, m0, S0 = _validate_data(Z, U, m0, S0)
-    valid = _validate_flags(valid, Z)
+    valid = checked_frame_flags(valid, Z.shape[:2], 2, " (a transition to learn from)")
     capacity = Z.shape[0] if pad_to is None else int(pad_to)
     if capacity < Z.shape[0]:
         raise ValueError(f"pad_to = {pad_to} is below the {Z.shape[0]} trajectories")

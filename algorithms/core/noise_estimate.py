@@ -42,6 +42,8 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from algorithms.core.frames import checked_frame_flags
+
 # The smallest variance an estimate takes, as a fraction of E[r_t^2] in each variance's units:
 # with very little data a sample moment can be zero or negative, and the likelihood's maximum
 # can lie at a zero variance (one 15-step episode: a thetadot noise of 7e-8 rad/s against
@@ -142,7 +144,8 @@ def kinematic_noise_std(Z: np.ndarray, dt: float, pairs: Sequence[tuple[int, int
     D = Z.shape[2]
     if sorted(i for pair in pairs for i in pair) != list(range(D)):
         raise ValueError(f"pairs must name each of the {D} state variables once, got {pairs}")
-    valid = _checked_flags(valid, Z.shape[:2])
+    valid = checked_frame_flags(valid, Z.shape[:2], 3, ": the lag-one moment of the "
+                                "residuals, needed for both variances, is unknown")
     std = np.empty(D)
     for position, velocity in pairs:
         if valid is None:
@@ -160,16 +163,3 @@ def kinematic_noise_std(Z: np.ndarray, dt: float, pairs: Sequence[tuple[int, int
     return std
 
 
-def _checked_flags(valid, shape: tuple[int, int]) -> np.ndarray | None:
-    """``valid`` as a bool array of ``shape (R, T+1)``, or None; ValueError if it does not fit
-    or leaves no two consecutive residuals."""
-    if valid is None:
-        return None
-    valid = np.asarray(valid)
-    if valid.dtype != bool or valid.shape != shape:
-        raise ValueError(f"valid must be a {shape} bool array (the delivered frames of Z), got "
-                         f"{valid.dtype} {valid.shape}")
-    if not np.any(valid[:, 2:] & valid[:, 1:-1] & valid[:, :-2]):
-        raise ValueError("valid leaves no three consecutive delivered frames: the lag-one "
-                         "moment of the residuals, needed for both variances, is unknown")
-    return valid
