@@ -232,10 +232,10 @@ def _add_simulate_arguments(simulate: argparse.ArgumentParser) -> None:
 
 
 def _add_experiment_arguments(experiment: argparse.ArgumentParser) -> None:
+    from harness.runs.experiments import EXPERIMENTS
     from harness.runs.presets import DEFAULT_PRESET, PRESETS
 
-    experiment.add_argument("name", choices=("common-dataset", "full-rl", "noise-sweep",
-                                             "timing", "learning-benchmark"))
+    experiment.add_argument("name", choices=EXPERIMENTS)
     experiment.add_argument("--out", type=Path, required=True, help="the experiment folder")
     experiment.add_argument("--preset", choices=tuple(PRESETS), default=None,
                             help=f"the learner of every run, as fpilco run --preset, at the "

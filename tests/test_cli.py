@@ -114,3 +114,12 @@ def test_replay_of_a_truncated_log_is_a_clear_error(tmp_path, capsys):
     error = capsys.readouterr().err
     assert "fpilco replay: error:" in error and "truncated" in error
     assert not (tmp_path / "never.rrd").exists()
+
+
+def test_every_experiment_is_a_choice_of_the_experiment_command():
+    """The command's choices are the experiments' registry (a new experiment is reachable)."""
+    from harness.cli import build_parser
+    from harness.runs.experiments import EXPERIMENTS
+
+    for name in EXPERIMENTS:
+        assert build_parser().parse_args(["experiment", name, "--out", "x"]).name == name
