@@ -128,6 +128,8 @@ def _filter_belief(state: FilterState):
 OBSERVATION_FEEDBACK = ControllerKind("observation", _observation_init, _observation_step)
 FILTERED = ControllerKind("filter", _filter_init, _filter_step, _filter_belief,
                           _filter_missing)
+
+
 def _on_belief(function):
     """``function`` with the parameters' policy seen as a :class:`BeliefPolicy`."""
     def wrapped(params: ControllerParams, state: FilterState, z):

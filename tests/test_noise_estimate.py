@@ -37,16 +37,23 @@ def _constant_acceleration_paths(rng, R, T, dt):
     return np.stack([p, v], axis=2)
 
 
+def _residual_cov(log_std: np.ndarray, T: int) -> np.ndarray:
+    """``(T, T)`` covariance of ``T`` consecutive trapezoid residuals of one trajectory for the
+    camera noise ``exp(log_std) = [s_p, s_v]``, written out from its MA(1) definition: lag 0
+    ``2 s_p^2 + dt^2 s_v^2 / 2``, lag 1 ``-s_p^2 + dt^2 s_v^2 / 4``, 0 beyond."""
+    sp2, sv2 = np.exp(2 * np.asarray(log_std))
+    g0, g1 = 2 * sp2 + 0.5 * DT**2 * sv2, -sp2 + 0.25 * DT**2 * sv2
+    return np.diag(np.full(T, g0)) + np.diag(np.full(T - 1, g1), 1) \
+        + np.diag(np.full(T - 1, g1), -1)
+
+
 def test_residual_likelihood_equals_the_dense_gaussian_up_to_a_constant():
     rng = np.random.default_rng()
     T, R = 9, 3
     r = rng.normal(size=(R, T)) * 0.05
     for _ in range(3):
         log_std = np.log(rng.uniform([0.005, 0.1], [0.1, 2.0]))
-        sp2, sv2 = np.exp(2 * log_std)
-        g0, g1 = 2 * sp2 + 0.5 * DT**2 * sv2, -sp2 + 0.25 * DT**2 * sv2
-        C = np.diag(np.full(T, g0)) + np.diag(np.full(T - 1, g1), 1) \
-            + np.diag(np.full(T - 1, g1), -1)
+        C = _residual_cov(log_std, T)
         dense = -scipy.stats.multivariate_normal(np.zeros(T), C).logpdf(r).sum()
         constant = 0.5 * R * T * np.log(2 * np.pi)
         assert residual_nll(log_std, r, DT) + constant == pytest.approx(dense, rel=1e-10)
@@ -184,10 +191,7 @@ def test_the_likelihood_of_the_delivered_residuals_is_their_dense_gaussian_margi
     np.testing.assert_array_equal(r, r_full[kept])
     for _ in range(3):
         log_std = np.log(rng.uniform([0.005, 0.1], [0.1, 2.0]))
-        sp2, sv2 = np.exp(2 * log_std)
-        g0, g1 = 2 * sp2 + 0.5 * DT**2 * sv2, -sp2 + 0.25 * DT**2 * sv2
-        C = np.diag(np.full(T, g0)) + np.diag(np.full(T - 1, g1), 1) \
-            + np.diag(np.full(T - 1, g1), -1)
+        C = _residual_cov(log_std, T)
         dense = -sum(scipy.stats.multivariate_normal(np.zeros(k.sum()), C[np.ix_(k, k)])
                      .logpdf(row[k]) for row, k in zip(r_full, kept, strict=True))
         constant = 0.5 * r.size * np.log(2 * np.pi)
