@@ -33,12 +33,12 @@ import numpy as np
 from algorithms.core.gp import se_kernel
 from algorithms.core.linalg import cho_solve, safe_cholesky
 from algorithms.core.policy import RBFPolicy, augment
-from algorithms.problem import ANGLE_INDICES, POLICY_INPUT_INDICES, ControlProblem
+from algorithms.problem import ANGLE_INDICES, POLICY_INPUT_INDICES, STATE_NAMES, ControlProblem
 
 POLICY_INPUTS = ("state", "belief")
 # A BeliefPolicy's inputs as indices into augment([m; s]) = [m (4), s (4), sin m_1, cos m_1]:
 # the five of POLICY_INPUT_INDICES (x_c, xdot_c, thetadot, sin, cos), then the four s.
-_STATE_DIM = 4
+_STATE_DIM = len(STATE_NAMES)
 BELIEF_POLICY_INPUT_INDICES = tuple(i if i < _STATE_DIM else i + _STATE_DIM
                                     for i in POLICY_INPUT_INDICES) + tuple(
     range(_STATE_DIM, 2 * _STATE_DIM))
