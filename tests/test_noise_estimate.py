@@ -94,8 +94,13 @@ def test_recovers_the_cartpole_camera_noise_from_random_episodes(noise_factor):
     # calibration on 12 seeds put the angle's at 2.2 %, and its 0.09 failed 1 seed in 60.)
     error = np.abs(est / truth - 1)
     assert np.all(error < [0.14, 0.15, 0.23, 0.23]), (seed, est, truth)
+    # The dynamics alone: the random actions' jerk leaves a trapezoid error that reads as noise,
+    # over 300 seeds median 9.7e-5, 5.8e-4, 0.013 and 0.078 rad/s, largest 2.6e-4, 1.5e-3, 0.019
+    # and 0.108; the bounds are 1.4 x those largest (the spread is skewed right). The earlier
+    # bound, 0.1 x the k = 3 noise (0.09 rad/s for thetadot), was the 87th percentile and failed
+    # 13 % of runs. In quadrature the thetadot part biases the k = 1 estimate by about 3 %.
     latent = kinematic_noise_std(X, DT, POSITION_VELOCITY_PAIRS)
-    assert np.all(latent < 0.1 * observation_noise_std(3.0))  # the dynamics alone: near zero
+    assert np.all(latent < [3.6e-4, 2.1e-3, 0.027, 0.151]), (seed, latent)
 
 
 def test_an_estimate_never_falls_below_its_floor_on_very_little_data():
