@@ -315,9 +315,8 @@ def _learn_fitc(Z, U, phi, config: DynamicsConfig, capacity: int, seed: int, sta
     """The ``"fitc"`` fit (module docstring) on the transitions between delivered frames."""
     X, Y = autoregressive_data(Z, U, valid)
     ar_config = config.ar_config()
-    if valid is not None:
-        ar_config = replace(ar_config, num_inducing=delivered_inducing(X.shape[0],
-                                                                     config.num_inducing))
+    ar_config = replace(ar_config, num_inducing=delivered_inducing(X.shape[0],
+                                                                 config.num_inducing))
     model, train_report = fit_autoregressive_gp(X, Y, ar_config, phi,
                                                 config.kernel_angles, seed=seed,
                                                 pad_to=capacity * (Z.shape[1] - 1))

@@ -53,6 +53,20 @@ def test_a_warm_started_fit_competes_with_fresh_ones(data):
     assert fit.report["warm_start"] == ("continue" if chosen == 0 else "none")
 
 
+@pytest.mark.parametrize("method", ["direct", "fitc"])
+def test_more_pseudo_inputs_than_transitions_use_every_transition(data, method):
+    """As pilco-matlab's ``trainGP`` (sparse only once N exceeds the inducing inputs): a run
+    configured with more pseudo-inputs than its first data's transitions fits on all of them
+    (N = 12 of one 12-step episode), and on more data the configured number."""
+    Z, U = data
+    problem = ControlProblem(horizon=12)
+    config = replace(SMALL, method=method, num_inducing=20)
+    few = learn_dynamics(Z[:1], U[:1], problem, config, seed=3)
+    assert few.dynamics.model.inputs.shape[0] == 12
+    more = learn_dynamics(Z, U, problem, config, seed=3)
+    assert more.dynamics.model.inputs.shape[0] == 20
+
+
 @pytest.mark.parametrize("bad", [-1, 1.5, True])
 def test_restarts_must_be_a_non_negative_integer(bad):
     with pytest.raises(ValueError, match="restarts"):

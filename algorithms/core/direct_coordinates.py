@@ -165,12 +165,13 @@ def _objective_data(Z, U, m0, S0, weights=None, valid=None) -> tuple[tuple, dict
 def _template_coordinates(Z, U, config: DirectConfig, init_model: GPModel | None,
                           valid=None):
     """Placeholder optimiser coordinates (numpy dicts) of the shapes :func:`train_direct` will
-    optimise, for compiling before the initialisation has run (``valid``: the delivered
-    frames, which can leave fewer pseudo-inputs, ``direct_init.delivered_inducing``)."""
+    optimise, for compiling before the initialisation has run (few transitions, or few
+    delivered frames ``valid``, can leave fewer pseudo-inputs:
+    ``direct_init.delivered_inducing``)."""
     D, d = Z.shape[2], Z.shape[2] + U.shape[2]
     d_kernel = d + len(config.angle_inputs)
     num_pseudo = config.ar_config.num_inducing if init_model is None else init_model.inputs.shape[0]
-    if init_model is None and valid is not None and config.ar_config.kind == "fitc":
+    if init_model is None and config.ar_config.kind == "fitc":
         num_pseudo = delivered_inducing(autoregressive_data(Z, U, valid)[0].shape[0], num_pseudo)
     params = DirectParams(
         beta=jnp.zeros((D, num_pseudo)), log_lengthscales=jnp.zeros((D, d_kernel)),

@@ -62,12 +62,15 @@ def autoregressive_data(Z: np.ndarray, U: np.ndarray, valid: np.ndarray | None =
 
 
 def delivered_inducing(count: int, num_inducing: int) -> int:
-    """The inducing inputs of an autoregressive FITC fit on ``count`` transitions between
-    delivered frames: ``num_inducing``, or ``count`` when fewer (the inducing inputs start at
-    data points). With the flags of a camera that loses frames a transition needs both
-    frames delivered, so an episode of ``T`` steps at a loss probability ``P`` gives about
-    ``T (1 - P)^2``: at the defaults (one random episode of 60 steps, 50 inducing inputs) the
-    first fit of a ``dropout:0.2`` run has about 39. Fewer than 2 transitions: ``ValueError``."""
+    """The inducing inputs of an autoregressive FITC fit on ``count`` transitions:
+    ``num_inducing``, or ``count`` when fewer (the inducing inputs start at data points; as
+    pilco-matlab's ``trainGP``, which goes sparse only once ``N`` exceeds them). So the first
+    fits of a run with more pseudo-inputs than its first episodes' transitions use every
+    transition, and later fresh fits the configured number. With the flags of a camera that
+    loses frames a transition needs both frames delivered, so an episode of ``T`` steps at a
+    loss probability ``P`` gives about ``T (1 - P)^2``: at the defaults (one random episode
+    of 60 steps, 50 inducing inputs) the first fit of a ``dropout:0.2`` run has about 39.
+    Fewer than 2 transitions: ``ValueError``."""
     if count < 2:
         raise ValueError(f"only {count} transitions between delivered frames (the camera lost "
                          "the others' frames): learn from more episodes (random_episodes)")
@@ -145,7 +148,7 @@ def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel |
     if need_ar:
         X, Y = autoregressive_data(Z, U, valid)
         ar_config = config.ar_config
-        if valid is not None and ar_config.kind == "fitc":
+        if ar_config.kind == "fitc":
             ar_config = replace(ar_config, num_inducing=delivered_inducing(
                 X.shape[0], ar_config.num_inducing))
         phi = identity_mean(D, d) if prior_mean is None else np.asarray(prior_mean, float)
