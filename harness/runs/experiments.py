@@ -146,19 +146,25 @@ BENCHMARK_ROWS = (
     BenchmarkRow("learning-policy-restarts", "filtered-pilco", 3.0,
                  {**_learner(), "search": {"restarts": 2, "restart_above": 0.75}},
                  seeds=(4, 8, 5, 3, 9)),
-    # Against the model's errors near the top (docs/findings.md, 2026-12-22): twice the
-    # pseudo-inputs, and a pessimistic search (b = 0.5: the predicted cost's sd penalised,
-    # against the optimiser's curse); on seeds 1-5, where ``learning`` learnt 3.
+    # Against the model's errors near the top (docs/findings.md, 2026-12-22, third session):
+    # twice the pseudo-inputs; a pessimistic search (b = 0.5, the predicted cost's sd
+    # penalised, against the optimiser's curse: it favours the hanging pole, whose cost has no
+    # spread, so it was stopped after one seed); an optimistic one (b = -0.2, as PILCO's
+    # exploration term: it seeks the states the model is unsure of). On seeds 1-5, where
+    # ``learning`` learnt 3.
     BenchmarkRow("learning-inducing-100", "filtered-pilco", 3.0, _learner(num_inducing=100)),
     BenchmarkRow("learning-pessimistic", "filtered-pilco", 3.0,
-                 {**_learner(), "search": {"exploration": 0.5}}),
+                 {**_learner(), "search": {"exploration": 0.5}}, seeds=(1,)),
+    BenchmarkRow("learning-optimistic", "filtered-pilco", 3.0,
+                 {**_learner(), "search": {"exploration": -0.2}}),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
 )
 
 BENCHMARK_FIRST = ("learning", "learning-refresh", "learning-restart", "learning-long-fit",
-                   "pilco-k1-learning", "learning-inducing-100", "learning-pessimistic")
+                   "pilco-k1-learning", "learning-inducing-100", "learning-pessimistic",
+                   "learning-optimistic")
 
 EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark",
                "cameras")
