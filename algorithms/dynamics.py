@@ -44,6 +44,7 @@ import numpy as np
 
 from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_init import (
+    DirectStart,
     DirectWarmStart,
     autoregressive_data,
     delivered_inducing,
@@ -265,10 +266,11 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
                           for child in np.random.SeedSequence(seed).spawn(config.restarts)]
     results = []
     for attempt, fit_seed in enumerate(fit_seeds):
+        fit_start = DirectStart(seed=fit_seed, warm_start=warm if attempt == 0 else None,
+                                prior_mean=_prior_mean(problem, config), pad_to=capacity)
         results.append(train_direct(
             Z, U, direct_config if attempt == 0 else fresh_config, m0=problem.mu0,
-            S0=problem.V0, seed=fit_seed, warm_start=warm if attempt == 0 else None,
-            pad_to=capacity, prior_mean=_prior_mean(problem, config), valid=valid))
+            S0=problem.V0, valid=valid, start=fit_start))
     losses = [r.final_loss if np.isfinite(r.final_loss) else np.inf for r in results]
     chosen = int(np.argmin(losses))
     result = results[chosen]

@@ -250,7 +250,8 @@ def test_direct_training_with_angle_inputs_and_its_warm_starts():
     across angle conventions is refused."""
     from algorithms.core.direct_config import DirectConfig
     from algorithms.core.direct_coordinates import direct_loss_and_gradient
-    from algorithms.core.direct_init import DirectWarmStart
+    from algorithms.core.direct_init import DirectStart, DirectWarmStart
+    from algorithms.core.direct_params import DirectData
     from algorithms.core.direct_train import train_direct
     from algorithms.core.train import GPTrainConfig
 
@@ -258,20 +259,22 @@ def test_direct_training_with_angle_inputs_and_its_warm_starts():
     ar = GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20)
     config = DirectConfig(max_iterations=6, ar_config=ar, angle_inputs=ANGLES)
     m0, S0 = np.array([0.0, np.pi, 0.0, 0.0]), 0.04 * np.eye(4)
-    result = train_direct(Z, U, config, m0=m0, S0=S0, seed=1)
+    result = train_direct(Z, U, config, m0=m0, S0=S0, start=DirectStart(seed=1))
     assert result.model.angle_inputs == ANGLES and result.ar_model.angle_inputs == ANGLES
     assert result.pseudo_inputs.shape == (8, d + 1)
     assert result.model.phi.shape == (D, d)
     assert result.final_loss < result.loss_history[0]
-    loss, _ = direct_loss_and_gradient(result.params, result.pseudo_inputs, Z, U, m0, S0, config)
+    data = DirectData(Z, U, m0, S0)
+    loss, _ = direct_loss_and_gradient(result.params, result.pseudo_inputs, data, config)
     assert float(loss) == pytest.approx(result.final_loss, rel=1e-9)
     # The raw-angle objective of the same parameters cannot even be formed (other shapes).
     with pytest.raises((TypeError, ValueError)):
-        direct_loss_and_gradient(result.params, result.pseudo_inputs, Z, U, m0, S0,
+        direct_loss_and_gradient(result.params, result.pseudo_inputs, data,
                                  DirectConfig(max_iterations=6, ar_config=ar))
     for refresh in (False, True):
         warm = DirectWarmStart(result.params, result.model, refresh_pseudo_inputs=refresh)
-        again = train_direct(Z, U, config, m0=m0, S0=S0, seed=2, warm_start=warm)
+        again = train_direct(Z, U, config, m0=m0, S0=S0,
+                             start=DirectStart(seed=2, warm_start=warm))
         assert again.model.angle_inputs == ANGLES
         assert np.isfinite(again.final_loss)
         if not refresh:
@@ -281,7 +284,8 @@ def test_direct_training_with_angle_inputs_and_its_warm_starts():
             assert gap < 0.05 * abs(result.loss_history[0] - result.final_loss)
     with pytest.raises(ValueError, match="angle inputs"):
         train_direct(Z, U, DirectConfig(max_iterations=2, ar_config=ar), m0=m0, S0=S0,
-                     warm_start=DirectWarmStart(result.params, result.model, False))
+                     start=DirectStart(warm_start=DirectWarmStart(result.params, result.model,
+                                                                  False)))
 
 
 @pytest.mark.parametrize("method", ["direct", "fitc"])

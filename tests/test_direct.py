@@ -24,8 +24,10 @@ from algorithms.core.direct_coordinates import (
     coordinate_scales,
     direct_loss_and_gradient,
 )
-from algorithms.core.direct_init import default_prior
+from algorithms.core.direct_init import DirectStart, default_prior
 from algorithms.core.direct_params import (
+    DirectData,
+    DirectLossSettings,
     DirectParams,
     direct_loss,
     direct_model,
@@ -111,7 +113,7 @@ def test_linear_limit_equals_exact_kalman_likelihood():
     Z = rng.standard_normal((R, T, D))
     pseudo_inputs = jnp.asarray(rng.standard_normal((N, D + F)))
 
-    loss = float(jax.jit(direct_loss)(params, pseudo_inputs, Z, U, m0, S0))
+    loss = float(jax.jit(direct_loss)(params, pseudo_inputs, DirectData(Z, U, m0, S0)))
     exact = sum(_linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z[r], U[r]) for r in range(R))
     print(f"\nlinear limit: direct loss {loss:.15g}, exact Kalman {exact:.15g}, "
           f"relative difference {abs(loss - exact) / abs(exact):.2e}")
@@ -158,10 +160,10 @@ def test_lost_frames_give_the_exact_likelihood_of_the_delivered_ones():
 
 
 def test_the_objective_with_flags_is_the_likelihood_of_the_delivered_frames():
-    """``direct_loss_and_gradient(valid=...)``, the training's compiled objective: in the
-    linear-Gaussian limit it is the dense marginal likelihood of the delivered frames (the
-    flags reach it); all-delivered flags give the objective without flags, value and
-    gradient, to rounding (a different compiled graph, so not bit for bit)."""
+    """``direct_loss_and_gradient`` with the flags ``DirectData.valid``, the training's compiled
+    objective: in the linear-Gaussian limit it is the dense marginal likelihood of the
+    delivered frames (the flags reach it); all-delivered flags give the objective without
+    flags, value and gradient, to rounding (a different compiled graph, so not bit for bit)."""
     rng = np.random.default_rng(12)
     D, F, N, T, R = 3, 1, 6, 10, 2
     A = 0.9 * np.linalg.qr(rng.standard_normal((D, D)))[0]
@@ -176,15 +178,17 @@ def test_the_objective_with_flags_is_the_likelihood_of_the_delivered_frames():
     valid = np.ones((R, T), bool)
     valid[0, [3, 4, 8]] = False
     valid[1, [1, 9]] = False
-    loss, _ = direct_loss_and_gradient(params, pseudo_inputs, Z, U, m0, S0, valid=valid)
+    loss, _ = direct_loss_and_gradient(params, pseudo_inputs,
+                                       DirectData(Z, U, m0, S0, valid=valid))
     exact = sum(_linear_gaussian_nll(A, B, c, Sw, Seps, m0, S0, Z[r], U[r], valid[r])
                 for r in range(R))
     assert float(loss) == pytest.approx(exact, rel=1e-10)
 
     params, pseudo_inputs = _random_model_params(rng, D, F, N)
-    plain_loss, plain_grad = direct_loss_and_gradient(params, pseudo_inputs, Z, U, m0, S0)
-    every, every_grad = direct_loss_and_gradient(params, pseudo_inputs, Z, U, m0, S0,
-                                                 valid=np.ones((R, T), bool))
+    plain_loss, plain_grad = direct_loss_and_gradient(params, pseudo_inputs,
+                                                      DirectData(Z, U, m0, S0))
+    every, every_grad = direct_loss_and_gradient(
+        params, pseudo_inputs, DirectData(Z, U, m0, S0, valid=np.ones((R, T), bool)))
     assert float(every) == pytest.approx(float(plain_loss), rel=1e-12)
     for name, grad in plain_grad.items():
         np.testing.assert_allclose(every_grad[name], grad, rtol=1e-10, atol=1e-12, err_msg=name)
@@ -218,22 +222,24 @@ def test_training_ignores_the_readings_of_lost_frames():
         ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
     )
     prior = {"m0": PRIOR_MEAN, "S0": PRIOR_COV}
-    held = train_direct(Z, U, config, seed=3, pad_to=4, valid=valid, **prior)
-    other = train_direct(garbage, U, config, seed=3, pad_to=4, valid=valid, **prior)
+    start = DirectStart(seed=3, pad_to=4)
+    held = train_direct(Z, U, config, valid=valid, start=start, **prior)
+    other = train_direct(garbage, U, config, valid=valid, start=start, **prior)
     assert held.final_loss < held.loss_history[0]
     np.testing.assert_array_equal(other.loss_history, held.loss_history)
     np.testing.assert_array_equal(other.pseudo_inputs, held.pseudo_inputs)
     for field in fields(DirectParams):
         np.testing.assert_array_equal(getattr(other.params, field.name),
                                       getattr(held.params, field.name), err_msg=field.name)
-    results = [direct_loss_and_gradient(held.params, held.pseudo_inputs, data, U, held.m0,
-                                        held.S0, config, valid) for data in (Z, garbage)]
+    results = [direct_loss_and_gradient(held.params, held.pseudo_inputs,
+                                        DirectData(data, U, held.m0, held.S0, valid=valid),
+                                        config) for data in (Z, garbage)]
     assert float(results[0][0]) == pytest.approx(held.final_loss, rel=1e-9)
     assert float(results[1][0]) == float(results[0][0])
     for name, grad in results[0][1].items():
         np.testing.assert_array_equal(results[1][1][name], grad, err_msg=name)
-    unflagged = direct_loss_and_gradient(held.params, held.pseudo_inputs, garbage, U, held.m0,
-                                         held.S0, config)[0]
+    unflagged = direct_loss_and_gradient(held.params, held.pseudo_inputs,
+                                         DirectData(garbage, U, held.m0, held.S0), config)[0]
     assert float(unflagged) > float(results[0][0]) + 1e3
     with pytest.raises(ValueError, match="bool array"):
         train_direct(Z, U, config, valid=valid[:, 1:], **prior)
@@ -253,7 +259,7 @@ def test_direct_loss_gradient_matches_finite_differences():
     flat, unravel = ravel_pytree(params)
 
     def loss(x):
-        return direct_loss(unravel(x), pseudo_inputs, Z, U, m0, S0)
+        return direct_loss(unravel(x), pseudo_inputs, DirectData(Z, U, m0, S0))
 
     value_and_grad = jax.jit(jax.value_and_grad(loss))  # one compilation serves every point
     value, grad = value_and_grad(flat)
@@ -277,7 +283,7 @@ def test_coordinate_units_change_the_coordinates_not_the_objective():
     params, pseudo_inputs = _random_model_params(rng, D, F, N)
     Z = 3.0 + rng.standard_normal((R, T, D))  # inputs off zero: rms != std
     U = rng.uniform(-1.0, 1.0, (R, T - 1, F))
-    data = (*(jnp.asarray(a) for a in (Z, U, np.zeros(D), np.eye(D))), jnp.ones(R))
+    data = DirectData(Z, U, np.zeros(D), np.eye(D)).as_arrays()
     config = DirectConfig()
     scales = coordinate_scales(params, Z, U, config)
     noise = np.sqrt(np.exp(2 * np.asarray(params.log_obs_noise_std))
@@ -293,8 +299,9 @@ def test_coordinate_units_change_the_coordinates_not_the_objective():
     recovered, _ = _split_coordinates(free, fixed)
     np.testing.assert_allclose(recovered.beta, params.beta, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(recovered.phi, params.phi, rtol=1e-14)
-    plain_value, plain_grad = _loss_and_gradient(plain_free, plain_fixed, *data, 1.0, 2000.0, 30.0)
-    value, grad = _loss_and_gradient(free, fixed, *data, 1.0, 2000.0, 30.0)
+    settings = DirectLossSettings()
+    plain_value, plain_grad = _loss_and_gradient(plain_free, plain_fixed, data, settings=settings)
+    value, grad = _loss_and_gradient(free, fixed, data, settings=settings)
     assert float(value) == pytest.approx(float(plain_value), rel=1e-10)
     for name in grad:
         np.testing.assert_allclose(grad[name], plain_grad[name] * scales[name], rtol=1e-7,
@@ -349,18 +356,18 @@ def test_train_direct_is_deterministic_and_reuses_its_compilation():
         ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
     )
     with pytest.warns(UserWarning, match="without a prior on x_1"):
-        first = train_direct(Z, U, config, seed=3)
+        first = train_direct(Z, U, config, start=DirectStart(seed=3))
     compiled = _loss_and_gradient._cache_size()
     m0, S0 = default_prior(Z)
     np.testing.assert_array_equal(first.m0, m0)
     np.testing.assert_array_equal(first.S0, S0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no warning once the prior is given
-        again = train_direct(Z, U, config, seed=3, m0=m0, S0=S0)
-        other = train_direct(Z, U, config, seed=4, m0=m0, S0=S0)
+        again = train_direct(Z, U, config, m0=m0, S0=S0, start=DirectStart(seed=3))
+        other = train_direct(Z, U, config, m0=m0, S0=S0, start=DirectStart(seed=4))
     print(f"\nfirst training {first.wall_time_s:.1f} s, the same again {again.wall_time_s:.2f} s")
     loss, gradient = direct_loss_and_gradient(
-        first.params, first.pseudo_inputs, Z, U, first.m0, first.S0, config
+        first.params, first.pseudo_inputs, DirectData(Z, U, first.m0, first.S0), config
     )
     assert _loss_and_gradient._cache_size() == compiled
     assert float(loss) == pytest.approx(first.final_loss, rel=1e-9)

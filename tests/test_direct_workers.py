@@ -16,11 +16,11 @@ from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_coordinates import (
     _as_numpy,
     _loss_and_gradient,
-    _objective_data,
     _template_coordinates,
     _training_coordinates,
 )
-from algorithms.core.direct_params import DirectParams
+from algorithms.core.direct_init import DirectStart
+from algorithms.core.direct_params import DirectData, DirectLossSettings, DirectParams
 from algorithms.core.direct_train import train_direct
 from algorithms.core.direct_workers import (
     DirectWorkerPool,
@@ -67,17 +67,15 @@ def test_worker_shards_add_up_to_the_objective_and_a_dead_worker_is_reported():
     rng = np.random.default_rng(11)
     params, pseudo_inputs, Z, U, m0, S0 = _problem(rng)
     # An SNR limit below s / sigma_bar = 300 makes the barrier large: it must be counted once.
-    snr_limit, snr_power = 250.0, 30.0
+    settings = DirectLossSettings(snr_limit=250.0, snr_power=30.0)
     config = DirectConfig(ar_config=GPTrainConfig(kind="fitc", num_inducing=6))
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
-    expected_value, expected_grad = _loss_and_gradient(
-        free, fixed, *(jnp.asarray(a) for a in (Z, U, m0, S0)), jnp.ones(len(Z)), 1.0,
-        snr_limit, snr_power,
-    )
+    data = DirectData(Z, U, m0, S0)
+    expected_value, expected_grad = _loss_and_gradient(free, fixed, data.as_arrays(),
+                                                       settings=settings)
     assert float(expected_value) > 100.0  # the barrier dominates: (300 / 250)^30 per output
-    template = _template_coordinates(Z, U, config, None)
-    with DirectWorkerPool(Z, U, m0, S0, shard_bounds(3, 2), snr_limit, snr_power,
-                          *template) as pool:
+    template = _template_coordinates(data, config)
+    with DirectWorkerPool(data, shard_bounds(3, 2), settings, template) as pool:
         pool.set_fixed(_as_numpy(fixed))
         value, grad = pool.evaluate(_as_numpy(free))
         assert value == pytest.approx(float(expected_value), rel=1e-12)
@@ -99,7 +97,8 @@ def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
         ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
     )
     prior = dict(zip(("m0", "S0"), direct_train.default_prior(Z), strict=True))
-    alone = train_direct(Z, U, config, seed=3, **prior)
+    start = DirectStart(seed=3)
+    alone = train_direct(Z, U, config, start=start, **prior)
     parallel = DirectConfig(**{**config.__dict__, "workers": 2})
     started = []
 
@@ -110,9 +109,9 @@ def test_training_with_workers_is_reproducible_and_follows_the_in_process_one():
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(direct_train, "DirectWorkerPool", CountingPool)
-        first = train_direct(Z, U, parallel, seed=3, **prior)
+        first = train_direct(Z, U, parallel, start=start, **prior)
     assert started == [1]  # this process evaluates the first shard itself
-    again = train_direct(Z, U, parallel, seed=3, **prior)
+    again = train_direct(Z, U, parallel, start=start, **prior)
     np.testing.assert_array_equal(again.loss_history, first.loss_history)
     np.testing.assert_array_equal(again.params.beta, first.params.beta)
     # Same objective up to the order of summation: the optimiser takes the same first steps.
@@ -129,21 +128,23 @@ def test_worker_shards_carry_the_frame_flags_and_add_up_to_the_flagged_objective
     params, pseudo_inputs, Z, U, m0, S0 = _problem(rng)
     valid = rng.random(Z.shape[:2]) > 0.3
     valid[:, 0] = True
-    shard = padded_shard(Z, U, 2, 3, 2, valid)
+    data = DirectData(Z, U, m0, S0, valid=valid)
+    shard = padded_shard(data, 2, 3, 2)
     np.testing.assert_array_equal(shard.weights, [1.0, 0.0])
     np.testing.assert_array_equal(shard.Z, Z[[2, 2]])
     np.testing.assert_array_equal(shard.valid, [valid[2], np.ones(Z.shape[1], bool)])
-    assert padded_shard(Z, U, 0, 2, 2).valid is None
+    assert padded_shard(DirectData(Z, U, m0, S0), 0, 2, 2).valid is None
     config = DirectConfig(ar_config=GPTrainConfig(kind="fitc", num_inducing=6))
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
-    data, flags = _objective_data(Z, U, m0, S0, valid=valid)
-    expected_value, expected_grad = _loss_and_gradient(free, fixed, *data, 1.0, 2000.0, 30.0,
-                                                       **flags)
-    plain_value = _loss_and_gradient(free, fixed, *data, 1.0, 2000.0, 30.0)[0]
+    settings = DirectLossSettings()
+    expected_value, expected_grad = _loss_and_gradient(free, fixed, data.as_arrays(),
+                                                       settings=settings)
+    plain_value = _loss_and_gradient(free, fixed, DirectData(Z, U, m0, S0).as_arrays(),
+                                     settings=settings)[0]
     assert abs(float(plain_value) - float(expected_value)) > 1.0  # the flags matter
-    template = _template_coordinates(Z, U, config, None)
-    with DirectWorkerPool(Z, U, m0, S0, shard_bounds(3, 2), 2000.0, 30.0, *template,
-                          valid=valid) as pool:  # the second shard padded to two
+    template = _template_coordinates(data, config)
+    with DirectWorkerPool(data, shard_bounds(3, 2), settings,
+                          template) as pool:  # the second shard padded to two
         pool.set_fixed(_as_numpy(fixed))
         value, grad = pool.evaluate(_as_numpy(free))
     assert value == pytest.approx(float(expected_value), rel=1e-12)
@@ -160,9 +161,10 @@ def test_worker_shards_carry_the_frame_flags_and_add_up_to_the_flagged_objective
         ar_config=GPTrainConfig(kind="fitc", num_inducing=8, restarts=1, max_iterations=20),
     )
     prior = dict(zip(("m0", "S0"), direct_train.default_prior(Z), strict=True))
-    alone = train_direct(Z, U, config, seed=3, valid=valid, **prior)
-    parallel = train_direct(Z, U, DirectConfig(**{**config.__dict__, "workers": 2}), seed=3,
-                            valid=valid, **prior)
+    start = DirectStart(seed=3)
+    alone = train_direct(Z, U, config, valid=valid, start=start, **prior)
+    parallel = train_direct(Z, U, DirectConfig(**{**config.__dict__, "workers": 2}),
+                            valid=valid, start=start, **prior)
     np.testing.assert_allclose(parallel.loss_history[:3], alone.loss_history[:3], rtol=1e-7)
 
 
@@ -174,8 +176,9 @@ def test_workers_start_on_their_own_cores():
     rng = np.random.default_rng(2)
     _, _, Z, U, m0, S0 = _problem(rng, R=2)
     config = DirectConfig(ar_config=GPTrainConfig(kind="fitc", num_inducing=6))
-    template = _template_coordinates(Z, U, config, None)
-    with DirectWorkerPool(Z, U, m0, S0, shard_bounds(2, 2), 2000.0, 30.0, *template) as pool:
+    data = DirectData(Z, U, m0, S0)
+    template = _template_coordinates(data, config)
+    with DirectWorkerPool(data, shard_bounds(2, 2), DirectLossSettings(), template) as pool:
         # Checked at once: a worker that pinned itself later would still be on the parent's.
         cores = [os.sched_getaffinity(process.pid) for process in pool._processes]
         assert cores == [{cpu} for cpu in _worker_cpus(2)]

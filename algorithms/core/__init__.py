@@ -29,8 +29,14 @@ from algorithms.core.direct import direct_nll, direct_nll_batch
 from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_coordinates import compile_count as direct_compile_count
 from algorithms.core.direct_coordinates import direct_loss_and_gradient
-from algorithms.core.direct_init import DirectWarmStart
-from algorithms.core.direct_params import DirectParams, direct_loss, direct_model
+from algorithms.core.direct_init import DirectStart, DirectWarmStart
+from algorithms.core.direct_params import (
+    DirectData,
+    DirectLossSettings,
+    DirectParams,
+    direct_loss,
+    direct_model,
+)
 from algorithms.core.direct_train import DirectResult, train_direct
 from algorithms.core.gp import (
     GPModel,
@@ -88,8 +94,11 @@ from algorithms.core.train import GPTrainConfig, TrainReport, train_gp
 __all__ = [
     "BeliefPolicy",
     "DirectConfig",
+    "DirectData",
+    "DirectLossSettings",
     "DirectParams",
     "DirectResult",
+    "DirectStart",
     "DirectWarmStart",
     "FilteredRollout",
     "FilteredStepParts",

@@ -10,13 +10,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from algorithms.core.direct_params import DirectLossSettings
 from algorithms.core.train import GPTrainConfig
 
 
 @dataclass(frozen=True)
 class DirectConfig:
     """Configuration of :func:`train_direct` (defaults: ``docs/direct-method.md`` and the paper's
-    sizes).
+    sizes). The pseudo-inputs ``Xbar`` are not learnt: they stay at the initialisation's (as the
+    authors' ``trainDirect.m``).
 
     Attributes:
         max_iterations: L-BFGS-B iterations on the Direct objective (150: the camera-noise
@@ -25,7 +27,6 @@ class DirectConfig:
         snr_limit: the barrier's signal-to-noise constant (2000, as the authors' code).
         snr_power: the barrier's power (30, as the authors' code).
         pseudo_noise_ratio: initial ``s_a / sigma_bar_a`` (300, as the authors' code).
-        learn_pseudo_inputs: also optimise ``Xbar`` (default False, as ``trainDirect.m``).
         learn_linear_mean: optimise ``phi`` and ``b`` (default True); otherwise they stay at their
             initial values (the difference form ``phi = [I, 0]``, ``b = 0`` from the AR GP).
         ar_config: configuration of the autoregressive FITC GP of the initialisation; its
@@ -54,7 +55,6 @@ class DirectConfig:
     snr_limit: float = 2000.0
     snr_power: float = 30.0
     pseudo_noise_ratio: float = 300.0
-    learn_pseudo_inputs: bool = False
     learn_linear_mean: bool = True
     ar_config: GPTrainConfig = field(
         default_factory=lambda: GPTrainConfig(kind="fitc", num_inducing=50, restarts=1)
@@ -88,3 +88,8 @@ class DirectConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a positive finite number, got {value}")
+
+    @property
+    def loss_settings(self) -> DirectLossSettings:
+        """The objective's static settings: the barrier's constants and the angle inputs."""
+        return DirectLossSettings(self.snr_limit, self.snr_power, self.angle_inputs)

@@ -22,15 +22,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from algorithms.core.direct_config import DirectConfig
-from algorithms.core.direct_init import autoregressive_data, delivered_inducing
+from algorithms.core.direct_init import DirectWarmStart, autoregressive_data, delivered_inducing
 from algorithms.core.direct_params import (
+    DirectData,
+    DirectLossSettings,
     DirectParams,
     direct_loss,
     pseudo_residuals,
     with_pseudo_residuals,
 )
-from algorithms.core.gp import GPModel
-from algorithms.core.trig import kernel_inputs
 
 _LINEAR_MEAN_FIELDS = ("phi", "b")
 
@@ -42,16 +42,14 @@ def coordinate_scales(params: DirectParams, Z, U, config: DirectConfig, valid=No
     AR GP's noise) is the unit of ``pseudo_residuals_a`` and ``b_a``, ``sigma_a / rms(x_j)`` that
     of ``phi_aj`` (``x = [z_t, u_t]``, root mean square over the data: with the delivered-frame
     flags ``valid (R, T)``, over the transitions between delivered frames); 1 for the
-    logarithms and the input standard deviation for learnt pseudo-inputs. In these units the
-    curvature of the objective is of the same order in every coordinate.
+    logarithms. In these units the curvature of the objective is of the same order in every
+    coordinate.
     """
     noise = np.sqrt(np.exp(2.0 * np.asarray(params.log_obs_noise_std))
                     + np.exp(2.0 * np.asarray(params.log_process_noise_std)))
     X, _ = autoregressive_data(np.asarray(Z), np.asarray(U), valid)
     rms = np.sqrt(np.mean(X**2, axis=0))
-    std = np.asarray(kernel_inputs(X, Z.shape[2], config.angle_inputs)).std(axis=0)
     rms = np.where(rms > 0, rms, 1.0)
-    std = np.where(std > 0, std, 1.0)
     scales = {
         f.name: np.ones_like(np.asarray(getattr(params, f.name), dtype=np.float64))
         for f in fields(DirectParams) if f.name != "beta"
@@ -59,11 +57,8 @@ def coordinate_scales(params: DirectParams, Z, U, config: DirectConfig, valid=No
     scales["pseudo_residuals"] = np.repeat(noise[:, None], params.beta.shape[1], axis=1)
     scales["b"] = noise
     scales["phi"] = noise[:, None] / rms[None, :]
-    scales["pseudo_inputs"] = np.broadcast_to(std, (params.beta.shape[1], std.shape[0])).copy()
     if not config.learn_linear_mean:
         del scales["b"], scales["phi"]
-    if not config.learn_pseudo_inputs:
-        del scales["pseudo_inputs"]
     if config.obs_noise_std is not None:
         del scales["log_obs_noise_std"]
     return scales
@@ -76,8 +71,8 @@ def _training_coordinates(
     """The optimiser's coordinates ``free`` and the ``fixed`` values of ``params``.
 
     ``beta`` is replaced by the pseudo-residuals ``r_a`` (module docstring); ``phi, b`` are free
-    with ``config.learn_linear_mean``, the pseudo-inputs with ``config.learn_pseudo_inputs``,
-    the observation noise unless ``config.obs_noise_std`` holds it.
+    with ``config.learn_linear_mean``, the observation noise unless ``config.obs_noise_std``
+    holds it; the pseudo-inputs are fixed.
     Free values are divided by their ``scales`` (:func:`coordinate_scales`; None: units of 1),
     which ``fixed["coordinate_scales"]`` keeps.
     """
@@ -94,7 +89,7 @@ def _training_coordinates(
         for f in fields(DirectParams)
         if f.name not in free_names and f.name != "beta"
     }
-    (free if config.learn_pseudo_inputs else fixed)["pseudo_inputs"] = jnp.asarray(pseudo_inputs)
+    fixed["pseudo_inputs"] = jnp.asarray(pseudo_inputs)
     if scales is None:
         scales = {name: np.ones(np.shape(value)) for name, value in free.items()}
     if set(scales) != set(free):
@@ -128,22 +123,18 @@ def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array
     return with_pseudo_residuals(params, residuals, inputs), inputs
 
 
-def _coordinate_loss(free, fixed, Z, U, m0, S0, weights, barrier_weight, snr_limit, snr_power,
-                     angle_inputs=(), valid=None):
-    """:func:`direct_loss` at the optimiser's coordinates ``free`` (``fixed`` the rest);
-    ``valid (R, T)``: the delivered frames, a keyword the callers pass only when there are
-    flags (:func:`_objective_data`)."""
+def _coordinate_loss(free: dict, fixed: dict, data: DirectData,
+                     settings: DirectLossSettings) -> jax.Array:
+    """:func:`~algorithms.core.direct_params.direct_loss` at the optimiser's coordinates
+    ``free`` (``fixed`` the rest; :func:`_split_coordinates`)."""
     params, inputs = _split_coordinates(free, fixed)
-    return direct_loss(params, inputs, Z, U, m0, S0, snr_limit, snr_power, barrier_weight,
-                       weights, angle_inputs, valid)
+    return direct_loss(params, inputs, data, settings)
 
 
 # One module-level jitted function: calls with the same shapes and the same free/fixed split
 # (restarts, repeated trainings on same-sized data, the worker processes) reuse one compilation.
-_loss_and_gradient = jax.jit(
-    jax.value_and_grad(_coordinate_loss),
-    static_argnames=("snr_limit", "snr_power", "angle_inputs"),
-)
+# Its data are to be DirectData.as_arrays() (one traced form), its settings passed by keyword.
+_loss_and_gradient = jax.jit(jax.value_and_grad(_coordinate_loss), static_argnames=("settings",))
 
 
 def compile_count() -> int:
@@ -151,28 +142,23 @@ def compile_count() -> int:
     return int(_loss_and_gradient._cache_size())
 
 
-def _objective_data(Z, U, m0, S0, weights=None, valid=None) -> tuple[tuple, dict]:
-    """The data arguments of the compiled objective: positional ``Z, U, m0, S0`` and the
-    trajectory weights ``(R,)`` (ones by default) as float64 arrays, and keyword ones:
-    ``{"valid": (R, T) bool}`` for the delivered-frame flags, ``{}`` without them (so that the
-    objective without flags is traced, compiled and cached exactly as before they existed)."""
-    Z = jnp.asarray(Z, dtype=jnp.float64)
-    weights = jnp.ones(Z.shape[0]) if weights is None else jnp.asarray(weights, dtype=jnp.float64)
-    flags = {} if valid is None else {"valid": jnp.asarray(valid, dtype=bool)}
-    return (Z, *(jnp.asarray(a, dtype=jnp.float64) for a in (U, m0, S0)), weights), flags
-
-
-def _template_coordinates(Z, U, config: DirectConfig, init_model: GPModel | None,
-                          valid=None):
-    """Placeholder optimiser coordinates (numpy dicts) of the shapes :func:`train_direct` will
-    optimise, for compiling before the initialisation has run (few transitions, or few
-    delivered frames ``valid``, can leave fewer pseudo-inputs:
-    ``direct_init.delivered_inducing``)."""
+def _template_coordinates(data: DirectData, config: DirectConfig,
+                          warm_start: DirectWarmStart | None = None) -> tuple[dict, dict]:
+    """Placeholder optimiser coordinates ``(free, fixed)`` (numpy dicts) of the shapes
+    :func:`train_direct` will optimise on ``data``, for compiling before the initialisation has
+    run: as many pseudo-inputs as the warm start's model, or else as the AR GP will have (few
+    transitions, or few delivered frames ``data.valid``, can leave fewer than
+    ``config.ar_config.num_inducing``: ``direct_init.delivered_inducing``)."""
+    Z, U = data.Z, data.U
     D, d = Z.shape[2], Z.shape[2] + U.shape[2]
     d_kernel = d + len(config.angle_inputs)
-    num_pseudo = config.ar_config.num_inducing if init_model is None else init_model.inputs.shape[0]
-    if init_model is None and config.ar_config.kind == "fitc":
-        num_pseudo = delivered_inducing(autoregressive_data(Z, U, valid)[0].shape[0], num_pseudo)
+    if warm_start is not None:
+        num_pseudo = warm_start.model.inputs.shape[0]
+    else:
+        num_pseudo = config.ar_config.num_inducing
+        if config.ar_config.kind == "fitc":
+            count = autoregressive_data(Z, U, data.valid)[0].shape[0]
+            num_pseudo = delivered_inducing(count, num_pseudo)
     params = DirectParams(
         beta=jnp.zeros((D, num_pseudo)), log_lengthscales=jnp.zeros((D, d_kernel)),
         log_signal_std=jnp.zeros(D), log_pseudo_noise_std=jnp.zeros(D), phi=jnp.zeros((D, d)),
@@ -190,24 +176,18 @@ def _as_numpy(arrays: dict) -> dict:
 def direct_loss_and_gradient(
     params: DirectParams,
     pseudo_inputs,
-    Z,
-    U,
-    m0,
-    S0,
+    data: DirectData,
     config: DirectConfig | None = None,
-    valid=None,
 ) -> tuple[jax.Array, dict]:
     """The Direct objective and its gradient in the coordinates :func:`train_direct` optimises.
 
     The same compiled function as the training (shared across calls with equal shapes).
-    Args: as :func:`~algorithms.core.direct_params.direct_loss` (``valid (R, T)``: the
-    delivered frames, or None). Returns: the loss and the gradient as a dict of arrays keyed
+    Args: as :func:`~algorithms.core.direct_params.direct_loss`, the settings those of
+    ``config`` (default :class:`DirectConfig`); ``data.weights`` None counts every trajectory
+    once, as the training does. Returns: the loss and the gradient as a dict of arrays keyed
     by coordinate (``pseudo_residuals`` in place of ``beta``), in the coordinates' own units
     (:func:`train_direct` also divides them by :func:`coordinate_scales`).
     """
     config = DirectConfig() if config is None else config
     free, fixed = _training_coordinates(params, pseudo_inputs, config)
-    data, flags = _objective_data(Z, U, m0, S0, valid=valid)
-    return _loss_and_gradient(free, fixed, *data, 1.0, **flags,
-                              snr_limit=config.snr_limit, snr_power=config.snr_power,
-                              angle_inputs=config.angle_inputs)
+    return _loss_and_gradient(free, fixed, data.as_arrays(), settings=config.loss_settings)

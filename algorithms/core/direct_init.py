@@ -19,7 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from algorithms.core.direct_config import DirectConfig
-from algorithms.core.direct_params import DirectParams, params_from_model, with_pseudo_residuals
+from algorithms.core.direct_params import (
+    DirectData,
+    DirectParams,
+    params_from_model,
+    with_pseudo_residuals,
+)
 from algorithms.core.gp import GPModel, fitc_terms, gp_kernel_mean, gp_predict
 from algorithms.core.train import GPTrainConfig, TrainReport, train_gp
 from algorithms.core.trig import kernel_inputs
@@ -41,6 +46,28 @@ class DirectWarmStart:
     params: DirectParams
     model: GPModel
     refresh_pseudo_inputs: bool = True
+
+
+@dataclass(frozen=True)
+class DirectStart:
+    """Where :func:`train_direct` starts from, and how it pads its data.
+
+    Attributes:
+        seed: seed of the AR GP fit (inducing-input selection and restarts).
+        warm_start: a :class:`DirectWarmStart` from an earlier fit, in place of the authors'
+            initialisation (None: that one, from the AR GP).
+        prior_mean: ``(D, d)`` the AR GP's fixed linear mean ``phi`` and so the Direct
+            method's starting one (None: :func:`identity_mean`; e.g. with Euler terms
+            ``position += dt * velocity``).
+        pad_to: pad the data to this many trajectories (weight 0), and the AR fit's data to as
+            many transitions, so that trainings on growing data share compiled programs (None:
+            the data's own number of trajectories).
+    """
+
+    seed: int = 0
+    warm_start: DirectWarmStart | None = None
+    prior_mean: np.ndarray | None = None
+    pad_to: int | None = None
 
 
 def autoregressive_data(Z: np.ndarray, U: np.ndarray, valid: np.ndarray | None = None
@@ -130,52 +157,53 @@ def _fitc_effective_noise_var(model: GPModel, X: jax.Array) -> jax.Array:
     return jax.vmap(one_output)(model.lengthscales, model.signal_var, model.noise_var)
 
 
-def _initial_params(Z, U, config: DirectConfig, seed: int, init_model: GPModel | None,
-                    warm_start: DirectWarmStart | None = None, capacity: int | None = None,
-                    prior_mean=None, valid=None):
-    """Initial parameters, pseudo-inputs and the AR GP: the authors' initialisation, or a warm
-    start (see :class:`DirectWarmStart`).
+def _initial_params(data: DirectData, config: DirectConfig, start: DirectStart
+                    ) -> tuple[DirectParams, jax.Array, GPModel | None]:
+    """Initial parameters, pseudo-inputs ``(Nbar, d)`` and the AR GP (None for a warm start that
+    keeps its pseudo-inputs): the authors' initialisation, or ``start.warm_start``
+    (:class:`DirectWarmStart`).
 
-    With ``init_model``, its ``noise_var`` is taken as the GP's own noise variance (as an AR GP's)
-    and split equally between observation and process noise. ``valid (R, T)``: the delivered
-    frames; the AR GP sees only the transitions between delivered frames
-    (:func:`autoregressive_data`), padded to the same ``capacity (T - 1)`` points.
+    The authors' initialisation (module docstring) splits the AR GP's effective noise variance
+    :func:`fitc_effective_noise_var` equally: ``sigma_eps_a^2 = sigma_w_a^2 = sigma_AR,a^2 / 2``.
+    ``data.valid (R, T)``: the delivered frames; the AR GP sees only the transitions between
+    delivered frames (:func:`autoregressive_data`), padded to ``start.pad_to (T - 1)`` points.
     """
-    D = Z.shape[2]
-    d = D + U.shape[2]
+    warm = start.warm_start
     ar_model = None
-    need_ar = init_model is None and (warm_start is None or warm_start.refresh_pseudo_inputs)
-    if need_ar:
-        X, Y = autoregressive_data(Z, U, valid)
-        ar_config = config.ar_config
-        if ar_config.kind == "fitc":
-            ar_config = replace(ar_config, num_inducing=delivered_inducing(
-                X.shape[0], ar_config.num_inducing))
-        phi = identity_mean(D, d) if prior_mean is None else np.asarray(prior_mean, float)
-        if phi.shape != (D, d):
-            raise ValueError(f"prior_mean must be ({D}, {d}), got {phi.shape}")
-        pad_to = None if capacity is None else capacity * (Z.shape[1] - 1)
-        ar_model, _ = fit_autoregressive_gp(
-            X, Y, ar_config, phi, config.angle_inputs, seed=seed,
-            pad_to=pad_to if ar_config.kind == "fitc" else None)
-    if warm_start is not None:
-        inputs = jnp.asarray(ar_model.inputs if ar_model is not None
-                             else warm_start.model.inputs)
-        params = _warm_started(warm_start, inputs, config)
+    if warm is None or warm.refresh_pseudo_inputs:
+        ar_model = _autoregressive_start(data, config, start)
+    if warm is not None:
+        inputs = jnp.asarray(ar_model.inputs if ar_model is not None else warm.model.inputs)
+        params = _warm_started(warm, inputs, config)
         return _with_known_obs_noise(params, config), inputs, ar_model
-    model = ar_model if init_model is None else init_model
-    if model.input_dim != d or model.beta.shape[0] != D:
-        raise ValueError(
-            f"the initial model must map d = {d} inputs to E = D = {D} outputs; got inputs "
-            f"{model.inputs.shape} and beta {model.beta.shape}"
-        )
-    if ar_model is None:
-        noise_var = np.asarray(model.noise_var, dtype=np.float64)
-    else:
-        noise_var = fitc_effective_noise_var(ar_model, autoregressive_data(Z, U, valid)[0])
-    half_noise = 0.5 * noise_var  # sigma_AR^2 / 2 each (the authors' initialisation)
-    params = params_from_model(model, half_noise, half_noise, config.pseudo_noise_ratio)
-    return _with_known_obs_noise(params, config), jnp.asarray(model.inputs), ar_model
+    X = autoregressive_data(data.Z, data.U, data.valid)[0]
+    half_noise = 0.5 * fitc_effective_noise_var(ar_model, X)  # sigma_AR^2 / 2 each
+    params = params_from_model(ar_model, half_noise, half_noise, config.pseudo_noise_ratio)
+    return _with_known_obs_noise(params, config), jnp.asarray(ar_model.inputs), ar_model
+
+
+def _autoregressive_start(data: DirectData, config: DirectConfig, start: DirectStart
+                          ) -> GPModel:
+    """The initialisation's AR GP ``[z_t, u_t] -> z_{t+1}`` (:func:`fit_autoregressive_gp`) on
+    the transitions between delivered frames of ``data``, with the fixed linear mean
+    ``start.prior_mean (D, d)`` (default :func:`identity_mean`), seed ``start.seed``, and, for
+    FITC, at most ``config.ar_config.num_inducing`` inducing inputs
+    (:func:`delivered_inducing`) and the data padded to ``start.pad_to (T - 1)`` points."""
+    Z, U = data.Z, data.U
+    D, d = Z.shape[2], Z.shape[2] + U.shape[2]
+    X, Y = autoregressive_data(Z, U, data.valid)
+    ar_config = config.ar_config
+    if ar_config.kind == "fitc":
+        ar_config = replace(ar_config, num_inducing=delivered_inducing(
+            X.shape[0], ar_config.num_inducing))
+    phi = identity_mean(D, d) if start.prior_mean is None else np.asarray(start.prior_mean, float)
+    if phi.shape != (D, d):
+        raise ValueError(f"prior_mean must be ({D}, {d}), got {phi.shape}")
+    pad_to = None if start.pad_to is None else start.pad_to * (Z.shape[1] - 1)
+    ar_model, _ = fit_autoregressive_gp(
+        X, Y, ar_config, phi, config.angle_inputs, seed=start.seed,
+        pad_to=pad_to if ar_config.kind == "fitc" else None)
+    return ar_model
 
 
 def _with_known_obs_noise(params: DirectParams, config: DirectConfig) -> DirectParams:

@@ -2,12 +2,13 @@
 
 A GP conditioned on a small pseudo-data set is a parametric function:
 ``theta = {beta (E, Nbar), log ell (E, d), log s (E), log sigma_bar (E), phi (E, d), b (E),
-log sigma_eps (D), log sigma_w (D)}`` with the pseudo-inputs ``Xbar (Nbar, d)`` fixed by default
-(as the authors' ``trainDirect.m``). The variance matrix is
+log sigma_eps (D), log sigma_w (D)}`` with the pseudo-inputs ``Xbar (Nbar, d)`` fixed (as the
+authors' ``trainDirect.m``). The variance matrix is
 ``G_a = (Kbar_a + sigma_bar_a^2 I)^{-1}`` through a Cholesky factor, so the learnt model is an
 ordinary :class:`GPModel` that every prediction mode uses. The loss is
 :func:`algorithms.core.direct.direct_nll_batch` (one moment-matched forward filter per
-trajectory) plus a soft signal-to-noise barrier.
+trajectory) plus a soft signal-to-noise barrier, on the data of a :class:`DirectData` with the
+settings of a :class:`DirectLossSettings`.
 """
 
 from __future__ import annotations
@@ -128,34 +129,87 @@ def snr_barrier(params: DirectParams, snr_limit: float = 2000.0, snr_power: floa
     return jnp.sum(jnp.exp(snr_power * (log_s[None, :] - log_noises - jnp.log(snr_limit))))
 
 
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class DirectData:
+    """The data of the Direct objective: ``R`` trajectories, the prior on ``x_1`` and the
+    weights of the objective's terms (a JAX pytree; every field is a leaf).
+
+    Attributes:
+        Z: ``(R, T, D)`` observations ``z_1..z_T``. U: ``(R, T-1, F)`` actions ``u_1..u_{T-1}``.
+        m0, S0: ``(D,)``, ``(D, D)`` prior ``N(m0, S0)`` on ``x_1``.
+        weights: ``(R,)`` factor of each trajectory's NLL (0 for a padding trajectory), or
+            None: the plain sum (not the same rounding as weights of 1).
+        barrier_weight: factor of the SNR barrier (a traced scalar: the training's shards
+            share one compiled program, only the first carries the barrier, with 1).
+        valid: ``(R, T)`` bool, the frames a camera that loses frames delivered, or None (all
+            delivered; a separately traced program, the one without flags). A lost frame adds
+            no term and no update (:func:`~algorithms.core.direct.direct_nll`).
+    """
+
+    Z: jax.Array
+    U: jax.Array
+    m0: jax.Array
+    S0: jax.Array
+    weights: jax.Array | None = None
+    barrier_weight: float = 1.0
+    valid: jax.Array | None = None
+
+    def as_arrays(self) -> DirectData:
+        """The data as the compiled objective is traced for (and cached by): float64 arrays,
+        ``weights`` ones ``(R,)`` where None, ``valid`` bool or None, ``barrier_weight`` a
+        Python float."""
+        Z = jnp.asarray(self.Z, dtype=jnp.float64)
+        weights = (jnp.ones(Z.shape[0]) if self.weights is None
+                   else jnp.asarray(self.weights, dtype=jnp.float64))
+        return DirectData(
+            Z, *(jnp.asarray(a, dtype=jnp.float64) for a in (self.U, self.m0, self.S0)),
+            weights=weights, barrier_weight=float(self.barrier_weight),
+            valid=None if self.valid is None else jnp.asarray(self.valid, dtype=bool),
+        )
+
+
+@dataclass(frozen=True)
+class DirectLossSettings:
+    """The static settings of the Direct objective (hashable: a static argument of the
+    compiled objective, each distinct value a compilation of its own).
+
+    Attributes:
+        snr_limit, snr_power: the barrier's constants (:func:`snr_barrier`; 2000 and 30, as
+            the authors' code).
+        angle_inputs: state indices whose sine and cosine the kernel sees in place of the
+            angle (:func:`direct_model`).
+    """
+
+    snr_limit: float = 2000.0
+    snr_power: float = 30.0
+    angle_inputs: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "angle_inputs", tuple(int(i) for i in self.angle_inputs))
+
+
 def direct_loss(
     params: DirectParams,
     pseudo_inputs: jax.Array,
-    Z: jax.Array,
-    U: jax.Array,
-    m0: jax.Array,
-    S0: jax.Array,
-    snr_limit: float = 2000.0,
-    snr_power: float = 30.0,
-    barrier_weight: float = 1.0,
-    trajectory_weights: jax.Array | None = None,
-    angle_inputs: tuple[int, ...] = (),
-    valid: jax.Array | None = None,
+    data: DirectData,
+    settings: DirectLossSettings = DirectLossSettings(),
 ) -> jax.Array:
-    """The Direct objective: summed forward-filter NLL plus the SNR barrier.
+    """The Direct objective, a scalar: the weighted forward-filter NLL plus the SNR barrier,
 
-    Args: pseudo_inputs ``(Nbar, d)``, Z ``(R, T, D)``, U ``(R, T-1, F)``, m0 ``(D,)``,
-        S0 ``(D, D)`` prior on ``x_1``; ``barrier_weight`` scales the barrier and
-        ``trajectory_weights (R,)`` the trajectories' NLLs (workers: the barrier on one shard
-        only, 0 for padding trajectories); ``angle_inputs`` as :func:`direct_model`;
-        ``valid (R, T)`` bool: the delivered frames of a camera that loses frames (None: all),
-        whose lost ones add no term and no update (:func:`~algorithms.core.direct.direct_nll`),
-        so the readings held there do not enter. Returns a scalar.
+    ``L(theta) = sum_r w_r NLL(z^r_{1:T} | u^r, theta, m0, S0) + lambda * barrier(theta)``
+
+    with ``w = data.weights`` (None: all 1), ``lambda = data.barrier_weight`` and the NLL of
+    :func:`~algorithms.core.direct.direct_nll_batch` (the delivered frames ``data.valid``
+    only). ``pseudo_inputs (Nbar, d)`` are the pseudo-data GP's (:func:`direct_model`, with
+    ``settings.angle_inputs``); the barrier is :func:`snr_barrier` with ``settings``' constants.
     """
     Seps, Sw = noise_covariances(params)
-    nll = direct_nll_batch(direct_model(params, pseudo_inputs, angle_inputs), Z, U, m0, S0, Sw,
-                           Seps, trajectory_weights, valid=valid)
-    return nll + barrier_weight * snr_barrier(params, snr_limit, snr_power)
+    model = direct_model(params, pseudo_inputs, settings.angle_inputs)
+    nll = direct_nll_batch(model, data.Z, data.U, data.m0, data.S0, Sw, Seps, data.weights,
+                           valid=data.valid)
+    return nll + data.barrier_weight * snr_barrier(params, settings.snr_limit,
+                                                   settings.snr_power)
 
 
 @jax.jit

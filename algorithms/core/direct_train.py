@@ -19,7 +19,7 @@ from __future__ import annotations
 import contextlib
 import time
 import warnings
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import jax.numpy as jnp
 import numpy as np
@@ -28,14 +28,19 @@ from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_coordinates import (
     _as_numpy,
     _loss_and_gradient,
-    _objective_data,
     _split_coordinates,
     _template_coordinates,
     _training_coordinates,
     coordinate_scales,
 )
-from algorithms.core.direct_init import DirectWarmStart, _initial_params, default_prior
-from algorithms.core.direct_params import DirectParams, direct_model, noise_covariances
+from algorithms.core.direct_init import DirectStart, _initial_params, default_prior
+from algorithms.core.direct_params import (
+    DirectData,
+    DirectLossSettings,
+    DirectParams,
+    direct_model,
+    noise_covariances,
+)
 from algorithms.core.direct_workers import DirectWorkerPool, padded_shard, shard_bounds
 from algorithms.core.frames import checked_frame_flags
 from algorithms.core.gp import GPModel
@@ -54,7 +59,8 @@ class DirectResult:
         Seps: ``(D, D)`` diagonal observation-noise covariance. Sw: ``(D, D)`` process noise.
         obs_noise_std: ``(D,)`` ``sigma_eps``. process_noise_std: ``(D,)`` ``sigma_w``.
         m0, S0: the prior ``N(m0, S0)`` on ``x_1`` that was used.
-        ar_model: the autoregressive FITC GP of the initialisation (None with ``init_model``).
+        ar_model: the autoregressive FITC GP of the initialisation (None for a warm start that
+            keeps its pseudo-inputs).
         initial_params: the :class:`DirectParams` the optimiser started from.
         loss_history: ``(iterations + 1,)`` loss at the start and after each L-BFGS iteration.
         iterations: L-BFGS-B iterations run. evaluations: objective evaluations (value and
@@ -89,7 +95,11 @@ class DirectResult:
         return float(self.loss_history[-1])
 
 
-def _validate_data(Z, U, m0, S0):
+def _validate_data(Z, U, m0, S0, valid) -> DirectData:
+    """The training's :class:`DirectData` (float64 numpy arrays, no weights): ``Z (R, T, D)``,
+    ``U (R, T-1, F)``, the prior ``m0 (D,)``, ``S0 (D, D)`` (both None: :func:`default_prior`,
+    with a warning) and the flags ``valid (R, T)`` (None: every frame delivered), checked.
+    Raises: ValueError as :func:`train_direct` says."""
     Z = np.asarray(Z, dtype=np.float64)
     U = np.asarray(U, dtype=np.float64)
     if Z.ndim != 3 or U.ndim != 3:
@@ -120,13 +130,51 @@ def _validate_data(Z, U, m0, S0):
             "algorithms.core.direct_train); pass the task's initial-state distribution",
             UserWarning, stacklevel=3,
         )
-    return Z, U, m0, S0
+    valid = checked_frame_flags(valid, (R, T), 2, " (a transition to learn from)")
+    return DirectData(Z, U, m0, S0, valid=valid)
 
 
 def _check_finite_params(name: str, params: DirectParams) -> None:
     for f in fields(params):
         if not bool(jnp.all(jnp.isfinite(getattr(params, f.name)))):
             raise ValueError(f"{name}: parameter {f.name} is not finite")
+
+
+class _ShardedObjective:
+    """The Direct objective's value and gradient at the optimiser's coordinates ``free``: this
+    process's shard ``own`` (a :meth:`DirectData.as_arrays`, with the barrier) plus, with a
+    ``pool``, the workers' shards, summed in shard order (``L = L_own + sum_k L_k``).
+
+    With a pool, this process's shard is traced at once (on the ``template`` coordinates), while
+    the workers start, and compiled by :meth:`set_fixed`, once they have compiled theirs.
+    """
+
+    def __init__(self, own: DirectData, settings: DirectLossSettings,
+                 pool: DirectWorkerPool | None = None,
+                 template: tuple[dict, dict] | None = None) -> None:
+        self.own, self.settings, self.pool = own, settings, pool
+        self.fixed: dict = {}
+        self._lowered = None
+        if pool is not None:
+            self._lowered = _loss_and_gradient.lower(*template, own, settings=settings)
+
+    def set_fixed(self, fixed: dict) -> None:
+        """Hold the values not optimised (and hand them to the workers). The workers answer
+        once they have compiled: with the persistent cache on, this process then loads their
+        program (the shards have equal shapes) instead of compiling."""
+        self.fixed = fixed
+        if self.pool is not None:
+            self.pool.set_fixed(_as_numpy(fixed))
+            self._lowered.compile()
+
+    def __call__(self, free: dict) -> tuple:
+        if self.pool is None:
+            return _loss_and_gradient(free, self.fixed, self.own, settings=self.settings)
+        self.pool.submit(_as_numpy(free))  # the workers' shards run while this one does
+        value, grad = _loss_and_gradient(free, self.fixed, self.own, settings=self.settings)
+        value, grad = float(value), {name: np.asarray(g) for name, g in grad.items()}
+        other_value, other_grad = self.pool.collect()
+        return value + other_value, {name: g + other_grad[name] for name, g in grad.items()}
 
 
 def train_direct(
@@ -136,12 +184,8 @@ def train_direct(
     *,
     m0=None,
     S0=None,
-    seed: int = 0,
-    init_model: GPModel | None = None,
-    warm_start: DirectWarmStart | None = None,
-    pad_to: int | None = None,
-    prior_mean=None,
     valid=None,
+    start: DirectStart | None = None,
 ) -> DirectResult:
     """Learn the dynamics GP and the noise of noisy trajectories by the Direct method.
 
@@ -150,106 +194,69 @@ def train_direct(
         U: ``(R, T-1, F)`` actions ``u_1..u_{T-1}``.
         config: :class:`DirectConfig` (defaults if None).
         m0, S0: ``(D,)``, ``(D, D)`` prior on ``x_1``; default :func:`default_prior`.
-        seed: seed of the AR GP fit (inducing-input selection and restarts).
-        init_model: a GP on ``(x_t, u_t) -> x_{t+1}`` to initialise from instead of fitting
-            the AR FITC GP: its inputs become the pseudo-inputs, its predictive means there the
-            pseudo-targets, and its ``noise_var``, taken as the GP's own noise (as an AR GP's),
-            is split equally between observation and process noise. A Direct model's
-            ``noise_var`` is its small pseudo-noise, so to start from an earlier Direct fit
-            pass ``warm_start`` instead, which keeps its learnt observation and process noise.
-        warm_start: a :class:`DirectWarmStart` from an earlier fit (instead of the AR
-            initialisation; ``init_model`` is then ignored; with ``refresh_pseudo_inputs=False``
-            the earlier pseudo-inputs are kept).
-        pad_to: pad the data to this many trajectories (weight 0), and the AR fit's data to
-            as many transitions, so that trainings on growing data share compiled programs.
-        prior_mean: ``(D, d)`` the AR GP's fixed linear mean ``phi`` and so the Direct
-            method's starting one (default :func:`identity_mean`; e.g. with Euler terms
-            ``position += dt * velocity``).
         valid: ``(R, T)`` bool, which frames a camera that loses frames delivered (None: all).
             A lost frame's reading (the camera holds an older one) enters nowhere: the
             objective adds no term and no update there, the initialisation's AR GP and the
             coordinates' units use only transitions between delivered frames. Its values
             must still be finite.
+        start: a :class:`DirectStart`: the AR GP's seed, a warm start from an earlier fit (to
+            continue from one: ``DirectStart(warm_start=DirectWarmStart(result.params,
+            result.model))``), the starting linear mean, the padding (default
+            ``DirectStart()``: seed 0, the authors' initialisation, no padding).
     Returns: a :class:`DirectResult`.
     Raises: ValueError for mismatched shapes, non-finite data, ``pad_to < R``, flags of
         another shape or without a delivered transition, or a non-finite loss.
     """
-    start = time.perf_counter()
+    began = time.perf_counter()
     config = DirectConfig() if config is None else config
-    Z, U, m0, S0 = _validate_data(Z, U, m0, S0)
-    valid = checked_frame_flags(valid, Z.shape[:2], 2, " (a transition to learn from)")
-    capacity = Z.shape[0] if pad_to is None else int(pad_to)
-    if capacity < Z.shape[0]:
-        raise ValueError(f"pad_to = {pad_to} is below the {Z.shape[0]} trajectories")
-    bounds = shard_bounds(Z.shape[0], config.workers)
+    start = DirectStart() if start is None else start
+    data = _validate_data(Z, U, m0, S0, valid)
+    R = data.Z.shape[0]
+    capacity = R if start.pad_to is None else int(start.pad_to)
+    if capacity < R:
+        raise ValueError(f"pad_to = {start.pad_to} is below the {R} trajectories")
+    bounds = shard_bounds(R, config.workers)
     shard_size = -(-capacity // len(bounds))  # every shard padded to the same size
     with contextlib.ExitStack() as stack:
         pool = template = None
         if len(bounds) > 1:  # started first: the workers compile during the initialisation
             # This process evaluates the first shard, with the barrier.
-            template = _template_coordinates(
-                Z, U, config, init_model if warm_start is None else warm_start.model, valid)
+            template = _template_coordinates(data, config, start.warm_start)
             pool = stack.enter_context(DirectWorkerPool(
-                Z, U, m0, S0, bounds[1:], config.snr_limit, config.snr_power, *template,
-                with_barrier=False, shard_size=shard_size, angle_inputs=config.angle_inputs,
-                valid=valid,
-            ))
-        own_shard = padded_shard(Z, U, *bounds[0], shard_size, valid)
-        return _train_direct(Z, U, m0, S0, config, seed, init_model, warm_start, capacity,
-                             pool, own_shard, template, start, prior_mean, valid)
+                replace(data, barrier_weight=0.0), bounds[1:], config.loss_settings, template,
+                shard_size))
+        own = padded_shard(data, *bounds[0], shard_size).as_arrays()
+        objective = _ShardedObjective(own, config.loss_settings, pool, template)
+        return _fit(data, config, replace(start, pad_to=capacity), objective, began)
 
 
-def _train_direct(
-    Z, U, m0, S0, config, seed, init_model, warm_start, capacity, pool, own_shard, template,
-    start, prior_mean=None, valid=None
-) -> DirectResult:
-    static = {"snr_limit": config.snr_limit, "snr_power": config.snr_power,
-              "angle_inputs": config.angle_inputs}
-    own_data, flags = _objective_data(own_shard.Z, own_shard.U, m0, S0, own_shard.weights,
-                                      own_shard.valid)
-    if pool is not None:
-        # This process's shard (the first, with the barrier), traced now while the workers
-        # start; it is compiled (or loaded from the cache) once they have compiled theirs.
-        own_program = _loss_and_gradient.lower(*template, *own_data, 1.0, **flags, **static)
-    params0, pseudo_inputs0, ar_model = _initial_params(
-        Z, U, config, seed, init_model, warm_start, capacity, prior_mean, valid)
+def _fit(data: DirectData, config: DirectConfig, start: DirectStart,
+         objective: _ShardedObjective, began: float) -> DirectResult:
+    """Initialise (:func:`~algorithms.core.direct_init._initial_params`; ``start.pad_to``
+    resolved), then minimise ``objective`` with L-BFGS-B in the coordinates of
+    :mod:`algorithms.core.direct_coordinates`; ``began``: the call's start
+    (``time.perf_counter``)."""
+    params0, pseudo_inputs0, ar_model = _initial_params(data, config, start)
     _check_finite_params("initialisation", params0)
-    init_time = time.perf_counter() - start
-
-    scales = coordinate_scales(params0, Z, U, config, valid)
+    init_time = time.perf_counter() - began
+    scales = coordinate_scales(params0, data.Z, data.U, config, data.valid)
     free0, fixed = _training_coordinates(params0, pseudo_inputs0, config, scales)
     first_start = time.perf_counter()  # the first evaluation includes the wait for the workers
-    if pool is None:
-
-        def evaluate(free):
-            return _loss_and_gradient(free, fixed, *own_data, 1.0, **flags, **static)
-    else:
-        # The workers answer once they have compiled: with the persistent cache on, this
-        # process then loads their program (the shards have equal shapes) instead of compiling.
-        pool.set_fixed(_as_numpy(fixed))
-        own_program.compile()
-
-        def evaluate(free):
-            pool.submit(_as_numpy(free))  # the workers' shards run while this one does
-            value, grad = _loss_and_gradient(free, fixed, *own_data, 1.0, **flags, **static)
-            value, grad = float(value), {name: np.asarray(g) for name, g in grad.items()}
-            other_value, other_grad = pool.collect()
-            return value + other_value, {name: g + other_grad[name] for name, g in grad.items()}
-
+    objective.set_fixed(fixed)
     timing = {}
 
     def timed_evaluate(free):
-        result = evaluate(free)
+        result = objective(free)
         timing.setdefault("first_evaluation_s", time.perf_counter() - first_start)
         return result
 
     try:
-        result = minimize(timed_evaluate, free0, LBFGSConfig(
+        optimum = minimize(timed_evaluate, free0, LBFGSConfig(
             max_iterations=config.max_iterations, history_size=config.history_size,
             tolerance=config.tolerance, gradient_tolerance=1e-9, max_evaluations=15000))
     except ValueError as error:
         raise ValueError("the Direct loss is not finite at the initialisation") from error
-    params, pseudo_inputs = _split_coordinates(result.params, fixed)
+    params, pseudo_inputs = _split_coordinates(optimum.params, fixed)
     _check_finite_params("train_direct", params)
     Seps, Sw = noise_covariances(params)
     return DirectResult(
@@ -260,15 +267,15 @@ def _train_direct(
         Sw=np.asarray(Sw),
         obs_noise_std=np.exp(np.asarray(params.log_obs_noise_std)),
         process_noise_std=np.exp(np.asarray(params.log_process_noise_std)),
-        m0=m0,
-        S0=S0,
+        m0=data.m0,
+        S0=data.S0,
         ar_model=ar_model,
         initial_params=params0,
-        loss_history=result.history,
-        iterations=result.iterations,
-        evaluations=result.evaluations,
-        message=result.message,
+        loss_history=optimum.history,
+        iterations=optimum.iterations,
+        evaluations=optimum.evaluations,
+        message=optimum.message,
         init_time_s=init_time,
         first_evaluation_s=timing["first_evaluation_s"],
-        wall_time_s=time.perf_counter() - start,
+        wall_time_s=time.perf_counter() - began,
     )

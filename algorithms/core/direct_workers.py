@@ -35,39 +35,32 @@ import sys
 import tempfile
 import traceback
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
-from typing import NamedTuple
 
 import jax
 import numpy as np
 
 import algorithms
 from algorithms import runtime
-from algorithms.core.direct_coordinates import _loss_and_gradient, _objective_data
+from algorithms.core.direct_coordinates import _loss_and_gradient
+from algorithms.core.direct_params import DirectData, DirectLossSettings
 
 
-class Shard(NamedTuple):
-    """One shard's data: ``Z (size, T, D)``, ``U (size, T-1, F)``, ``weights (size,)`` and the
-    delivered-frame flags ``valid (size, T)`` bool (None for a camera that loses no frames)."""
-
-    Z: np.ndarray
-    U: np.ndarray
-    weights: np.ndarray
-    valid: np.ndarray | None
-
-
-def padded_shard(Z, U, start: int, stop: int, size: int, valid=None) -> Shard:
-    """Trajectories ``start:stop`` of ``Z, U`` (and of the flags ``valid (R, T)``) padded to
-    ``size`` by repeating the last one, and their weights ``(size,)`` (1, and 0 for the
-    padding, whose flags are all True): equal shard shapes share one compiled program."""
+def padded_shard(data: DirectData, start: int, stop: int, size: int) -> DirectData:
+    """Trajectories ``start:stop`` of ``data`` (``Z``, ``U``, the flags ``valid`` and the
+    weights, ones where None) padded to ``size`` by repeating the last one, with weight 0 (and
+    every frame delivered) for the padding: equal shard shapes share one compiled program.
+    The prior and the barrier's weight are ``data``'s."""
     rows = np.minimum(np.arange(start, start + size), stop - 1)
     padding = np.arange(start, start + size) >= stop
-    weights = (~padding).astype(np.float64)
+    weights = np.ones(len(data.Z)) if data.weights is None else np.asarray(data.weights, float)
     flags = None
-    if valid is not None:
-        flags = np.asarray(valid, dtype=bool)[rows]
+    if data.valid is not None:
+        flags = np.asarray(data.valid, dtype=bool)[rows]
         flags[padding] = True
-    return Shard(np.asarray(Z)[rows], np.asarray(U)[rows], weights, flags)
+    return replace(data, Z=np.asarray(data.Z)[rows], U=np.asarray(data.U)[rows],
+                   weights=np.where(padding, 0.0, weights[rows]), valid=flags)
 
 
 def shard_bounds(num_trajectories: int, num_shards: int) -> list[tuple[int, int]]:
@@ -127,28 +120,22 @@ def _serve(requests, replies) -> None:
         os.sched_setaffinity(0, {shard["cpu"]})
     runtime.configure(cpu=None if shard["cpu"] is None else "auto",
                       compilation_cache=shard["cache_dir"])
-    data, flags = _objective_data(*(shard[name] for name in ("Z", "U", "m0", "S0", "weights")),
-                                  shard.get("valid"))
-    static = {"snr_limit": shard["snr_limit"], "snr_power": shard["snr_power"],
-              "angle_inputs": tuple(shard.get("angle_inputs", ()))}
-
-    arguments = (*data, shard["barrier_weight"])
-    fixed = shard["template_fixed"]
+    data, settings = shard["data"].as_arrays(), shard["settings"]
+    template_free, fixed = shard["template"]
     # Trace and lower at once, compile while the parent initialises (the placeholder values do
     # not matter). With the persistent cache on, compile one worker at a time: the shards have
     # equal shapes, so the first one's program serves the others from the cache.
     program = None
     with contextlib.suppress(Exception):
-        lowered = _loss_and_gradient.lower(shard["template_free"], fixed, *arguments, **flags,
-                                           **static)
+        lowered = _loss_and_gradient.lower(template_free, fixed, data, settings=settings)
         with _compile_lock(shard["lock_path"] if shard["cache_dir"] else None):
             program = lowered.compile()
 
     def evaluate(free, fixed):
         try:
-            value, grad = program(free, fixed, *arguments, **flags)
+            value, grad = program(free, fixed, data)
         except (TypeError, ValueError):  # no program, or other shapes than the template's
-            value, grad = _loss_and_gradient(free, fixed, *arguments, **flags, **static)
+            value, grad = _loss_and_gradient(free, fixed, data, settings=settings)
         return float(value), {name: np.asarray(g) for name, g in grad.items()}
 
     while True:
@@ -204,53 +191,47 @@ class DirectWorkerPool:
     on errors and interrupts.
 
     Args:
-        Z, U, m0, S0: the data and prior of :func:`algorithms.core.direct_params.direct_loss`.
+        data: the whole :class:`~algorithms.core.direct_params.DirectData` (numpy arrays); the
+            first worker's shard carries its ``barrier_weight``, the others 0 (pass 0 when
+            the caller evaluates another shard with the barrier).
         bounds: ``[start, stop)`` trajectory ranges, one per worker (:func:`shard_bounds`).
-        snr_limit, snr_power: the barrier's constants.
-        angle_inputs: the model's angle inputs (``DirectConfig.angle_inputs``).
-        template_free, template_fixed: placeholder coordinates (numpy dicts) of the final
-            shapes, compiled for by each worker at start.
-        with_barrier: whether the first worker's shard carries the SNR barrier (False when
-            the caller evaluates another shard with it).
+        settings: the objective's :class:`~algorithms.core.direct_params.DirectLossSettings`.
+        template: placeholder coordinates ``(free, fixed)`` (numpy dicts) of the final shapes,
+            compiled for by each worker at start.
         shard_size: the padded size of every shard (default: the largest of ``bounds``).
-        valid: ``(R, T)`` bool, the delivered frames of a camera that loses frames (None:
-            each shard evaluates the objective without flags).
     """
 
-    def __init__(self, Z, U, m0, S0, bounds: Sequence[tuple[int, int]], snr_limit: float,
-                 snr_power: float, template_free: dict, template_fixed: dict,
-                 with_barrier: bool = True, shard_size: int | None = None,
-                 angle_inputs: tuple[int, ...] = (), valid=None) -> None:
+    def __init__(self, data: DirectData, bounds: Sequence[tuple[int, int]],
+                 settings: DirectLossSettings, template: tuple[dict, dict],
+                 shard_size: int | None = None) -> None:
         self._processes: list[subprocess.Popen] = []
-        environment = _worker_environment()
-        cache_dir = jax.config.jax_compilation_cache_dir
         handle, self._lock_path = tempfile.mkstemp(prefix="fpilco-direct-compile-", suffix=".lock")
         os.close(handle)
         if shard_size is None:
             shard_size = max(stop - start for start, stop in bounds)
+        environment = _worker_environment()
+        message = {"cache_dir": jax.config.jax_compilation_cache_dir,
+                   "lock_path": self._lock_path, "settings": settings, "template": template}
         try:
             for index, ((start, stop), cpu) in enumerate(
                 zip(bounds, _worker_cpus(len(bounds)), strict=True)
             ):
-                shard = padded_shard(Z, U, start, stop, shard_size, valid)
-                process = subprocess.Popen(
-                    [sys.executable, "-c", _WORKER_COMMAND],
-                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=environment,
-                )
-                self._processes.append(process)
-                _set_affinity(process.pid, cpu)
-                _send(process.stdin, {
-                    "cpu": cpu, "Z": shard.Z, "U": shard.U, "valid": shard.valid,
-                    "m0": np.asarray(m0), "S0": np.asarray(S0), "weights": shard.weights,
-                    "snr_limit": snr_limit, "snr_power": snr_power,
-                    "angle_inputs": list(angle_inputs),
-                    "barrier_weight": 1.0 if index == 0 and with_barrier else 0.0,
-                    "cache_dir": cache_dir, "lock_path": self._lock_path,
-                    "template_free": template_free, "template_fixed": template_fixed,
-                })
+                shard = padded_shard(data, start, stop, shard_size)
+                self._start(environment, cpu, {**message, "data": replace(
+                    shard, barrier_weight=shard.barrier_weight if index == 0 else 0.0)})
         except BaseException:
             self.close(wait_s=0.0)
             raise
+
+    def _start(self, environment: dict, cpu: int | None, message: dict) -> None:
+        """Start one worker on ``cpu`` and hand it its shard ``message``."""
+        process = subprocess.Popen(
+            [sys.executable, "-c", _WORKER_COMMAND],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=environment,
+        )
+        self._processes.append(process)
+        _set_affinity(process.pid, cpu)
+        _send(process.stdin, {**message, "cpu": cpu})
 
     def __enter__(self) -> DirectWorkerPool:
         return self

@@ -28,13 +28,14 @@ def bench_direct() -> dict[str, Any]:
     workers = max(1, len(runtime.allowed_cpus()))
     config = core.DirectConfig(workers=workers)
     start = time.perf_counter()
-    result = core.train_direct(Z, U, config, seed=0, **prior)
+    result = core.train_direct(Z, U, config, start=core.DirectStart(seed=0), **prior)
     total = time.perf_counter() - start
     start = time.perf_counter()
-    warm = core.train_direct(Z, U, config, seed=0, **prior)
+    warm = core.train_direct(Z, U, config, start=core.DirectStart(seed=0), **prior)
     warm_total = time.perf_counter() - start
+    data = core.DirectData(Z, U, result.m0, result.S0)
     evaluation_s = median_seconds(lambda: core.direct_loss_and_gradient(
-        result.params, result.pseudo_inputs, Z, U, result.m0, result.S0, config), 5)
+        result.params, result.pseudo_inputs, data, config), 5)
     optimisation_s = result.wall_time_s - result.init_time_s - result.first_evaluation_s
     return {
         "direct_training_660_points_s": total,

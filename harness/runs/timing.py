@@ -24,6 +24,7 @@ import numpy as np
 
 from algorithms.core import (
     DirectConfig,
+    DirectData,
     GPModel,
     GPTrainConfig,
     direct_loss_and_gradient,
@@ -71,8 +72,9 @@ def _direct_evaluation_seconds(R: int, M: int, steps: int, seed: int) -> float:
     ar = GPTrainConfig(kind="fitc", num_inducing=M, restarts=1, max_iterations=5)
     result = train_direct(Z, U, DirectConfig(max_iterations=0, ar_config=ar), m0=problem.mu0,
                           S0=problem.V0)
+    data = DirectData(Z, U, result.m0, result.S0)
     return median_seconds(lambda: direct_loss_and_gradient(
-        result.params, result.pseudo_inputs, Z, U, result.m0, result.S0)[0], repeats=3)
+        result.params, result.pseudo_inputs, data)[0], repeats=3)
 
 
 def _random_dynamics(M: int, rng: np.random.Generator) -> Dynamics:
