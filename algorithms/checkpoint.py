@@ -106,19 +106,6 @@ def write_checkpoint(path: Path | str, content: CheckpointContent,
     return write_bytes_atomically(Path(path), buffer.getvalue())
 
 
-def save_checkpoint(path: Path | str, *, episode: int, method: str, controller: str,
-                    problem: ControlProblem, policy_params: PolicyParams, dynamics: Dynamics,
-                    direct_params: DirectParams | None = None, pseudo_noise_std: float = 0.01,
-                    extra: dict | None = None) -> Path:
-    """Write a checkpoint atomically (a temporary file renamed into place): the keyword form
-    of :func:`write_checkpoint` (the keywords are the fields of :class:`CheckpointContent`)."""
-    content = CheckpointContent(
-        episode=episode, method=method, controller=controller, problem=problem,
-        policy_params=policy_params, dynamics=dynamics, direct_params=direct_params,
-        pseudo_noise_std=pseudo_noise_std)
-    return write_checkpoint(path, content, extra)
-
-
 def _checkpoint_arrays(content: CheckpointContent, policy: RBFPolicy) -> dict[str, object]:
     """The arrays of a checkpoint by name (module docstring), before conversion to float64."""
     params, dynamics = content.policy_params, content.dynamics

@@ -49,7 +49,6 @@ from algorithms.core.direct_init import (
     delivered_inducing,
     fit_autoregressive_gp,
     fitc_effective_noise_var,
-    identity_mean,
 )
 from algorithms.core.direct_params import DirectParams, direct_model
 from algorithms.core.direct_train import train_direct
@@ -94,9 +93,6 @@ class DynamicsConfig:
         ar_iterations: L-BFGS iterations of the autoregressive FITC GP.
         workers: processes evaluating the Direct objective (``DirectConfig.workers``).
         pad_multiple: data are padded to a multiple of this many trajectories.
-        prior_mean: the GP's starting linear mean: ``"euler"`` (positions advanced by
-            ``dt`` times their velocities, as the authors' cartpole GP) or ``"identity"``
-            (``x_{t+1} = x_t``, PILCO's difference targets).
         angle_inputs: how the GP's kernel sees the pole angle: ``"raw"`` (the angle itself,
             as the paper's equations write the GP), ``"trig"`` (its sine and cosine in its
             place, as the authors' code's ``gpa`` and pilco-matlab do: the kernel's part of
@@ -130,7 +126,6 @@ class DynamicsConfig:
     ar_iterations: int = 300
     workers: int = 1
     pad_multiple: int = 4
-    prior_mean: Literal["euler", "identity"] = "euler"
     angle_inputs: Literal["raw", "trig", "periodic"] = "raw"
     restarts: int = 0
     snr_limit: float = 2000.0
@@ -154,8 +149,6 @@ class DynamicsConfig:
                              f"{self.angle_inputs!r}")
         if self.method not in ("direct", "fitc"):
             raise ValueError(f"dynamics method must be 'direct' or 'fitc', got {self.method!r}")
-        if self.prior_mean not in ("euler", "identity"):
-            raise ValueError(f"prior_mean must be 'euler' or 'identity', got {self.prior_mean!r}")
         if self.warm_start not in ("refresh", "continue", "none"):
             raise ValueError(f"warm_start must be 'refresh', 'continue' or 'none', got "
                              f"{self.warm_start!r}")
@@ -223,43 +216,83 @@ def capacity_for(num_trajectories: int, pad_multiple: int) -> int:
     return pad_multiple * math.ceil(num_trajectories / pad_multiple)
 
 
-def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config: DynamicsConfig,
-                   previous: DynamicsFit | None = None, seed: int = 0,
-                   fit_index: int = 0, obs_noise_std=None, *,
-                   valid: np.ndarray | None = None) -> DynamicsFit:
-    """Learn the dynamics of the trajectories ``Z (R, T+1, D)``, ``U (R, T, F)``.
+@dataclass(frozen=True)
+class TrajectoryData:
+    """The episodes a fit learns from (all the data of a run so far).
+
+    Attributes:
+        observations: ``(R, T+1, D)`` the camera's readings ``z_t`` of ``R`` episodes.
+        actions: ``(R, T, F)`` the actions ``u_t`` applied.
+        frame_valid: ``(R, T+1)`` bool, the frames a camera that loses frames delivered
+            (None: all; module docstring).
+
+    The arrays are taken as float64 and their shapes checked (``ValueError``).
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    frame_valid: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        Z = np.asarray(self.observations, dtype=np.float64)
+        U = np.asarray(self.actions, dtype=np.float64)
+        if Z.ndim != 3 or U.ndim != 3 or U.shape[:2] != (Z.shape[0], Z.shape[1] - 1):
+            raise ValueError(f"Z must be (R, T+1, D) and U (R, T, F); got {Z.shape}, {U.shape}")
+        object.__setattr__(self, "observations", Z)
+        object.__setattr__(self, "actions", U)
+        object.__setattr__(self, "frame_valid", checked_frame_flags(self.frame_valid, Z.shape[:2]))
+
+
+@dataclass(frozen=True)
+class FitStart:
+    """Where one fit of a run starts (the schedule of :class:`DynamicsConfig`).
+
+    Attributes:
+        previous: the run's previous fit, which a warm start continues (None: the first fit).
+        seed: seed of the autoregressive GP's inducing-input start (the ``restarts`` take
+            seeds spawned from it).
+        fit_index: how many fits came before this one in the run: the first ``fresh_fits``
+            start afresh.
+    """
+
+    previous: DynamicsFit | None = None
+    seed: int = 0
+    fit_index: int = 0
+
+
+def learn_dynamics(data: TrajectoryData, problem: ControlProblem, config: DynamicsConfig,
+                   start: FitStart | None = None, obs_noise_std=None) -> DynamicsFit:
+    """Learn the dynamics of ``data`` by ``config.method`` (module docstring; paper section 4).
 
     Args:
-        Z, U: observations and applied actions of ``R`` episodes (all the data so far).
+        data: the run's episodes so far (:class:`TrajectoryData`); with frame flags the
+            report counts the ``lost_frames``.
         problem: the task (its initial-state distribution is the Direct method's prior on
             ``x_0``).
         config: :class:`DynamicsConfig`.
-        previous: the previous episode's fit, for the warm start (None: the first fit).
-        seed: seed of the autoregressive GP's inducing-input start.
-        fit_index: how many fits came before this one in the run (``fresh_fits`` schedule).
+        start: the previous fit, the seed and the fit's place in the run (:class:`FitStart`;
+            None: a first fit of seed 0).
         obs_noise_std: ``(D,)`` the camera's noise, needed with ``config.obs_noise="known"``
-            (ignored otherwise; with ``"estimated"`` it is estimated from ``Z``).
-        valid: ``(R, T+1)`` bool, the frames a camera that loses frames delivered (None: all;
-            module docstring); the report then counts the ``lost_frames``.
+            (ignored otherwise; with ``"estimated"`` it is estimated from the observations).
     """
-    start = time.perf_counter()
-    Z = np.asarray(Z, dtype=np.float64)
-    U = np.asarray(U, dtype=np.float64)
-    if Z.ndim != 3 or U.ndim != 3 or U.shape[:2] != (Z.shape[0], Z.shape[1] - 1):
-        raise ValueError(f"Z must be (R, T+1, D) and U (R, T, F); got {Z.shape}, {U.shape}")
-    valid = checked_frame_flags(valid, Z.shape[:2])
-    capacity = capacity_for(Z.shape[0], config.pad_multiple)
+    start = FitStart() if start is None else start
     if config.method == "fitc":
-        return _learn_fitc(Z, U, _prior_mean(problem, config), config, capacity, seed, start,
-                           valid)
+        return _learn_fitc(data, problem, config, start.seed)
+    return _learn_direct(data, problem, config, start, obs_noise_std)
+
+
+def _learn_direct(data: TrajectoryData, problem: ControlProblem, config: DynamicsConfig,
+                  start: FitStart, obs_noise_std) -> DynamicsFit:
+    """The ``"direct"`` fit (module docstring): a first fit, warm-started where the schedule
+    says so (:func:`_warm_start`), and ``restarts`` fresh ones; the lowest final loss wins."""
+    began = time.perf_counter()
+    Z, U, valid, seed = data.observations, data.actions, data.frame_valid, start.seed
+    capacity = capacity_for(Z.shape[0], config.pad_multiple)
     if config.obs_noise == "estimated":
         obs_noise_std = kinematic_noise_std(Z, problem.dt, POSITION_VELOCITY_PAIRS, valid)
     fresh_config = config.direct_config(config.iterations, obs_noise_std)
-    direct_config, warm = fresh_config, None
-    if (previous is not None and previous.direct_params is not None
-            and config.warm_start != "none" and fit_index >= config.fresh_fits):
-        warm = DirectWarmStart(previous.direct_params, previous.dynamics.model,
-                               refresh_pseudo_inputs=config.warm_start == "refresh")
+    direct_config, warm = fresh_config, _warm_start(config, start)
+    if warm is not None:
         direct_config = config.direct_config(config.warm_iterations, obs_noise_std)
     fit_seeds = [seed] + [int(child.generate_state(1)[0])
                           for child in np.random.SeedSequence(seed).spawn(config.restarts)]
@@ -276,7 +309,7 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     report = {
         "method": "direct",
         "warm_start": "none" if warm is None or chosen > 0 else config.warm_start,
-        "wall_time_s": time.perf_counter() - start,
+        "wall_time_s": time.perf_counter() - began,
         "init_time_s": result.init_time_s,
         "iterations": result.iterations,
         "evaluations": result.evaluations,
@@ -297,6 +330,15 @@ def learn_dynamics(Z: np.ndarray, U: np.ndarray, problem: ControlProblem, config
     return DynamicsFit(dynamics, result.params, report)
 
 
+def _warm_start(config: DynamicsConfig, start: FitStart) -> DirectWarmStart | None:
+    """The warm start of a Direct fit (module docstring): the previous Direct fit, once
+    ``fresh_fits`` fits came before and unless ``warm_start="none"``; None: afresh."""
+    previous = start.previous
+    if (previous is None or previous.direct_params is None or config.warm_start == "none"
+            or start.fit_index < config.fresh_fits):
+        return None
+    return DirectWarmStart(previous.direct_params, previous.dynamics.model,
+                           refresh_pseudo_inputs=config.warm_start == "refresh")
 
 
 def _frame_facts(valid: np.ndarray | None) -> dict:
@@ -305,26 +347,30 @@ def _frame_facts(valid: np.ndarray | None) -> dict:
 
 
 def _prior_mean(problem: ControlProblem, config: DynamicsConfig) -> np.ndarray:
-    if config.prior_mean == "euler":
-        return problem.euler_mean()
-    return identity_mean(problem.state_dim, problem.state_dim + problem.action_dim)
+    """The fixed linear prior mean ``phi`` of the GP of ``config``'s fits: positions advanced
+    by ``dt`` times their velocities (:meth:`ControlProblem.euler_mean`, as the authors'
+    cartpole GP)."""
+    return problem.euler_mean()
 
 
-def _learn_fitc(Z, U, phi, config: DynamicsConfig, capacity: int, seed: int, start: float,
-                valid=None):
+def _learn_fitc(data: TrajectoryData, problem: ControlProblem, config: DynamicsConfig,
+                seed: int) -> DynamicsFit:
     """The ``"fitc"`` fit (module docstring) on the transitions between delivered frames."""
-    X, Y = autoregressive_data(Z, U, valid)
+    began = time.perf_counter()
+    Z, valid = data.observations, data.frame_valid
+    capacity = capacity_for(Z.shape[0], config.pad_multiple)
+    X, Y = autoregressive_data(Z, data.actions, valid)
     ar_config = config.ar_config()
     ar_config = replace(ar_config, num_inducing=delivered_inducing(X.shape[0],
                                                                  config.num_inducing))
-    model, train_report = fit_autoregressive_gp(X, Y, ar_config, phi,
+    model, train_report = fit_autoregressive_gp(X, Y, ar_config, _prior_mean(problem, config),
                                                 config.kernel_angles, seed=seed,
                                                 pad_to=capacity * (Z.shape[1] - 1))
     half_noise = 0.5 * fitc_effective_noise_var(model, X)
     noise = jnp.diag(jnp.asarray(half_noise))
     report = {
         "method": "fitc",
-        "wall_time_s": time.perf_counter() - start,
+        "wall_time_s": time.perf_counter() - began,
         "iterations": int(train_report.restart_iterations[train_report.best_restart]),
         "evaluations": int(train_report.restart_evaluations[train_report.best_restart]),
         "final_loss": train_report.nlml,

@@ -52,9 +52,6 @@ class PolicySearchConfig:
         max_iterations: L-BFGS iterations per start (paper: 300).
         history_size: L-BFGS memory (correction pairs).
         restarts: extra starts from fresh random parameters after the warm start (0: none).
-        start_from: where a learning run's next search starts: ``"best-previous"`` (the
-            earlier policy predicted best under the new model, as the authors' code) or
-            ``"previous"`` (the last one).
         exploration: weight ``b`` of the predicted cost's standard deviation in the objective
             ``sum_t (E[c_t] + b sd[c_t])`` (pilco-matlab's ``cost.expl``): negative values are
             optimistic about uncertain predictions and so explore; 0 (default) is the paper's
@@ -67,7 +64,6 @@ class PolicySearchConfig:
     max_iterations: int = 300
     history_size: int = 20
     restarts: int = 0
-    start_from: str = "best-previous"
     exploration: float = 0.0
     restart_above: float | None = None
 
@@ -85,9 +81,6 @@ class PolicySearchConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-        if self.start_from not in ("best-previous", "previous"):
-            raise ValueError(f"start_from must be 'best-previous' or 'previous', got "
-                             f"{self.start_from!r}")
 
 
 @dataclass(frozen=True)

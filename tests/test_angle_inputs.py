@@ -286,8 +286,8 @@ def test_direct_training_with_angle_inputs_and_its_warm_starts():
 
 @pytest.mark.parametrize("method", ["direct", "fitc"])
 def test_learnt_dynamics_with_trig_angle_inputs_round_trip_a_checkpoint(tmp_path, method):
-    from algorithms.checkpoint import load_checkpoint, save_checkpoint
-    from algorithms.dynamics import DynamicsConfig, learn_dynamics
+    from algorithms.checkpoint import CheckpointContent, load_checkpoint, write_checkpoint
+    from algorithms.dynamics import DynamicsConfig, TrajectoryData, learn_dynamics
     from algorithms.policy import PolicyConfig, initial_policy_params
     from algorithms.problem import ControlProblem
 
@@ -295,12 +295,12 @@ def test_learnt_dynamics_with_trig_angle_inputs_round_trip_a_checkpoint(tmp_path
     problem = ControlProblem(horizon=12)
     config = DynamicsConfig(method=method, num_inducing=8, iterations=3, ar_iterations=10,
                             angle_inputs="trig")
-    fit = learn_dynamics(Z, U, problem, config)
+    fit = learn_dynamics(TrajectoryData(Z, U), problem, config)
     assert fit.dynamics.model.angle_inputs == ANGLES
     params = initial_policy_params(problem, PolicyConfig(num_basis=5), 0)
-    path = save_checkpoint(tmp_path / "c.npz", episode=1, method="pilco", controller="raw",
-                           problem=problem, policy_params=params, dynamics=fit.dynamics,
-                           direct_params=fit.direct_params)
+    path = write_checkpoint(tmp_path / "c.npz", CheckpointContent(
+        episode=1, method="pilco", controller="raw", problem=problem, policy_params=params,
+        dynamics=fit.dynamics, direct_params=fit.direct_params))
     loaded = load_checkpoint(path).dynamics.model
     assert loaded.angle_inputs == ANGLES
     v = jnp.asarray(np.concatenate([Z[0, :4], U[0, :4]], axis=1))
@@ -321,7 +321,7 @@ def test_periodic_angle_inputs_learn_a_model_periodic_in_the_angle():
     mean's angle column at the prior's while the other columns are learnt, so the model's
     prediction one turn on is its prediction plus the turn in the angle alone. With ``"trig"``
     (the negative control) the angle column is learnt and the prediction is not periodic."""
-    from algorithms.dynamics import DynamicsConfig, learn_dynamics
+    from algorithms.dynamics import DynamicsConfig, FitStart, TrajectoryData, learn_dynamics
     from algorithms.problem import ControlProblem
 
     Z, U = _small_cartpole_data()
@@ -334,8 +334,9 @@ def test_periodic_angle_inputs_learn_a_model_periodic_in_the_angle():
     for angle_inputs in ("periodic", "trig"):
         config = DynamicsConfig(num_inducing=8, iterations=15, warm_iterations=5,
                                 ar_iterations=10, fresh_fits=1, angle_inputs=angle_inputs)
-        first = learn_dynamics(Z[:2], U[:2], problem, config, seed=1)
-        fit = learn_dynamics(Z, U, problem, config, first, seed=2, fit_index=1)
+        first = learn_dynamics(TrajectoryData(Z[:2], U[:2]), problem, config, FitStart(seed=1))
+        fit = learn_dynamics(TrajectoryData(Z, U), problem, config,
+                             FitStart(first, seed=2, fit_index=1))
         assert fit.report["warm_start"] == "continue"
         for model in (first.dynamics.model, fit.dynamics.model):
             phi = np.asarray(model.phi)

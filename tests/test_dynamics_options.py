@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from algorithms.core.direct_config import DirectConfig
-from algorithms.dynamics import DynamicsConfig, learn_dynamics
+from algorithms.dynamics import DynamicsConfig, FitStart, TrajectoryData, learn_dynamics
 from algorithms.problem import ControlProblem
 
 SMALL = DynamicsConfig(num_inducing=8, iterations=4, warm_iterations=2, ar_iterations=10,
@@ -26,8 +26,9 @@ def data():
 def test_restarts_keep_the_fit_with_the_lowest_loss_and_the_first_is_the_plain_fit(data):
     Z, U = data
     problem = ControlProblem(horizon=12)
-    plain = learn_dynamics(Z, U, problem, SMALL, seed=3)
-    fit = learn_dynamics(Z, U, problem, replace(SMALL, restarts=2), seed=3)
+    plain = learn_dynamics(TrajectoryData(Z, U), problem, SMALL, FitStart(seed=3))
+    fit = learn_dynamics(TrajectoryData(Z, U), problem, replace(SMALL, restarts=2),
+                         FitStart(seed=3))
     losses = fit.report["fit_losses"]
     assert len(losses) == 3
     assert losses[0] == plain.report["final_loss"]  # the first candidate is the plain fit
@@ -40,13 +41,16 @@ def test_restarts_keep_the_fit_with_the_lowest_loss_and_the_first_is_the_plain_f
 def test_a_warm_started_fit_competes_with_fresh_ones(data):
     Z, U = data
     problem = ControlProblem(horizon=12)
-    first = learn_dynamics(Z[:2], U[:2], problem, SMALL, seed=3)
-    warm_only = learn_dynamics(Z, U, problem, SMALL, first, seed=4, fit_index=1)
+    first = learn_dynamics(TrajectoryData(Z[:2], U[:2]), problem, SMALL, FitStart(seed=3))
+    warm_only = learn_dynamics(TrajectoryData(Z, U), problem, SMALL,
+                               FitStart(first, seed=4, fit_index=1))
     assert warm_only.report["warm_start"] == "continue"
-    fit = learn_dynamics(Z, U, problem, replace(SMALL, restarts=1), first, seed=4, fit_index=1)
+    fit = learn_dynamics(TrajectoryData(Z, U), problem, replace(SMALL, restarts=1),
+                         FitStart(first, seed=4, fit_index=1))
     warm_loss, fresh_loss = fit.report["fit_losses"]
     assert warm_loss == warm_only.report["final_loss"]
-    fresh = learn_dynamics(Z, U, problem, SMALL, None, seed=4, fit_index=0)
+    fresh = learn_dynamics(TrajectoryData(Z, U), problem, SMALL,
+                           FitStart(None, seed=4, fit_index=0))
     assert fresh_loss != fresh.report["final_loss"]  # another seed than the plain fresh fit
     chosen = fit.report["chosen_fit"]
     assert chosen == int(np.argmin([warm_loss, fresh_loss]))
@@ -61,9 +65,9 @@ def test_more_pseudo_inputs_than_transitions_use_every_transition(data, method):
     Z, U = data
     problem = ControlProblem(horizon=12)
     config = replace(SMALL, method=method, num_inducing=20)
-    few = learn_dynamics(Z[:1], U[:1], problem, config, seed=3)
+    few = learn_dynamics(TrajectoryData(Z[:1], U[:1]), problem, config, FitStart(seed=3))
     assert few.dynamics.model.inputs.shape[0] == 12
-    more = learn_dynamics(Z, U, problem, config, seed=3)
+    more = learn_dynamics(TrajectoryData(Z, U), problem, config, FitStart(seed=3))
     assert more.dynamics.model.inputs.shape[0] == 20
 
 
@@ -88,8 +92,9 @@ def test_the_default_is_the_authors_barrier_and_a_lower_cap_holds(data):
     Z, U = data
     problem = ControlProblem(horizon=12)
     longer = replace(SMALL, iterations=30)
-    default = learn_dynamics(Z, U, problem, longer, seed=3)
-    capped = learn_dynamics(Z, U, problem, replace(longer, snr_limit=20), seed=3)
+    default = learn_dynamics(TrajectoryData(Z, U), problem, longer, FitStart(seed=3))
+    capped = learn_dynamics(TrajectoryData(Z, U), problem, replace(longer, snr_limit=20),
+                            FitStart(seed=3))
     assert np.max(_pseudo_snr(default)) > 2 * 20  # starts at 300 and stays high
     assert np.max(_pseudo_snr(capped)) < 20 * 1.1  # the barrier (power 30) is soft
     assert np.isfinite(capped.report["final_loss"])
@@ -111,8 +116,10 @@ def test_a_known_camera_noise_is_held_through_fresh_and_warm_fits(data):
     problem = ControlProblem(horizon=12)
     known = observation_noise_std(3.0)
     config = replace(SMALL, iterations=10, obs_noise="known")
-    first = learn_dynamics(Z[:2], U[:2], problem, config, seed=3, obs_noise_std=known)
-    fit = learn_dynamics(Z, U, problem, config, first, seed=4, fit_index=1, obs_noise_std=known)
+    first = learn_dynamics(TrajectoryData(Z[:2], U[:2]), problem, config, FitStart(seed=3),
+                           obs_noise_std=known)
+    fit = learn_dynamics(TrajectoryData(Z, U), problem, config,
+                         FitStart(first, seed=4, fit_index=1), obs_noise_std=known)
     assert fit.report["warm_start"] == "continue"
     for one in (first, fit):
         np.testing.assert_allclose(one.report["obs_noise_std"], known, rtol=1e-12)
@@ -120,8 +127,8 @@ def test_a_known_camera_noise_is_held_through_fresh_and_warm_fits(data):
                                    rtol=1e-12)
         assert np.isfinite(one.report["final_loss"])
     assert not np.allclose(fit.report["process_noise_std"], first.report["process_noise_std"])
-    learnt = learn_dynamics(Z, U, problem, replace(config, obs_noise="learnt"), seed=3,
-                            obs_noise_std=known)  # ignored when learnt
+    learnt = learn_dynamics(TrajectoryData(Z, U), problem, replace(config, obs_noise="learnt"),
+                            FitStart(seed=3), obs_noise_std=known)  # ignored when learnt
     assert np.max(np.abs(np.log(np.asarray(learnt.report["obs_noise_std"]) / known))) > 0.05
 
 
@@ -133,9 +140,10 @@ def test_a_known_camera_noise_needs_its_values_and_the_direct_method(data):
     problem = ControlProblem(horizon=12)
     known_config = replace(SMALL, obs_noise="known")
     with pytest.raises(ValueError, match="obs_noise_std"):
-        learn_dynamics(Z, U, problem, known_config, seed=3)
+        learn_dynamics(TrajectoryData(Z, U), problem, known_config, FitStart(seed=3))
     with pytest.raises(ValueError, match="observed states"):
-        learn_dynamics(Z, U, problem, known_config, seed=3, obs_noise_std=[0.1, 0.1])
+        learn_dynamics(TrajectoryData(Z, U), problem, known_config, FitStart(seed=3),
+                       obs_noise_std=[0.1, 0.1])
     with pytest.raises(ValueError, match="obs_noise"):
         DynamicsConfig(method="fitc", obs_noise="known")
     with pytest.raises(ValueError, match="obs_noise"):
@@ -148,10 +156,11 @@ def test_a_known_camera_noise_needs_its_values_and_the_direct_method(data):
 
 
 def test_the_fits_leave_the_readings_of_lost_frames_out():
-    """``learn_dynamics(valid=...)`` on episodes of a camera that loses frames: with the camera
-    noise estimated (a fresh, then a warm-continued Direct fit) and with the ``"fitc"``
-    dynamics, the lost frames' held readings replaced by garbage change nothing; the noise
-    held is the flagged kinematic estimate and the report counts the lost frames."""
+    """``learn_dynamics`` of ``TrajectoryData(frame_valid=...)``, episodes of a camera that
+    loses frames: with the camera noise estimated (a fresh, then a warm-continued Direct fit)
+    and with the ``"fitc"`` dynamics, the lost frames' held readings replaced by garbage change
+    nothing; the noise held is the flagged kinematic estimate and the report counts the lost
+    frames."""
     from algorithms.core.noise_estimate import kinematic_noise_std
     from algorithms.problem import POSITION_VELOCITY_PAIRS
     from harness.runs.simulate import SimulationConfig, run_random_episodes
@@ -169,12 +178,12 @@ def test_the_fits_leave_the_readings_of_lost_frames_out():
     estimated = replace(SMALL, obs_noise="estimated")
     reports = []
     for observations in (Z, garbage):
-        first = learn_dynamics(observations[:2], U[:2], problem, estimated, seed=3,
-                               valid=valid[:2])
-        fit = learn_dynamics(observations, U, problem, estimated, first, seed=4, fit_index=1,
-                             valid=valid)
-        fitc = learn_dynamics(observations, U, problem, replace(SMALL, method="fitc"), seed=3,
-                              valid=valid)
+        first = learn_dynamics(TrajectoryData(observations[:2], U[:2], valid[:2]), problem,
+                               estimated, FitStart(seed=3))
+        fit = learn_dynamics(TrajectoryData(observations, U, valid), problem, estimated,
+                             FitStart(first, seed=4, fit_index=1))
+        fitc = learn_dynamics(TrajectoryData(observations, U, valid), problem,
+                              replace(SMALL, method="fitc"), FitStart(seed=3))
         reports.append([facts(first), facts(fit), facts(fitc)])
     assert reports[1] == reports[0]
     first, fit, fitc = reports[0]
@@ -183,8 +192,9 @@ def test_the_fits_leave_the_readings_of_lost_frames_out():
     assert first["lost_frames"] == np.count_nonzero(~valid[:2])
     np.testing.assert_allclose(fit["obs_noise_std"], kinematic_noise_std(
         Z, problem.dt, POSITION_VELOCITY_PAIRS, valid), rtol=1e-12)
-    plain = learn_dynamics(garbage, U, problem, replace(SMALL, method="fitc"), seed=3)
+    plain = learn_dynamics(TrajectoryData(garbage, U), problem, replace(SMALL, method="fitc"),
+                           FitStart(seed=3))
     assert "lost_frames" not in plain.report
     assert plain.report["final_loss"] != fitc["final_loss"]  # without flags the garbage enters
     with pytest.raises(ValueError, match="bool array"):
-        learn_dynamics(Z, U, problem, SMALL, valid=valid[:, 1:])
+        learn_dynamics(TrajectoryData(Z, U, valid[:, 1:]), problem, SMALL)

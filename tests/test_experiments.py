@@ -199,6 +199,59 @@ def test_jobs_finished_before_newer_options_still_count_as_done(tmp_path, smoke_
         is_done(copy, jobs["dynamics"])
 
 
+def test_an_experiment_folder_of_run_format_one_resumes_as_done(tmp_path, smoke_experiment):
+    """An experiment folder written before run format 2 removed ``dynamics.prior_mean`` and
+    ``search.start_from``: its learner, its learning runs' ``config.json`` and its jobs'
+    parameters hold them at their one value (``"euler"``, ``"best-previous"``); it is the
+    same experiment, every job done. A job that held the other value is another job."""
+    import shutil
+
+    from harness.runs.config import RunConfig
+    from harness.runs.experiments import is_done
+    from harness.runs.learn import LearningRun
+
+    copy = tmp_path / "old"
+    shutil.copytree(smoke_experiment("common-dataset"), copy)
+
+    def with_removed_options(record: dict) -> dict:
+        return {**record, "dynamics": {**record["dynamics"], "prior_mean": "euler"},
+                "search": {**record["search"], "start_from": "best-previous"}}
+
+    spec_path = copy / "experiment.json"
+    spec = json.loads(spec_path.read_text())
+    spec["learner"] = with_removed_options(spec["learner"])
+    spec_path.write_text(json.dumps(spec))
+    config_path = copy / "jobs" / "dataset" / "config.json"
+    config = json.loads(config_path.read_text())
+    config_path.write_text(json.dumps({**with_removed_options(config), "format": 1}))
+    jobs = {job.job_id: job for job in jobs_of(experiment_spec("common-dataset", "smoke"))}
+    for job in jobs.values():
+        path = copy / "jobs" / job.job_id / "job.json"
+        record = json.loads(path.read_text())
+        params = record["params"]
+        if job.kind == "learning-run":
+            params["run"] = with_removed_options(params["run"])
+        elif job.kind == "shared-dynamics":
+            params["dynamics"]["prior_mean"] = "euler"
+        else:
+            params["search"]["start_from"] = "best-previous"
+        path.write_text(json.dumps(record))
+        assert is_done(copy, job)
+    messages = []
+    run_experiment("common-dataset", copy, preset="smoke", progress=False, log=messages.append)
+    assert messages == [f"common-dataset: all 6 jobs already done in {copy}"]
+    dataset = jobs["dataset"].params
+    run = LearningRun(RunConfig.from_record(dataset["run"], dataset["episodes"]),
+                      copy / "jobs" / "dataset", resume=True, progress=False)
+    assert len(run.summaries) == jobs["dataset"].episodes  # the same run: it resumes
+    policy = copy / "jobs" / "policy-pilco" / "job.json"
+    record = json.loads(policy.read_text())
+    record["params"]["search"]["start_from"] = "previous"
+    policy.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="belongs to another job"):
+        is_done(copy, jobs["policy-pilco"])
+
+
 def test_the_tuned_preset_runs_the_learner_options_and_holds_the_known_camera_noise(tmp_path):
     """``--preset tuned`` is the paper's sizes with the learning benchmark's learner options;
     at smoke sizes with the same options the common-dataset jobs run, and the shared model

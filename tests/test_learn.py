@@ -432,5 +432,6 @@ def test_a_run_through_a_camera_that_loses_frames_learns_from_the_delivered_ones
     assert pseudo_inputs == [9, 9]
     config = build_run_config(config_file=out / "config.json", episodes=2)
     assert config.camera == "dropout:0.2"
-    _, _, valid = LearningRun(config, out, resume=True, progress=False)._finished_data().arrays()
+    finished = LearningRun(config, out, resume=True, progress=False)._finished_data()
+    valid = finished.trajectories().frame_valid
     np.testing.assert_array_equal(valid, np.stack([e.frame_valid for e in episodes]))

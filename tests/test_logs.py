@@ -25,6 +25,7 @@ from harness.records.logs import (
     STEP_TOPIC,
     EpisodeLogWriter,
     LogFormatError,
+    LoggedStep,
     encode_metadata,
     partial_path_for,
     read_episode,
@@ -380,10 +381,10 @@ def test_crash_inside_writer_leaves_no_file(tmp_path: Path) -> None:
         EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer,
     ):
         for t in range(10):
-            writer.log_step(int(episode.time_ns[t]), episode.latent_state[t],
-                            episode.observation[t], episode.action[t], episode.cost[t])
-        writer.log_step(int(episode.time_ns[10]), episode.latent_state[10],
-                        episode.observation[10], None, episode.cost[10])
+            writer.log_step(LoggedStep(int(episode.time_ns[t]), episode.latent_state[t],
+                            episode.observation[t], episode.action[t], episode.cost[t]))
+        writer.log_step(LoggedStep(int(episode.time_ns[10]), episode.latent_state[10],
+                        episode.observation[10], None, episode.cost[10]))
         assert partial_path_for(path).exists() and not path.exists()
         raise RuntimeError("simulated crash")
     assert list(tmp_path.iterdir()) == []
@@ -405,8 +406,8 @@ def test_finishing_without_a_final_state_is_refused(tmp_path: Path) -> None:
         pytest.raises(ValueError, match="ends with its final state"),
         EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer,
     ):
-        writer.log_step(**GOOD_STEP)
-        writer.log_step(**{**GOOD_STEP, "time_ns": 1})
+        writer.log_step(LoggedStep(**GOOD_STEP))
+        writer.log_step(LoggedStep(**{**GOOD_STEP, "time_ns": 1}))
         assert writer.num_steps == 2
     assert list(tmp_path.iterdir()) == []  # neither the file nor its partial
 
@@ -414,11 +415,11 @@ def test_finishing_without_a_final_state_is_refused(tmp_path: Path) -> None:
 def test_a_step_after_the_final_state_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "episode_0000.mcap"
     with EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer:
-        writer.log_step(**GOOD_STEP)
-        writer.log_step(**FINAL_STATE)
+        writer.log_step(LoggedStep(**GOOD_STEP))
+        writer.log_step(LoggedStep(**FINAL_STATE))
         for late in ({**GOOD_STEP, "time_ns": 2}, {**FINAL_STATE, "time_ns": 2}):
             with pytest.raises(ValueError, match="must be the last one"):
-                writer.log_step(**late)
+                writer.log_step(LoggedStep(**late))
         assert writer.num_steps == 2
     episode = read_episode(path)  # the refused steps left no trace
     assert (episode.num_steps, episode.num_states) == (1, 2)
@@ -429,10 +430,10 @@ def test_a_first_state_without_an_action_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "episode_0000.mcap"
     with EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer:
         with pytest.raises(ValueError, match="first state needs an action"):
-            writer.log_step(**{**GOOD_STEP, "action": None})
+            writer.log_step(LoggedStep(**{**GOOD_STEP, "action": None}))
         assert writer.num_steps == 0
-        writer.log_step(**GOOD_STEP)
-        writer.log_step(**FINAL_STATE)
+        writer.log_step(LoggedStep(**GOOD_STEP))
+        writer.log_step(LoggedStep(**FINAL_STATE))
     assert read_episode(path).action.tolist() == [[1.0]]
 
 
@@ -458,28 +459,28 @@ def test_bad_step_raises_value_error(tmp_path: Path, changes: dict) -> None:
     path = tmp_path / "episode_0000.mcap"
     with EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer:
         with pytest.raises(ValueError):
-            writer.log_step(**{**GOOD_STEP, **changes})
-        writer.log_step(**GOOD_STEP)
-        writer.log_step(**FINAL_STATE)
+            writer.log_step(LoggedStep(**{**GOOD_STEP, **changes}))
+        writer.log_step(LoggedStep(**GOOD_STEP))
+        writer.log_step(LoggedStep(**FINAL_STATE))
     assert read_episode(path).num_steps == 1
 
 
 def test_steps_must_agree_with_earlier_steps(tmp_path: Path) -> None:
     path = tmp_path / "episode_0000.mcap"
     with EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer:
-        writer.log_step(**GOOD_STEP)
+        writer.log_step(LoggedStep(**GOOD_STEP))
         with pytest.raises(ValueError, match="increase"):
-            writer.log_step(**GOOD_STEP)
+            writer.log_step(LoggedStep(**GOOD_STEP))
         with pytest.raises(ValueError, match="size"):
-            writer.log_step(**{**GOOD_STEP, "time_ns": 1, "action": np.zeros(2)})
+            writer.log_step(LoggedStep(**{**GOOD_STEP, "time_ns": 1, "action": np.zeros(2)}))
         with pytest.raises(ValueError, match="every step or at none"):
-            writer.log_step(**{**GOOD_STEP, "time_ns": 1, "belief_mean": np.zeros(4),
-                               "belief_cov": np.eye(4)})
-        writer.log_step(**{**GOOD_STEP, "time_ns": 1})
+            writer.log_step(LoggedStep(**{**GOOD_STEP, "time_ns": 1, "belief_mean": np.zeros(4),
+                               "belief_cov": np.eye(4)}))
+        writer.log_step(LoggedStep(**{**GOOD_STEP, "time_ns": 1}))
         with pytest.raises(ValueError, match="every step or at none"):
-            writer.log_step(**{**FINAL_STATE, "time_ns": 2, "belief_mean": np.zeros(4),
-                               "belief_cov": np.eye(4)})
-        writer.log_step(**{**FINAL_STATE, "time_ns": 2})
+            writer.log_step(LoggedStep(**{**FINAL_STATE, "time_ns": 2, "belief_mean": np.zeros(4),
+                               "belief_cov": np.eye(4)}))
+        writer.log_step(LoggedStep(**{**FINAL_STATE, "time_ns": 2}))
     episode = read_episode(path)
     assert (episode.num_steps, episode.num_states) == (2, 3)
 
@@ -533,11 +534,11 @@ def test_frame_validity_must_be_a_bool_at_every_step_or_none(tmp_path: Path) -> 
     path = tmp_path / "episode_0000.mcap"
     with EpisodeLogWriter(path, CONFIG, MJCF_TEXT, episode_index=0) as writer:
         with pytest.raises(ValueError, match="frame_valid must be a bool"):
-            writer.log_step(**GOOD_STEP, frame_valid=1)
-        writer.log_step(**GOOD_STEP, frame_valid=False)
+            writer.log_step(LoggedStep(**GOOD_STEP, frame_valid=1))
+        writer.log_step(LoggedStep(**GOOD_STEP, frame_valid=False))
         with pytest.raises(ValueError, match="every step or at none"):
-            writer.log_step(**{**FINAL_STATE, "time_ns": 1})
-        writer.log_step(**{**FINAL_STATE, "time_ns": 1}, frame_valid=np.bool_(True))
+            writer.log_step(LoggedStep(**{**FINAL_STATE, "time_ns": 1}))
+        writer.log_step(LoggedStep(**{**FINAL_STATE, "time_ns": 1}, frame_valid=np.bool_(True)))
     assert read_episode(path).frame_valid.tolist() == [False, True]
     with pytest.raises(ValueError, match=r"frame_valid must be a \(61,\) bool array"):
         Episode(**{**vars(make_episode(False)), "frame_valid": np.ones(61)})

@@ -19,7 +19,7 @@ from algorithms.core.noise_estimate import (
     trapezoid_residuals,
     variance_floors,
 )
-from algorithms.dynamics import DynamicsConfig, learn_dynamics
+from algorithms.dynamics import DynamicsConfig, FitStart, TrajectoryData, learn_dynamics
 from algorithms.problem import CONTROL_TIMESTEP, POSITION_VELOCITY_PAIRS, ControlProblem
 from harness.simulation.env import observation_noise_std
 
@@ -123,7 +123,7 @@ def test_an_estimate_never_falls_below_its_floor_on_very_little_data():
         assert est[position] >= floors[0] and est[velocity] >= floors[1]
     config = DynamicsConfig(num_inducing=10, iterations=2, ar_iterations=10,
                             obs_noise="estimated", snr_limit=100.0, angle_inputs="periodic")
-    fit = learn_dynamics(Z, U, ControlProblem(horizon=15), config)
+    fit = learn_dynamics(TrajectoryData(Z, U), ControlProblem(horizon=15), config)
     assert np.isfinite(fit.report["initial_loss"]) and fit.report["initial_loss"] < 1e6
 
 
@@ -153,13 +153,15 @@ def test_the_direct_fit_holds_the_estimate_of_all_data_so_far():
     problem = ControlProblem(horizon=12)
     config = DynamicsConfig(num_inducing=8, iterations=10, warm_iterations=2, ar_iterations=10,
                             fresh_fits=1, obs_noise="estimated")
-    first = learn_dynamics(Z[:2], U[:2], problem, config, seed=3)
-    fit = learn_dynamics(Z, U, problem, config, first, seed=4, fit_index=1)
+    first = learn_dynamics(TrajectoryData(Z[:2], U[:2]), problem, config, FitStart(seed=3))
+    fit = learn_dynamics(TrajectoryData(Z, U), problem, config,
+                         FitStart(first, seed=4, fit_index=1))
     for one, data in ((first, Z[:2]), (fit, Z)):
         expected = kinematic_noise_std(data, problem.dt, POSITION_VELOCITY_PAIRS)
         np.testing.assert_allclose(one.report["obs_noise_std"], expected, rtol=1e-12)
         assert one.report["obs_noise"] == "estimated"
-    learnt = learn_dynamics(Z, U, problem, replace(config, obs_noise="learnt"), seed=3)
+    learnt = learn_dynamics(TrajectoryData(Z, U), problem, replace(config, obs_noise="learnt"),
+                            FitStart(seed=3))
     assert not np.allclose(learnt.report["obs_noise_std"], fit.report["obs_noise_std"],
                            rtol=0.05)  # negative control: the learnt fit moves it
     with pytest.raises(ValueError, match="obs_noise must be one of"):

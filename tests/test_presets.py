@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from harness.cli import _RUN_OPTIONS, build_parser, main, run_overrides
+from harness.runs.config import RUN_FORMAT
 from harness.runs.learn import RunConfig
 from harness.runs.presets import PRESETS, build_run_config, merge
 
@@ -160,7 +161,7 @@ def test_a_config_json_record_loads_back_to_the_same_configuration(tmp_path):
     for preset in PRESETS:
         config = build_run_config("filtered-pilco", preset=preset,
                                   overrides={"seed": 5, "policy_cost_width": [0.25, 0.1]})
-        record = {**config.to_record(), "format": 1, "kind": "fpilco.run",
+        record = {**config.to_record(), "format": RUN_FORMAT, "kind": "fpilco.run",
                   "created": "now", "problem": {}, "versions": {}}
         path = Path(tmp_path, f"{preset}.json")
         path.write_text(json.dumps(record))
@@ -180,13 +181,22 @@ def test_experiment_and_run_presets_give_one_learner_configuration(preset):
 
 def test_the_values_format_one_records_lack_are_todays_dataclass_defaults():
     """A run record lacking every optional key means the paper's formulation; written out in
-    ``FORMAT_1_VALUES``, which must equal today's defaults (a default that changes needs a new
-    run format and a migration step, so that old records keep their meaning)."""
-    from harness.runs.config import FORMAT_1_VALUES, migrate_run_record
+    ``FORMAT_1_VALUES``, which must equal today's defaults once format 2's step has dropped
+    the options it removed (a default that changes needs a new run format and a migration
+    step, so that old records keep their meaning)."""
+    from harness.runs.config import (
+        FORMAT_1_VALUES,
+        FORMAT_2_REMOVED,
+        migrate_run_record,
+        without_removed_options,
+    )
 
     default = RunConfig("pilco").to_record()
-    for key, value in FORMAT_1_VALUES.items():
-        assert default[key] == value, key
+    in_format_2 = without_removed_options(FORMAT_1_VALUES)
+    for key in FORMAT_1_VALUES:
+        assert default[key] == in_format_2[key], key
+    for (table, key), value in FORMAT_2_REMOVED.items():
+        assert FORMAT_1_VALUES[table][key] == value and key not in default[table]
     bare = {"algorithm": "pilco", "noise_factor": 3.0, "seed": 0}
     assert RunConfig.from_record(bare, episodes=10) == RunConfig("pilco")
     partial = {**bare, "dynamics": {"obs_noise": "estimated"}}
@@ -194,3 +204,60 @@ def test_the_values_format_one_records_lack_are_todays_dataclass_defaults():
     assert migrate_run_record(partial)["dynamics"]["snr_limit"] == 2000.0
     with pytest.raises(ValueError, match="format 7"):
         RunConfig.from_record({**bare, "format": 7}, episodes=10)
+
+
+def _format_one_record(config: RunConfig, prior_mean: str = "euler",
+                       start_from: str = "best-previous") -> dict:
+    """``config`` as a run folder of format 1 wrote it: with ``dynamics.prior_mean`` and
+    ``search.start_from``, which format 2 removed."""
+    record = {**config.to_record(), "format": 1, "kind": "fpilco.run", "created": "then",
+              "problem": {}, "versions": {}}
+    record["dynamics"] = {**record["dynamics"], "prior_mean": prior_mean}
+    record["search"] = {**record["search"], "start_from": start_from}
+    return record
+
+
+def test_a_format_one_record_of_the_removed_options_loads_to_the_same_configuration(tmp_path):
+    """Run format 2 removed ``dynamics.prior_mean`` and ``search.start_from`` (no preset,
+    experiment or ablation set them off ``"euler"`` and ``"best-previous"``): a format-1
+    record holding those values is the same run, read as a record, as a configuration file
+    (``--config``) and as the folder a resumed run compares itself with."""
+    from harness.runs.config import run_record_with_defaults
+
+    for preset in PRESETS:
+        config = build_run_config("filtered-pilco", preset=preset, overrides={"seed": 5})
+        old = _format_one_record(config)
+        assert RunConfig.from_record(old, episodes=config.episodes) == config
+        path = tmp_path / f"{preset}.json"
+        path.write_text(json.dumps(old))
+        assert build_run_config(config_file=path) == config
+        fresh = {**config.to_record(), "format": RUN_FORMAT}
+        resumed = run_record_with_defaults(old, config.episodes)
+        assert {key: resumed[key] for key in fresh} == fresh
+    toml = tmp_path / "old.toml"
+    toml.write_text('[dynamics]\nprior_mean = "euler"\n[search]\nstart_from = "best-previous"\n')
+    assert build_run_config("pilco", preset="paper", config_file=toml) == RunConfig("pilco")
+
+
+@pytest.mark.parametrize("table, key, value", [("dynamics", "prior_mean", "identity"),
+                                               ("search", "start_from", "previous")])
+def test_a_record_of_a_removed_option_off_its_one_value_is_a_clear_error(tmp_path, table, key,
+                                                                         value):
+    """A record or file that set a removed option to its other value describes a run this
+    version cannot do: refused with a ``ValueError`` that names the option, never read as
+    another run."""
+    from harness.runs.config import run_record_with_defaults
+
+    old = _format_one_record(RunConfig("pilco"))
+    old[table] = {**old[table], key: value}
+    match = rf"{table}\.{key} = '{value}' is no longer an option"
+    with pytest.raises(ValueError, match=match):
+        RunConfig.from_record(old, episodes=10)
+    with pytest.raises(ValueError, match=match):
+        run_record_with_defaults(old, 10)
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(old))
+    with pytest.raises(ValueError, match=match):
+        build_run_config(config_file=path)
+    with pytest.raises(ValueError, match="unknown configuration key"):  # not a format-2 key
+        build_run_config("pilco", overrides={table: {key: value}})

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
@@ -48,6 +49,35 @@ def _finite_vector(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
 
 def _float_list(array: np.ndarray) -> list[float]:
     return [float(number) for number in array.reshape(-1)]
+
+
+@dataclass(frozen=True)
+class LoggedStep:
+    """One state ``x_t`` of an episode and the action taken from it: one message of the log.
+
+    Attributes:
+        time_ns: simulated time of the state (ns), >= 0 and increasing from step to step.
+        latent_state: ``(4,)`` noise-free state ``x_t``.
+        observation: ``(4,)`` noisy observation ``z_t``.
+        action: ``(F,)`` (or a scalar for ``F = 1``) force applied from ``t`` to ``t+1``;
+            None for the final state ``x_T``, which must be the last one logged.
+        cost: ``c(x_t)``.
+        belief_mean: ``(4,)`` filter mean, or None; given at every step or at none.
+        belief_cov: ``(4, 4)`` filter covariance, given together with ``belief_mean``.
+        frame_valid: whether the camera delivered this frame (a camera that loses frames), or
+            None; given at every step or at none.
+
+    :meth:`EpisodeLogWriter.log_step` checks every field.
+    """
+
+    time_ns: int
+    latent_state: np.ndarray
+    observation: np.ndarray
+    action: np.ndarray | float | None
+    cost: float
+    belief_mean: np.ndarray | None = None
+    belief_cov: np.ndarray | None = None
+    frame_valid: bool | None = None
 
 
 class EpisodeLogWriter:
@@ -124,46 +154,43 @@ class EpisodeLogWriter:
         self._writer = writer
         return self
 
-    def log_step(
-        self,
-        time_ns: int,
-        latent_state: np.ndarray,
-        observation: np.ndarray,
-        action: np.ndarray | float | None,
-        cost: float,
-        belief_mean: np.ndarray | None = None,
-        belief_cov: np.ndarray | None = None,
-        frame_valid: bool | None = None,
-    ) -> None:
-        """Log the state ``x_t``, ``t = num_steps``, and the action taken from it.
-
-        Args:
-            time_ns: simulated time of the state (ns), >= 0 and increasing from step to step.
-            latent_state: ``(4,)`` noise-free state ``x_t``.
-            observation: ``(4,)`` noisy observation ``z_t``.
-            action: ``(F,)`` (or a scalar for ``F = 1``) force applied from ``t`` to ``t+1``;
-                None for the final state ``x_T``, which must be the last one logged.
-            cost: ``c(x_t)``.
-            belief_mean: ``(4,)`` filter mean, or None; given at every step or at none.
-            belief_cov: ``(4, 4)`` filter covariance, given together with ``belief_mean``.
-            frame_valid: whether the camera delivered this frame (a camera that loses
-                frames), or None; given at every step or at none.
-        """
+    def log_step(self, step: LoggedStep) -> None:
+        """Log the state ``x_t``, ``t = num_steps``, and the action taken from it: one message
+        (:mod:`harness.records.logs`). A step refused with ``ValueError`` leaves no trace."""
         if self._writer is None:
             raise RuntimeError("log_step called outside the EpisodeLogWriter context")
         if self._final_logged:
             raise ValueError("the final state (logged without an action) must be the last one")
-        time_ns = self._checked_time(time_ns)
-        latent = _finite_vector("latent_state", latent_state, (STATE_DIM,))
-        observed = _finite_vector("observation", observation, (STATE_DIM,))
-        applied = self._checked_action(action)
-        step_cost = float(_finite_vector("cost", cost, ()))
-        if (belief_mean is None) != (belief_cov is None):
-            raise ValueError("belief_mean and belief_cov must be given together")
-        has_belief = belief_mean is not None
-        if self._has_belief is not None and has_belief != self._has_belief:
-            raise ValueError("belief_mean/belief_cov must be given at every step or at none")
-        valid = self._checked_frame_valid(frame_valid)
+        message, applied = self._message(step)
+        time_ns = message["time_ns"]
+        data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+        self._writer.add_message(
+            channel_id=self._channel_id,
+            log_time=time_ns,
+            publish_time=time_ns,
+            data=data,
+            sequence=self._num_steps,
+        )
+        self._num_steps += 1
+        self._last_time_ns = time_ns
+        if applied is None:
+            self._final_logged = True
+        else:
+            self._action_size = applied.size
+        self._has_belief = "belief_mean" in message
+        self._has_frame_valid = "frame_valid" in message
+
+    def _message(self, step: LoggedStep) -> tuple[dict[str, Any], np.ndarray | None]:
+        """The message of ``step``, each field checked for its shape, finiteness and agreement
+        with the earlier steps (``ValueError``), and its action as an array (None: the final
+        state)."""
+        time_ns = self._checked_time(step.time_ns)
+        latent = _finite_vector("latent_state", step.latent_state, (STATE_DIM,))
+        observed = _finite_vector("observation", step.observation, (STATE_DIM,))
+        applied = self._checked_action(step.action)
+        step_cost = float(_finite_vector("cost", step.cost, ()))
+        has_belief = self._checked_has_belief(step)
+        valid = self._checked_frame_valid(step.frame_valid)
         message: dict[str, Any] = {
             "timestamp": {
                 "sec": time_ns // _NANOSECONDS_PER_SECOND,
@@ -179,28 +206,23 @@ class EpisodeLogWriter:
         if applied is not None:
             message["action"] = _float_list(applied)
         if has_belief:
-            mean = _finite_vector("belief_mean", belief_mean, (STATE_DIM,))
-            cov = _finite_vector("belief_cov", belief_cov, (STATE_DIM, STATE_DIM))
+            mean = _finite_vector("belief_mean", step.belief_mean, (STATE_DIM,))
+            cov = _finite_vector("belief_cov", step.belief_cov, (STATE_DIM, STATE_DIM))
             message["belief_mean"] = _float_list(mean)
             message["belief_cov"] = _float_list(cov)
         if valid is not None:
             message["frame_valid"] = valid
-        data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
-        self._writer.add_message(
-            channel_id=self._channel_id,
-            log_time=time_ns,
-            publish_time=time_ns,
-            data=data,
-            sequence=self._num_steps,
-        )
-        self._num_steps += 1
-        self._last_time_ns = time_ns
-        if applied is None:
-            self._final_logged = True
-        else:
-            self._action_size = applied.size
-        self._has_belief = has_belief
-        self._has_frame_valid = valid is not None
+        return message, applied
+
+    def _checked_has_belief(self, step: LoggedStep) -> bool:
+        """Whether ``step`` has a belief: its mean and covariance given together, at every step
+        or at none."""
+        if (step.belief_mean is None) != (step.belief_cov is None):
+            raise ValueError("belief_mean and belief_cov must be given together")
+        has_belief = step.belief_mean is not None
+        if self._has_belief is not None and has_belief != self._has_belief:
+            raise ValueError("belief_mean/belief_cov must be given at every step or at none")
+        return has_belief
 
     def _checked_frame_valid(self, frame_valid: Any) -> bool | None:
         """``frame_valid`` as a bool (or None), given at every step or at none."""
@@ -322,7 +344,7 @@ def write_episode(
         episode_index=episode.episode_index,
     ) as writer:
         for t in range(episode.num_states):
-            writer.log_step(
+            writer.log_step(LoggedStep(
                 time_ns=int(episode.time_ns[t]),
                 latent_state=episode.latent_state[t],
                 observation=episode.observation[t],
@@ -332,5 +354,5 @@ def write_episode(
                 belief_cov=None if episode.belief_cov is None else episode.belief_cov[t],
                 frame_valid=(None if episode.frame_valid is None
                              else bool(episode.frame_valid[t])),
-            )
+            ))
     return path

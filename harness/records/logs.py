@@ -53,7 +53,12 @@ from harness.records.log_schema import (
     LogFormatError,
     encode_metadata,
 )
-from harness.records.log_writer import EpisodeLogWriter, partial_path_for, write_episode
+from harness.records.log_writer import (
+    EpisodeLogWriter,
+    LoggedStep,
+    partial_path_for,
+    write_episode,
+)
 
 __all__ = [
     "CONFIG_METADATA_NAME",
@@ -73,6 +78,7 @@ __all__ = [
     "STEP_TOPIC",
     "EpisodeLogWriter",
     "LogFormatError",
+    "LoggedStep",
     "encode_metadata",
     "partial_path_for",
     "read_episode",

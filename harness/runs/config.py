@@ -2,10 +2,15 @@
 
 A :class:`RunConfig` is everything that determines a run's records (the same config always
 gives the same records); ``to_record`` is what a run folder's ``config.json`` holds, and
-:func:`run_record_with_defaults` reads the records of older versions: the options added since
-take their dataclass defaults, which are what those versions did (so the dataclass defaults
-stay the paper's formulation; the default learner of the command line is a preset,
-:mod:`harness.runs.presets`).
+:func:`migrate_run_record` reads the records of older versions, in steps:
+
+* format 1 grew options without a version bump: a key a record lacks takes the value of
+  :data:`FORMAT_1_VALUES`, what the versions without it ran (the paper's formulation, which the
+  dataclass defaults stay; the default learner of the command line is a preset,
+  :mod:`harness.runs.presets`);
+* format 2 removed the options no configuration set off their one value
+  (:data:`FORMAT_2_REMOVED`): a record of format 1 holding that value loads to the same
+  configuration, one holding another is refused (:func:`without_removed_options`).
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from harness.simulation.env import TaskConfig
 # The learner's cost width sigma_c (m) by default: None, the task's (the paper's 0.25 m).
 DEFAULT_POLICY_COST_WIDTH: float | None = None
 RUN_KIND = "fpilco.run"
-RUN_FORMAT = 1
+RUN_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -140,8 +145,8 @@ class RunConfig:
 
     @classmethod
     def from_record(cls, record: dict[str, Any], episodes: int, figures: bool = True) -> RunConfig:
-        """Inverse of :meth:`to_record`; a key an older record lacks takes the value of
-        :data:`FORMAT_1_VALUES` (:func:`migrate_run_record`)."""
+        """Inverse of :meth:`to_record`; a record of an older format is migrated first
+        (:func:`migrate_run_record`)."""
         record = migrate_run_record(record)
         values = {f.name: record[f.name] for f in fields(cls) if f.name in record
                   and f.name not in ("policy", "search", "dynamics", "plugins")}
@@ -174,21 +179,59 @@ FORMAT_1_VALUES: dict[str, Any] = {
                  "obs_noise": "learnt"},
 }
 
+# The options format 2 removed, (table, key) -> the one value any record held (no preset,
+# experiment or ablation set the other, "identity" or "previous"), which is how every run
+# still goes: the GP's linear prior mean with Euler terms (the authors' cartpole GP) and the
+# policy search started from the earlier policy predicted best (the authors' learnPolicy).
+FORMAT_2_REMOVED: dict[tuple[str, str], Any] = {
+    ("dynamics", "prior_mean"): "euler",
+    ("search", "start_from"): "best-previous",
+}
+
 
 def migrate_run_record(record: dict[str, Any]) -> dict[str, Any]:
-    """``record`` (format 1, the current one) with every key it lacks, nested tables too, at
-    its :data:`FORMAT_1_VALUES` value; a record of a format this version does not know is
-    refused with ``ValueError``."""
+    """``record`` in the current format (:data:`RUN_FORMAT`; module docstring): every key it
+    lacks, nested tables too, at its :data:`FORMAT_1_VALUES` value, then the options format 2
+    removed dropped (:func:`without_removed_options`). A record without ``format`` (a
+    partial record, an experiment's learner, a job's run) is read alike: either step leaves
+    what it need not change. A record of a format this version does not know, or one that
+    sets a removed option off its one value, is refused with ``ValueError``."""
     found = record.get("format", RUN_FORMAT)
-    if found != RUN_FORMAT:
-        raise ValueError(f"run record of format {found!r}; this fpilco reads format {RUN_FORMAT}")
+    if found not in range(1, RUN_FORMAT + 1):
+        raise ValueError(f"run record of format {found!r}; this fpilco reads formats 1 to "
+                         f"{RUN_FORMAT}")
     migrated = dict(record)
     for key, value in FORMAT_1_VALUES.items():
         if isinstance(value, dict):
             migrated[key] = {**value, **dict(record.get(key) or {})}
         else:
             migrated.setdefault(key, value)
+    return {**without_removed_options(migrated), "format": RUN_FORMAT}
+
+
+def without_removed_options(record: dict[str, Any]) -> dict[str, Any]:
+    """The step from run format 1 to 2: ``record`` (a run record or a partial one, such as a
+    configuration file) without the options of :data:`FORMAT_2_REMOVED`, each checked to hold
+    the one value it ran with; ``ValueError`` for another (this fpilco cannot run it)."""
+    migrated = dict(record)
+    for (table, key), only in FORMAT_2_REMOVED.items():
+        options = migrated.get(table)
+        if not isinstance(options, dict) or key not in options:
+            continue
+        if options[key] != only:
+            raise ValueError(f"{table}.{key} = {options[key]!r} is no longer an option: run "
+                             f"format 2 removed {table}.{key}, and every run goes as "
+                             f"{only!r} (an fpilco that reads only run format 1 ran "
+                             f"{options[key]!r})")
+        migrated[table] = {name: value for name, value in options.items() if name != key}
     return migrated
+
+
+def migrated_table(name: str, table: dict[str, Any]) -> dict[str, Any]:
+    """One nested table of a run record (``"policy"``, ``"search"`` or ``"dynamics"``), such
+    as a job's stored parameters, migrated as :func:`migrate_run_record` migrates it in a
+    record."""
+    return migrate_run_record({name: table})[name]
 
 
 def learner_problem(task_problem: ControlProblem,
@@ -216,8 +259,11 @@ def _positive_number(value: Any) -> bool:
 def run_record_with_defaults(found: dict[str, Any], episodes: int) -> dict[str, Any]:
     """A stored run record completed by :func:`migrate_run_record` and checked by a round
     trip through :class:`RunConfig`, so that older run folders can be resumed (an unreadable
-    record is returned as it is, for the caller to report its differences)."""
+    record is returned as it is, for the caller to report its differences; one that sets a
+    removed option off its one value raises the ``ValueError`` naming it)."""
+    without_removed_options(found)
     try:
-        return {**found, **RunConfig.from_record(found, episodes).to_record()}
+        return {**found, **RunConfig.from_record(found, episodes).to_record(),
+                "format": RUN_FORMAT}
     except (KeyError, TypeError, ValueError):
         return found  # compared as it is: the differences are reported

@@ -330,11 +330,12 @@ def is_done(experiment_dir: Path | str, job: Job) -> bool:
 
 
 def job_params_with_defaults(kind: str, params: Any) -> Any:
-    """A job's parameters with the keys an older version did not write at the values it ran
-    (:data:`~harness.runs.config.FORMAT_1_VALUES`; the timing job's earlier form mapped), so
-    that a finished job of an older version still counts as done; unreadable parameters are
-    compared as they are."""
-    from harness.runs.config import FORMAT_1_VALUES
+    """A job's parameters in the current run format, their run record or tables migrated as
+    a run folder's (:func:`~harness.runs.config.migrate_run_record`: the keys an older
+    version did not write at the values it ran, the removed options dropped; the timing job's
+    earlier form mapped), so that a finished job of an older version still counts as done;
+    unreadable parameters are compared as they are."""
+    from harness.runs.config import migrated_table
 
     if not isinstance(params, dict):
         return params
@@ -343,10 +344,10 @@ def job_params_with_defaults(kind: str, params: Any) -> Any:
             run = RunConfig.from_record(params["run"], params["episodes"]).to_record()
             return {**params, "run": run}
         if kind == "shared-dynamics":
-            dynamics = {**FORMAT_1_VALUES["dynamics"], **params["dynamics"]}
+            dynamics = migrated_table("dynamics", params["dynamics"])
             return {**params, "dynamics": asdict(DynamicsConfig(**dynamics))}
         if kind == "policy":
-            search = {**FORMAT_1_VALUES["search"], **params["search"]}
+            search = migrated_table("search", params["search"])
             return {"policy_cost_width": None, "policy_cost_pole_length": None, **params,
                     "search": asdict(PolicySearchConfig(**search))}
         if kind == "timing":
@@ -406,36 +407,38 @@ def _episode_data(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _run_shared_dynamics(job: Job, folder: Path, experiment_dir: Path) -> dict[str, Any]:
-    from algorithms.checkpoint import save_checkpoint
-    from algorithms.dynamics import learn_dynamics
+    from algorithms.checkpoint import CheckpointContent, write_checkpoint
+    from algorithms.dynamics import FitStart, TrajectoryData, learn_dynamics
     from algorithms.policy import initial_policy_params
 
     dataset = job_dir(experiment_dir, job.params["dataset"])
     run = json.loads((dataset / "config.json").read_text())
     config = RunConfig.from_record(run, episodes=1)
     Z, U = _episode_data(dataset)
-    fit = learn_dynamics(Z, U, config.task.problem(), DynamicsConfig(**job.params["dynamics"]),
-                         seed=int(job.params["seed"]),
+    fit = learn_dynamics(TrajectoryData(Z, U), config.task.problem(),
+                         DynamicsConfig(**job.params["dynamics"]),
+                         FitStart(seed=int(job.params["seed"])),
                          obs_noise_std=np.sqrt(np.diag(config.task.observation_noise_cov)))
     # the checkpoint format needs a policy: the shared random start of the policy jobs
     start = initial_policy_params(config.task.problem(), config.policy,
                                   np.random.SeedSequence(job.params["seed"]))
-    save_checkpoint(folder / "dynamics.npz", episode=len(Z), method="none",
-                    controller="filter", problem=config.task.problem(), policy_params=start,
-                    dynamics=fit.dynamics, direct_params=fit.direct_params)
+    write_checkpoint(folder / "dynamics.npz", CheckpointContent(
+        episode=len(Z), method="none", controller="filter", problem=config.task.problem(),
+        policy_params=start, dynamics=fit.dynamics, direct_params=fit.direct_params))
     return {"trajectories": int(Z.shape[0]), "transitions": int(U.shape[0] * U.shape[1]),
             "dynamics": fit.report}
 
 
 def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, Any]:
     from algorithms.checkpoint import load_checkpoint
+    from algorithms.dynamics import DynamicsFit
     from algorithms.methods import get_method
     from algorithms.policy import PolicyConfig, initial_policy_params
     from harness.records.files import write_npz_atomically
     from harness.report.statistics import evaluation_summary, finite_or_none
     from harness.runs.config import learner_problem
     from harness.runs.learn import stream
-    from harness.runs.policy_step import Learner, policy_step
+    from harness.runs.policy_step import Learner, PolicyStepSeeds, policy_step
     from harness.simulation.env import TaskConfig
 
     p = job.params
@@ -450,8 +453,9 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
                                   learner.method.policy_input)
     # the same evaluation environments for every method (paired comparison)
     seeds = stream(int(p["seed"]), "evaluation", 10_000).spawn(p["evaluation_executions"])
-    step = policy_step(learner, start, shared.dynamics, shared.direct_params,
-                       folder / "policy.npz", 0, np.random.SeedSequence(p["seed"]), seeds)
+    step = policy_step(learner, start, DynamicsFit(shared.dynamics, shared.direct_params),
+                       folder / "policy.npz", 0,
+                       PolicyStepSeeds(np.random.SeedSequence(p["seed"]), seeds))
     search, prediction, runs, method = step.search, step.prediction, step.runs, learner.method
     write_npz_atomically(
         folder / "evaluation.npz", latent_cost=runs.cost, latent_state=runs.latent_state,

@@ -45,7 +45,7 @@ from algorithms.checkpoint import (
     load_checkpoint,
 )
 from algorithms.core import direct_compile_count
-from algorithms.dynamics import DynamicsFit, learn_dynamics
+from algorithms.dynamics import DynamicsFit, FitStart, TrajectoryData, learn_dynamics
 from algorithms.methods import get_method, load_plugin
 from algorithms.policy import PolicyParams, initial_policy_params
 from algorithms.policy_search import (
@@ -75,7 +75,7 @@ from harness.runs.config import (  # noqa: F401  (re-exported: the run's configu
     learner_problem,
     run_record_with_defaults,
 )
-from harness.runs.policy_step import Learner, policy_step
+from harness.runs.policy_step import Learner, PolicyStepResult, PolicyStepSeeds, policy_step
 from harness.runs.progress import progress_bar, progress_line
 from harness.simulation.env import cartpole_mjcf
 from harness.simulation.episodes import Executions, UniformRandomController, run_executions
@@ -123,15 +123,16 @@ class EpisodeData:
         self.actions.append(actions)
         self.frame_valid.append(frame_valid)
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """``Z (R, T+1, D)``, ``U (R, T, F)`` and the flags ``(R, T+1)`` bool, or None when no
-        episode has flags (an episode without them had every frame delivered)."""
+    def trajectories(self) -> TrajectoryData:
+        """The episodes as the dynamics learn from them: ``Z (R, T+1, D)``, ``U (R, T, F)``
+        and the flags ``(R, T+1)`` bool, or None when no episode has flags (an episode without
+        them had every frame delivered)."""
         Z, U = np.stack(self.observations), np.stack(self.actions)
         if all(flags is None for flags in self.frame_valid):
-            return Z, U, None
+            return TrajectoryData(Z, U)
         valid = np.stack([np.ones(Z.shape[1], dtype=bool) if flags is None
                           else np.asarray(flags, dtype=bool) for flags in self.frame_valid])
-        return Z, U, valid
+        return TrajectoryData(Z, U, valid)
 
 
 class LearningRun:
@@ -269,44 +270,72 @@ class LearningRun:
 
     def _learning_episode(self, index: int, data: EpisodeData,
                           previous_fit: DynamicsFit | None,
-                          previous_policies: list[PolicyParams]):
-        config, seed = self.config, self.config.seed
-        dynamics_seed = int(stream(seed, "dynamics", index).generate_state(1)[0])
-        Z, U, valid = data.arrays()
-        fit = learn_dynamics(Z, U, self.problem, config.dynamics, previous_fit, dynamics_seed,
-                             fit_index=index - config.random_episodes,
-                             obs_noise_std=np.sqrt(np.diag(self.task.observation_noise_cov)),
-                             valid=valid)
+                          previous_policies: list[PolicyParams]
+                          ) -> tuple[EpisodeOutcome, DynamicsFit, PolicyParams]:
+        """Learning episode ``index`` (one pass of the paper's Algorithm 1, module docstring):
+        learn the dynamics, optimise the policy, execute and evaluate its controller and write
+        the episode's files; returns the outcome, and the fit and policy the next episode
+        starts from."""
+        seed = self.config.seed
+        fit = self._fit_dynamics(index, data, previous_fit)
         start_params, start_from = self._policy_start(index, fit, previous_policies)
-        step = policy_step(
-            self.learner, start_params, fit.dynamics, fit.direct_params,
-            self.out_dir / CHECKPOINT_FOLDER / checkpoint_name(index), index,
-            stream(seed, "policy_restarts", index),
-            [stream(seed, "episode", index),
-             *_evaluation_seeds(seed, index, config.evaluation_executions)])
-        search, prediction, runs, execution_time = (step.search, step.prediction, step.runs,
-                                                    step.execution_s)
-        self._write_log(runs, index, "learning")
-        evaluation = None
-        if config.evaluation_executions:
-            evaluation = _subset(runs, slice(1, None))
-            write_npz_atomically(
-                self.path(EVALUATION_FOLDER, index, ".npz"),
-                latent_cost=evaluation.cost, latent_state=evaluation.latent_state,
-                action=evaluation.action,
-                predicted_cost_mean=np.asarray(prediction.cost_mean),
-                predicted_cost_var=np.asarray(prediction.cost_var),
-                predicted_state_mean=np.asarray(prediction.state_mean),
-                predicted_state_cov=np.asarray(prediction.state_cov),
-            )
-        if config.figures:
-            from harness.viewing.episode_figure import save_episode_figure
+        executions = (stream(seed, "episode", index),
+                      *_evaluation_seeds(seed, index, self.config.evaluation_executions))
+        step = policy_step(self.learner, start_params, fit,
+                           self.out_dir / CHECKPOINT_FOLDER / checkpoint_name(index), index,
+                           PolicyStepSeeds(stream(seed, "policy_restarts", index), executions))
+        self._write_log(step.runs, index, "learning")
+        evaluation = self._write_evaluation(index, step)
+        if self.config.figures:
+            self._save_figure(index, step, evaluation)
+        summary = self._learning_summary(index, fit, step, start_from, evaluation)
+        return _outcome(summary, step.runs), fit, step.search.params
 
-            save_episode_figure(self.path(FIGURE_FOLDER, index, ".png"), prediction,
-                                _subset(runs, slice(0, 1)), evaluation,
-                                title=f"{self.method.name}, k = {config.noise_factor:g}, "
-                                      f"episode {index}")
-        summary = {
+    def _fit_dynamics(self, index: int, data: EpisodeData, previous_fit: DynamicsFit | None
+                      ) -> DynamicsFit:
+        """The dynamics episode ``index`` executes under: learnt from every episode so far,
+        warm-started from ``previous_fit`` as the schedule says (``algorithms.dynamics``),
+        seeded by the episode's ``dynamics`` stream; a known camera noise is the task's."""
+        config = self.config
+        dynamics_seed = int(stream(config.seed, "dynamics", index).generate_state(1)[0])
+        return learn_dynamics(
+            data.trajectories(), self.problem, config.dynamics,
+            FitStart(previous_fit, dynamics_seed, fit_index=index - config.random_episodes),
+            obs_noise_std=np.sqrt(np.diag(self.task.observation_noise_cov)))
+
+    def _write_evaluation(self, index: int, step: PolicyStepResult) -> Executions | None:
+        """The evaluation executions (all but the episode's own) and the prediction, written
+        to ``evaluations/``; returns the executions (None without evaluations)."""
+        if not self.config.evaluation_executions:
+            return None
+        evaluation, prediction = _subset(step.runs, slice(1, None)), step.prediction
+        write_npz_atomically(
+            self.path(EVALUATION_FOLDER, index, ".npz"),
+            latent_cost=evaluation.cost, latent_state=evaluation.latent_state,
+            action=evaluation.action,
+            predicted_cost_mean=np.asarray(prediction.cost_mean),
+            predicted_cost_var=np.asarray(prediction.cost_var),
+            predicted_state_mean=np.asarray(prediction.state_mean),
+            predicted_state_cov=np.asarray(prediction.state_cov),
+        )
+        return evaluation
+
+    def _save_figure(self, index: int, step: PolicyStepResult,
+                     evaluation: Executions | None) -> None:
+        """The episode's figure: predicted against executed costs and states."""
+        from harness.viewing.episode_figure import save_episode_figure
+
+        save_episode_figure(self.path(FIGURE_FOLDER, index, ".png"), step.prediction,
+                            _subset(step.runs, slice(0, 1)), evaluation,
+                            title=f"{self.method.name}, k = {self.config.noise_factor:g}, "
+                                  f"episode {index}")
+
+    def _learning_summary(self, index: int, fit: DynamicsFit, step: PolicyStepResult,
+                          start_from: int | None, evaluation: Executions | None
+                          ) -> dict[str, Any]:
+        """The summary line of learning episode ``index`` (``summary.jsonl``)."""
+        search = step.search
+        return {
             "episode": index, "kind": "learning", "algorithm": self.method.name,
             "dynamics": {k: v for k, v in fit.report.items()
                          if k not in ("wall_time_s", "init_time_s")},
@@ -318,31 +347,28 @@ class LearningRun:
                 "iterations": search.iterations, "evaluations": search.evaluations,
                 "rejected_steps": search.rejected,
             },
-            "predicted_cost": cost_summary(np.asarray(prediction.cost_mean)),
-            "episode_cost": cost_summary(runs.cost[0]),
+            "predicted_cost": cost_summary(np.asarray(step.prediction.cost_mean)),
+            "episode_cost": cost_summary(step.runs.cost[0]),
             "evaluation": None if evaluation is None else evaluation_summary(evaluation.cost),
             "timing": {
                 "dynamics_s": fit.report.get("wall_time_s"),
                 "policy_s": search.wall_time_s,
-                "execution_and_evaluation_s": execution_time,
+                "execution_and_evaluation_s": step.execution_s,
                 "policy_objective_compilations": compile_count(),
                 "dynamics_objective_compilations": direct_compile_count(),
             },
         }
-        return _outcome(summary, runs), fit, search.params
 
     def _policy_start(self, index: int, fit: DynamicsFit, previous: list[PolicyParams]
                       ) -> tuple[PolicyParams, int | None]:
-        """The policy search's start: a random policy at first; then the last episode's policy,
-        or (``start_from="best-previous"``, the authors' ``learnPolicy``) the previous policy
-        with the lowest predicted cost under the new model. Returns it and its episode."""
+        """The policy search's start: a random policy at first; then, as the authors'
+        ``learnPolicy``, the earlier policy with the lowest predicted cost under the new model
+        (a random one where none is predictable). Returns it and its episode."""
         config = self.config
         if not previous:
             return initial_policy_params(self.problem, config.policy,
                                          stream(config.seed, "policy_start", index),
                                          self.method.policy_input), None
-        if config.search.start_from == "previous":
-            return previous[-1], index - 1
         costs = [float(search_objective(predict(self.method, params, fit.dynamics, self.problem,
                                                 config.policy.pseudo_noise_std),
                                         config.search.exploration))

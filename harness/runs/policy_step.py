@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from algorithms.checkpoint import load_checkpoint, save_checkpoint
-from algorithms.dynamics import Dynamics
+from algorithms.checkpoint import CheckpointContent, load_checkpoint, write_checkpoint
+from algorithms.dynamics import Dynamics, DynamicsFit
 from algorithms.methods import Method
 from algorithms.methods.predictions import Prediction, scored
 from algorithms.policy import PolicyConfig, PolicyParams
@@ -59,23 +59,36 @@ class PolicyStepResult:
     execution_s: float
 
 
-def policy_step(learner: Learner, start: PolicyParams, dynamics: Dynamics, direct_params,
-                checkpoint: Path, episode: int, restart_seed: np.random.SeedSequence,
-                execution_seeds: Sequence[np.random.SeedSequence]) -> PolicyStepResult:
-    """Search from ``start`` under ``dynamics``, save ``checkpoint`` (for ``episode``) and
-    execute its controller once per seed of ``execution_seeds`` (module docstring)."""
-    method, problem = learner.method, learner.problem
+@dataclass(frozen=True)
+class PolicyStepSeeds:
+    """The random streams of a policy step.
+
+    Attributes:
+        restarts: the policy search's fresh random starts (``PolicySearchConfig.restarts``).
+        executions: one per execution of the controller, in order (each execution's
+            environment: initial state and noise).
+    """
+
+    restarts: np.random.SeedSequence
+    executions: Sequence[np.random.SeedSequence]
+
+
+def policy_step(learner: Learner, start: PolicyParams, fit: DynamicsFit, checkpoint: Path,
+                episode: int, seeds: PolicyStepSeeds) -> PolicyStepResult:
+    """Search from ``start`` under the model of ``fit``, save ``checkpoint`` (for
+    ``episode``: the fit's dynamics and Direct parameters, and the policy found) and execute
+    its controller once per execution seed (module docstring)."""
+    method, problem, dynamics = learner.method, learner.problem, fit.dynamics
     search = optimise_policy(method, start, dynamics, problem, learner.search, learner.policy,
-                             restart_seed)
+                             seeds.restarts)
     prediction = recorded_prediction(learner, search.params, dynamics)
-    save_checkpoint(checkpoint, episode=episode, method=method.name,
-                    controller=method.controller.name, problem=problem,
-                    policy_params=search.params, dynamics=dynamics,
-                    direct_params=direct_params,
-                    pseudo_noise_std=learner.policy.pseudo_noise_std)
+    write_checkpoint(checkpoint, CheckpointContent(
+        episode=episode, method=method.name, controller=method.controller.name,
+        problem=problem, policy_params=search.params, dynamics=dynamics,
+        direct_params=fit.direct_params, pseudo_noise_std=learner.policy.pseudo_noise_std))
     controller = load_checkpoint(checkpoint).controller_object()
     begin = time.perf_counter()
-    runs = run_executions(controller, learner.task, list(execution_seeds))
+    runs = run_executions(controller, learner.task, list(seeds.executions))
     return PolicyStepResult(search, prediction, runs, time.perf_counter() - begin)
 
 

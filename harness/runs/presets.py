@@ -37,7 +37,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from harness.runs.config import RunConfig
+from harness.runs.config import RunConfig, without_removed_options
 
 _LEARNER_OPTIONS: dict[str, Any] = {
     "policy_cost_pole_length": 0.5, "policy_cost_width": 0.25,
@@ -60,8 +60,10 @@ _BOOKKEEPING_KEYS = frozenset({"created", "format", "kind", "problem", "versions
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
     """The partial record in a ``.toml`` or ``.json`` file (bookkeeping keys of a run
-    folder's ``config.json`` dropped). Raises ``ValueError`` for another suffix or bad
-    syntax, ``FileNotFoundError`` for a missing file."""
+    folder's ``config.json`` dropped, and the options of older versions that run format 2
+    removed: :func:`~harness.runs.config.without_removed_options`). Raises ``ValueError`` for
+    another suffix, bad syntax or a removed option off its one value, ``FileNotFoundError``
+    for a missing file."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no configuration file {path}")
@@ -76,7 +78,11 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: {error}") from error
     if not isinstance(record, dict):
         raise ValueError(f"{path}: a configuration is a table of keys, got {type(record)}")
-    return {key: value for key, value in record.items() if key not in _BOOKKEEPING_KEYS}
+    record = {key: value for key, value in record.items() if key not in _BOOKKEEPING_KEYS}
+    try:
+        return without_removed_options(record)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from error
 
 
 def merge(base: dict[str, Any], layer: dict[str, Any], where: str = "") -> dict[str, Any]:

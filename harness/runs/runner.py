@@ -55,50 +55,53 @@ EXECUTORS = ("local", "ray")
 
 @dataclass(frozen=True)
 class Execution:
-    """How an experiment's jobs run, the options of :func:`run_experiment` that travel
-    together to its pool and scheduler.
+    """How an experiment's jobs run: the keyword options of :func:`run_experiment`, which
+    travel together to its pool and scheduler (none changes a result).
 
     Attributes:
-        workers: processes (local) or parallel Ray tasks.
+        workers: processes (local) or parallel Ray tasks; None: one per usable core.
         executor: ``"local"`` or ``"ray"`` (module docstring).
         address: the Ray cluster's address (None: a new local Ray instance).
         plugins: plugin modules (``algorithms.methods.load_plugin``) each job loads first.
         progress: show progress bars (else one line per finished job through ``log``).
-        log: where the lines without progress bars go.
+        log: where the lines without progress bars go (None: standard error).
     """
 
-    workers: int
-    executor: str
-    address: str | None
-    plugins: tuple[str, ...]
-    progress: bool
-    log: Callable[[str], None]
+    workers: int | None = None
+    executor: str = "local"
+    address: str | None = None
+    plugins: tuple[str, ...] = ()
+    progress: bool = True
+    log: Callable[[str], None] | None = None
+
+    def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise ValueError(f"unknown executor {self.executor!r}; executors: "
+                             f"{', '.join(EXECUTORS)}")
+        object.__setattr__(self, "workers", max(1, self.workers or len(_allowed_cpus()) or 1))
+        object.__setattr__(self, "plugins", tuple(self.plugins))
+        object.__setattr__(self, "log", self.log or _print_to_stderr)
 
 
 def run_experiment(name: str, out_dir: Path | str, *, preset: str | None = None,
                    seeds: tuple[int, ...] | None = None, config_file: Path | str | None = None,
-                   workers: int | None = None,
-                   executor: str = "local", address: str | None = None,
-                   plugins: tuple[str, ...] = (), progress: bool = True,
-                   log: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+                   **options: Any) -> list[dict[str, Any]]:
     """Run experiment ``name`` into ``out_dir``; returns the records of all its jobs.
 
-    ``preset`` (default: the experiment's) and ``config_file`` give its learner and sizes
-    (:func:`~harness.runs.experiments.experiment_spec`); ``workers`` (default: one per usable
-    core), ``executor``, ``address``, ``plugins``, ``progress`` and ``log`` how its jobs run
-    (:class:`Execution`; ``log`` defaults to standard error).
+    ``preset`` (default: the experiment's), ``seeds`` and ``config_file`` give its learner,
+    sizes and seeds (:func:`~harness.runs.experiments.experiment_spec`); the other keywords
+    are the fields of :class:`Execution`, how its jobs run (``workers``, ``executor``,
+    ``address``, ``plugins``, ``progress``, ``log``).
 
     Raises:
         ValueError: unknown experiment, preset or executor; ``out_dir`` holding another
             experiment or a corrupt job; a job that failed (after the others finished).
+        TypeError: a keyword that is no field of :class:`Execution`.
     """
-    if executor not in EXECUTORS:
-        raise ValueError(f"unknown executor {executor!r}; executors: {', '.join(EXECUTORS)}")
+    execution = Execution(**options)
     spec = experiment_spec(name, preset, seeds, config_file)
     out_dir = Path(out_dir)
-    jobs = _prepare_folder(out_dir, spec, plugins)
-    execution = Execution(max(1, workers or len(_allowed_cpus()) or 1), executor, address,
-                          tuple(plugins), progress, log or _print_to_stderr)
+    jobs = _prepare_folder(out_dir, spec, execution.plugins)
     pending = [job for job in jobs if not is_done(out_dir, job)]
     if not pending:
         execution.log(f"{name}: all {len(jobs)} jobs already done in {out_dir}")
