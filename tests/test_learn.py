@@ -415,6 +415,11 @@ def test_a_run_through_a_camera_that_loses_frames_learns_from_the_delivered_ones
         lost = np.flatnonzero(~valid)
         np.testing.assert_array_equal(episode.observation[lost], episode.observation[lost - 1])
     assert 0 < np.mean([~e.frame_valid[1:] for e in episodes]) < 0.4  # 60 frames at P = 0.2
+    for index in (1, 2):  # the evaluations keep their flags (10 executions of 21 frames)
+        with np.load(out / "evaluations" / f"episode_{index:04d}.npz") as evaluation:
+            flags = evaluation["frame_valid"]
+            assert flags.dtype == bool and flags.shape == evaluation["latent_cost"].shape
+        assert flags.shape == (10, 21) and flags[:, 0].all() and 0 < np.mean(~flags) < 0.4
     for index in (1, 2):
         assert summaries[index]["dynamics"]["lost_frames"] == sum(
             np.count_nonzero(~e.frame_valid) for e in episodes[:index])

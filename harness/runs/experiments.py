@@ -465,7 +465,7 @@ def _run_policy_job(job: Job, folder: Path, experiment_dir: Path) -> dict[str, A
     search, prediction, runs, method = step.search, step.prediction, step.runs, learner.method
     write_npz_atomically(
         folder / "evaluation.npz", latent_cost=runs.cost, latent_state=runs.latent_state,
-        action=runs.action,
+        action=runs.action, **runs.flag_arrays(),
         belief_mean=np.zeros(0) if runs.belief_mean is None else runs.belief_mean,
         predicted_cost_mean=np.asarray(prediction.cost_mean),
         predicted_cost_var=np.asarray(prediction.cost_var),

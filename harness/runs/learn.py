@@ -14,6 +14,7 @@ The run folder::
     episodes/episode_0003.mcap       each episode's log, belief channels included
     checkpoints/episode_0003.npz     the dynamics and policy episode 3 executed
     evaluations/episode_0003.npz     per-execution latent costs and states, and the prediction
+                                     (and frame_valid, for a camera that loses frames)
     figures/episode_0003.png         predicted against executed costs and states
 
 An episode is finished when its summary line exists; its other files are written before it.
@@ -312,7 +313,7 @@ class LearningRun:
         write_npz_atomically(
             self.path(EVALUATION_FOLDER, index, ".npz"),
             latent_cost=evaluation.cost, latent_state=evaluation.latent_state,
-            action=evaluation.action,
+            action=evaluation.action, **evaluation.flag_arrays(),
             predicted_cost_mean=np.asarray(prediction.cost_mean),
             predicted_cost_var=np.asarray(prediction.cost_var),
             predicted_state_mean=np.asarray(prediction.state_mean),

@@ -71,6 +71,12 @@ class Executions:
     def count(self) -> int:
         return self.latent_state.shape[0]
 
+    def flag_arrays(self) -> dict[str, np.ndarray]:
+        """``{"frame_valid": (n, T+1) bool}`` for a camera that loses frames, else ``{}``:
+        the arrays an evaluation file adds so that its executions can be read with the frames
+        their controllers saw (files of other cameras stay as before)."""
+        return {} if self.frame_valid is None else {"frame_valid": self.frame_valid}
+
     def episode(self, i: int, episode_index: int = 0, metadata: dict | None = None,
                 mjcf: str = "") -> Episode:
         """Execution ``i`` as an :class:`Episode` (for the MCAP logs)."""
