@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, partial
 from typing import Any, NamedTuple
 
 import jax
@@ -94,29 +94,37 @@ def _filter_init(params: ControllerParams) -> FilterState:
     return FilterState(params.prior_mean, params.prior_cov, params.prior_mean, params.prior_cov)
 
 
-def _act(policy, m, V):
-    """The action on the posterior ``N(m, V)``: on its mean, or on all of it for a
-    :class:`~algorithms.core.BeliefPolicy`."""
-    if isinstance(policy, BeliefPolicy):
-        return belief_policy_action(policy, m, V)
+def _act_on_mean(policy, m, V):
+    """PILCO's and Filtered PILCO's action: the policy on the posterior mean ``m``."""
+    del V
     return policy_action(policy, m)
 
 
-def _filter_step(params: ControllerParams, state: FilterState, z):
+def _act_on_belief(policy, m, V):
+    """The action of a policy on the whole posterior ``N(m, V)``: a checkpoint of
+    :data:`FILTERED_BELIEF` holds the inner RBF policy on ``[m; log sd]``, seen here as the
+    :class:`~algorithms.core.BeliefPolicy` it is."""
+    belief_policy = policy if isinstance(policy, BeliefPolicy) else BeliefPolicy(policy)
+    return belief_policy_action(belief_policy, m, V)
+
+
+def _filter_step(act, params: ControllerParams, state: FilterState, z):
+    """A delivered frame: the filter's update by ``z``, ``act(policy, m, V)`` on the posterior
+    ``N(m, V)`` at ``t|t``, then the prediction to ``t+1|t``."""
     dynamics = params.dynamics
     m, V = filter_update(state.prior_mean, state.prior_cov, z, dynamics.obs_noise_cov)
-    u = _act(params.policy, m, V)
+    u = act(params.policy, m, V)
     m_next, V_next = filter_predict(dynamics.model, m, V, u, dynamics.process_noise_cov)
     return FilterState(m_next, V_next, m, V), u
 
 
-def _filter_missing(params: ControllerParams, state: FilterState, z):
+def _filter_missing(act, params: ControllerParams, state: FilterState, z):
     """A lost frame: no update (the posterior is the prior ``b_{t|t-1}``), then act and
     predict as on any step; ``z`` is not used."""
     del z
     dynamics = params.dynamics
     m, V = state.prior_mean, state.prior_cov
-    u = _act(params.policy, m, V)
+    u = act(params.policy, m, V)
     m_next, V_next = filter_predict(dynamics.model, m, V, u, dynamics.process_noise_cov)
     return FilterState(m_next, V_next, m, V), u
 
@@ -126,25 +134,12 @@ def _filter_belief(state: FilterState):
 
 
 OBSERVATION_FEEDBACK = ControllerKind("observation", _observation_init, _observation_step)
-FILTERED = ControllerKind("filter", _filter_init, _filter_step, _filter_belief,
-                          _filter_missing)
-
-
-def _on_belief(function):
-    """``function`` with the parameters' policy seen as a :class:`BeliefPolicy`."""
-    def wrapped(params: ControllerParams, state: FilterState, z):
-        if not isinstance(params.policy, BeliefPolicy):
-            params = ControllerParams(BeliefPolicy(params.policy), params.dynamics,
-                                      params.prior_mean, params.prior_cov)
-        return function(params, state, z)
-
-    return wrapped
-
-
-# FILTERED's filter with the policy on the whole posterior: a checkpoint of this kind holds the
-# inner RBF policy on [m; log sd], which the kind wraps.
-FILTERED_BELIEF = ControllerKind("filter-belief", _filter_init, _on_belief(_filter_step),
-                                 _filter_belief, _on_belief(_filter_missing))
+FILTERED = ControllerKind("filter", _filter_init, partial(_filter_step, _act_on_mean),
+                          _filter_belief, partial(_filter_missing, _act_on_mean))
+# FILTERED's filter with the policy on the whole posterior.
+FILTERED_BELIEF = ControllerKind("filter-belief", _filter_init,
+                                 partial(_filter_step, _act_on_belief), _filter_belief,
+                                 partial(_filter_missing, _act_on_belief))
 CONTROLLER_KINDS = {kind.name: kind for kind in (OBSERVATION_FEEDBACK, FILTERED,
                                                  FILTERED_BELIEF)}
 

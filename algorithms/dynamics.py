@@ -300,7 +300,7 @@ def _learn_direct(data: TrajectoryData, problem: ControlProblem, config: Dynamic
     results = []
     for attempt, fit_seed in enumerate(fit_seeds):
         fit_start = DirectStart(seed=fit_seed, warm_start=warm if attempt == 0 else None,
-                                prior_mean=_prior_mean(problem, config), pad_to=capacity)
+                                prior_mean=problem.euler_mean(), pad_to=capacity)
         results.append(train_direct(
             Z, U, direct_config if attempt == 0 else fresh_config, m0=problem.mu0,
             S0=problem.V0, valid=valid, start=fit_start))
@@ -348,13 +348,6 @@ def _frame_facts(valid: np.ndarray | None) -> dict:
     return {} if valid is None else {"lost_frames": int(valid.size - np.count_nonzero(valid))}
 
 
-def _prior_mean(problem: ControlProblem, config: DynamicsConfig) -> np.ndarray:
-    """The fixed linear prior mean ``phi`` of the GP of ``config``'s fits: positions advanced
-    by ``dt`` times their velocities (:meth:`ControlProblem.euler_mean`, as the authors'
-    cartpole GP)."""
-    return problem.euler_mean()
-
-
 def _learn_fitc(data: TrajectoryData, problem: ControlProblem, config: DynamicsConfig,
                 seed: int) -> DynamicsFit:
     """The ``"fitc"`` fit (module docstring) on the transitions between delivered frames."""
@@ -365,7 +358,7 @@ def _learn_fitc(data: TrajectoryData, problem: ControlProblem, config: DynamicsC
     ar_config = config.ar_config()
     ar_config = replace(ar_config, num_inducing=delivered_inducing(X.shape[0],
                                                                  config.num_inducing))
-    model, train_report = fit_autoregressive_gp(X, Y, ar_config, _prior_mean(problem, config),
+    model, train_report = fit_autoregressive_gp(X, Y, ar_config, problem.euler_mean(),
                                                 config.kernel_angles, seed=seed,
                                                 pad_to=capacity * (Z.shape[1] - 1))
     half_noise = 0.5 * fitc_effective_noise_var(model, X)

@@ -58,7 +58,7 @@ def _positive_float(text: str) -> float:
 _RUN_OPTIONS: tuple[tuple[str, str, str, dict], ...] = (
     ("task", "--noise", "noise_factor",
      {"type": _non_negative_float, "help": "camera noise factor k (paper: 3)"}),
-    ("task", "--steps", "episode_steps",
+    ("task", "--episode-steps", "episode_steps",
      {"type": _positive_int, "help": "control steps per episode (paper: 60)"}),
     ("task", "--camera", "camera",
      {"metavar": "SPEC", "help": "observation model: gaussian (the paper's), "
@@ -123,7 +123,8 @@ _RUN_OPTIONS: tuple[tuple[str, str, str, dict], ...] = (
                              "policy objective sum_t E[c_t] + b sd[c_t] (0; < 0 explores)"}),
     ("policy", "--policy-horizon", "policy_horizon",
      {"type": _positive_int,
-      "help": "control steps the policy search predicts, at least --steps (default: --steps)"}),
+      "help": "control steps the policy search predicts, at least --episode-steps "
+              "(default: --episode-steps)"}),
     ("learner cost", "--policy-cost-width", "policy_cost_width",
      {"type": _positive_float, "nargs": "+", "metavar": "S",
       "help": "sigma_c (m) of the cost the policy search minimises (paper: the task's 0.25); "
@@ -141,7 +142,7 @@ _RENAMED_OPTIONS = {
     "--warm-dynamics-iterations": "--dynamics-warm-iterations",
     "--angle-inputs": "--dynamics-angle-inputs", "--workers": "--dynamics-workers",
     "--rbf": "--policy-basis", "--restarts": "--policy-restarts",
-    "--exploration": "--policy-exploration",
+    "--exploration": "--policy-exploration", "--steps": "--episode-steps",
 }
 
 
@@ -223,11 +224,13 @@ def _add_simulate_arguments(simulate: argparse.ArgumentParser) -> None:
                           help="camera noise factor k (paper: 3)")
     simulate.add_argument("--seed", type=int, default=0)
     simulate.add_argument("--out", type=Path, required=True, help="output folder")
-    simulate.add_argument("--steps", type=_positive_int, default=60,
-                          help="control steps per episode (paper: 60)")
+    simulate.add_argument("--episode-steps", "--steps", dest="episode_steps",
+                          type=_positive_int, default=60,
+                          help="control steps per episode (paper: 60; --steps: its earlier "
+                               "spelling)")
     simulate.add_argument("--camera", default="gaussian", metavar="SPEC",
                           help="observation model: gaussian (the paper's), finite-difference, "
-                               "outliers:P:S (harness/simulation/cameras.py)")
+                               "outliers:P:S, dropout:P (harness/simulation/cameras.py)")
     simulate.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -295,7 +298,7 @@ def _run_simulate(args: argparse.Namespace) -> None:
         noise_factor=args.noise,
         seed=args.seed,
         out_dir=args.out,
-        steps=args.steps,
+        steps=args.episode_steps,
         progress=not args.no_progress,
         camera=args.camera,
     )

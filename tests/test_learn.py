@@ -35,7 +35,7 @@ SMALL = RunConfig(
                             fresh_fits=1),
 )
 SMALL_FLAGS = ["--noise", "3", "--episodes", "2", "--seed", "3", "--evaluations", "4",
-               "--steps", str(STEPS), "--policy-basis", "8", "--dynamics-inducing", "10",
+               "--episode-steps", str(STEPS), "--policy-basis", "8", "--dynamics-inducing", "10",
                "--policy-iterations", "4", "--dynamics-iterations", "4",
                "--dynamics-warm-iterations", "3", "--no-progress", "--no-figures"]
 

@@ -17,7 +17,7 @@ from harness.runs.presets import PRESETS, build_run_config, merge
 # A value off every default for each option, as typed on the command line, and the field
 # value it must give.
 OFF_DEFAULT = {
-    "--noise": ("1.5", 1.5), "--steps": ("33", 33), "--seed": ("7", 7),
+    "--noise": ("1.5", 1.5), "--episode-steps": ("33", 33), "--seed": ("7", 7),
     "--camera": ("outliers:0.1:5", "outliers:0.1:5"),
     "--evaluations": ("9", 9), "--plugin": ("my_method.py", ("my_method.py",)),
     # FITC learns no camera noise to hold: with the default's estimated noise, it is refused
