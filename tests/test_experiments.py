@@ -188,15 +188,29 @@ def test_jobs_finished_before_newer_options_still_count_as_done(tmp_path, smoke_
         dropped[job.kind](record["params"])
         path.write_text(json.dumps(record))
         assert is_done(copy, job)
+    _assert_resumes_as_done(copy)
+    _assert_edited_job_is_another(copy, jobs["dynamics"],
+                                  lambda params: params["dynamics"].update(angle_inputs="periodic"))
+
+
+def _assert_resumes_as_done(folder) -> None:
+    """The smoke common-dataset experiment in ``folder`` resumes with nothing left to run."""
     messages = []
-    run_experiment("common-dataset", copy, preset="smoke", progress=False, log=messages.append)
-    assert messages == [f"common-dataset: all 6 jobs already done in {copy}"]
-    dynamics = copy / "jobs" / "dynamics" / "job.json"
-    record = json.loads(dynamics.read_text())
-    record["params"]["dynamics"]["angle_inputs"] = "periodic"
-    dynamics.write_text(json.dumps(record))
+    run_experiment("common-dataset", folder, preset="smoke", progress=False, log=messages.append)
+    assert messages == [f"common-dataset: all 6 jobs already done in {folder}"]
+
+
+def _assert_edited_job_is_another(folder, job, edit) -> None:
+    """With ``edit(params)`` applied to its stored parameters, ``job`` is not done in
+    ``folder``: they belong to another job."""
+    from harness.runs.experiments import is_done
+
+    path = folder / "jobs" / job.job_id / "job.json"
+    record = json.loads(path.read_text())
+    edit(record["params"])
+    path.write_text(json.dumps(record))
     with pytest.raises(ValueError, match="belongs to another job"):
-        is_done(copy, jobs["dynamics"])
+        is_done(folder, job)
 
 
 def test_an_experiment_folder_of_run_format_one_resumes_as_done(tmp_path, smoke_experiment):
@@ -237,19 +251,13 @@ def test_an_experiment_folder_of_run_format_one_resumes_as_done(tmp_path, smoke_
             params["search"]["start_from"] = "best-previous"
         path.write_text(json.dumps(record))
         assert is_done(copy, job)
-    messages = []
-    run_experiment("common-dataset", copy, preset="smoke", progress=False, log=messages.append)
-    assert messages == [f"common-dataset: all 6 jobs already done in {copy}"]
+    _assert_resumes_as_done(copy)
     dataset = jobs["dataset"].params
     run = LearningRun(RunConfig.from_record(dataset["run"], dataset["episodes"]),
                       copy / "jobs" / "dataset", resume=True, progress=False)
     assert len(run.summaries) == jobs["dataset"].episodes  # the same run: it resumes
-    policy = copy / "jobs" / "policy-pilco" / "job.json"
-    record = json.loads(policy.read_text())
-    record["params"]["search"]["start_from"] = "previous"
-    policy.write_text(json.dumps(record))
-    with pytest.raises(ValueError, match="belongs to another job"):
-        is_done(copy, jobs["policy-pilco"])
+    _assert_edited_job_is_another(copy, jobs["policy-pilco"],
+                                  lambda params: params["search"].update(start_from="previous"))
 
 
 def test_the_tuned_preset_runs_the_learner_options_and_holds_the_known_camera_noise(tmp_path):
