@@ -179,6 +179,67 @@ def test_paired_test_equals_scipy_and_statsmodels_on_the_raw_arrays(report):
         assert row[5] == ("yes" if adjusted < 0.05 else "no")
 
 
+def test_common_dataset_over_several_data_sets_reports_each_statistics_spread(
+        tmp_path, smoke_experiment, report):
+    """``--seeds 0,1`` grows a one-data-set folder without redoing seed 0 (its jobs keep their
+    names); the report then gives every statistic on each data set, recomputed here from the
+    raw arrays with scipy and statsmodels, its mean with the Student-t interval over the data
+    sets, and the paper-vs-measured table the median over them; seed 0's arrays are those of
+    the one-data-set report."""
+    from statsmodels.stats.multitest import multipletests
+
+    from harness.runs.runner import run_experiment
+
+    folder = tmp_path / "grown"
+    shutil.copytree(smoke_experiment("common-dataset"), folder)
+    before = {p: p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file()
+              and p.name != "experiment.json"}
+    run_experiment("common-dataset", folder, preset="smoke", seeds=(0, 1), workers=2,
+                   progress=False, log=lambda _: None)
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert {p.parent.name for p in (folder / "jobs").glob("*-seed1/job.json")} == {
+        "dataset-seed1", "dynamics-seed1", *(f"policy-{m}-seed1" for m in PAPER_METHODS)}
+    out = build_report([folder], tmp_path / "report")
+    with np.load(out / "data" / "common-dataset.npz") as data:
+        exported = {name: data[name] for name in data.files}
+    with np.load(report / "data" / "common-dataset.npz") as data:
+        for name in data.files:  # seed 0 keeps the keys and values of one data set
+            np.testing.assert_array_equal(exported[name], data[name])
+    np.testing.assert_array_equal(exported["spread/seeds"], [0, 1])
+    start = int(exported["window_start"])
+    others = ("pilco", "dallaire", "deisenroth-peters")
+    for prefix, index in (("", 0), ("seed1/", 1)):
+        with np.load(folder / "jobs" / ("policy-pilco" + ("-seed1" if index else "")) /
+                     "evaluation.npz") as evaluation:
+            np.testing.assert_array_equal(exported[f"{prefix}pilco/latent_cost"],
+                                          evaluation["latent_cost"])
+        costs = {m: exported[f"{prefix}{m}/latent_cost"] for m in PAPER_METHODS}
+        windows = {m: c[:, start:].mean(axis=1) for m, c in costs.items()}
+        for m in PAPER_METHODS:
+            assert exported[f"spread/window_mean/{m}"][index] == pytest.approx(
+                windows[m].mean(), rel=1e-12)
+        pvalues = [stats.wilcoxon(windows[m], windows["filtered-pilco"]).pvalue
+                   for m in others]
+        for m, holm in zip(others, multipletests(pvalues, method="holm")[1], strict=True):
+            z = [stats.ranksums(costs[m][:, t], costs["filtered-pilco"][:, t]).statistic
+                 for t in range(start, costs[m].shape[1])]
+            assert exported[f"spread/z_min/{m}"][index] == pytest.approx(min(z), abs=1e-12)
+            assert exported[f"spread/holm_p/{m}"][index] == pytest.approx(holm, rel=1e-12)
+    markdown = (out / "report.md").read_text()
+    assert "Spread over the 2 data sets" in markdown and "Finding over the 2 data sets" in markdown
+    rows = {row[0]: row for row in _table(markdown, "statistic | seed 0 | seed 1")}
+    values = exported["spread/window_mean/filtered-pilco"]
+    interval = stats.ttest_1samp(values, 0.0).confidence_interval(0.95)
+    row = next(cells for label, cells in rows.items()
+               if label.startswith("mean cost") and label.endswith(fig_label("filtered-pilco")))
+    assert row[3] == f"{values.mean():.3f} ({interval.low:.3f} to {interval.high:.3f})"
+    paper_rows = {row[0]: row for row in _table(markdown, "quantity")}
+    z_row = paper_rows["min rank-sum z over t = T/2..T, Filtered PILCO vs PILCO (Deisenroth 2011)"]
+    z = exported["spread/z_min/pilco"]
+    assert z_row[2] == (f"{np.median(z):.2f} (median of 2 data sets; {z.min():.2f} to "
+                        f"{z.max():.2f})")
+
+
 def test_full_rl_success_table_counts_the_seeds_below_the_threshold(report, experiments):
     from harness.report.statistics import success_interval
 
@@ -358,6 +419,32 @@ def test_statistics_helpers():
     np.testing.assert_allclose(mean, [2.0, 4.0])
     np.testing.assert_allclose(sd, [np.sqrt(2.0), np.sqrt(8.0)])
     np.testing.assert_array_equal(mean_sd(np.ones((1, 3)))[1], np.zeros(3))
+
+
+def test_interval_helpers_against_their_formulas():
+    """The interquartile mean is the mean of the middle half (an outlier changes nothing); its
+    bootstrap interval holds it and repeats with the seed; the Student-t interval of a mean
+    is mean +- t_{0.975, n-1} s / sqrt(n)."""
+    from harness.report.statistics import (
+        bootstrap_iqm_interval,
+        interquartile_mean,
+        mean_interval,
+    )
+
+    values = np.random.default_rng().normal(size=12)
+    middle = np.sort(values)[3:9]
+    assert interquartile_mean(values) == pytest.approx(middle.mean(), rel=1e-12)
+    outlier = values.copy()
+    outlier[np.argmax(values)] = 1e6
+    assert interquartile_mean(outlier) == pytest.approx(middle.mean(), rel=1e-12)
+    low, high = bootstrap_iqm_interval(values)
+    assert low < interquartile_mean(values) < high
+    assert bootstrap_iqm_interval(values) == (low, high)
+    half = stats.t.ppf(0.975, values.size - 1) * values.std(ddof=1) / np.sqrt(values.size)
+    np.testing.assert_allclose(mean_interval(values), (values.mean() - half,
+                                                       values.mean() + half), rtol=1e-10)
+    assert all(np.isnan(mean_interval(values[:1])))
+    assert mean_interval(np.full(3, 0.5)) == (0.5, 0.5)
 
 
 def test_agreement_rules():

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from harness.records.files import write_bytes_atomically, write_npz_atomically
-from harness.report import cameras, sections
+from harness.report import cameras, common_dataset, sections
 from harness.report.document import Code, Document, Heading, Paragraph, Table, to_html, to_markdown
 from harness.report.figures import method_label
 from harness.report.load import Experiment, load_experiment
@@ -24,7 +24,8 @@ from harness.runs.experiments import EXPERIMENTS, PAPER_METHODS
 
 TITLE = "Filtered PILCO reproduction report"
 SECTIONS: dict[str, tuple[Callable[[Experiment], Any], Callable[..., dict[str, np.ndarray]]]] = {
-    "common-dataset": (sections.collect_common_dataset, sections.render_common_dataset),
+    "common-dataset": (common_dataset.collect_common_dataset,
+                       common_dataset.render_common_dataset),
     "full-rl": (sections.collect_full_rl, sections.render_full_rl),
     "noise-sweep": (sections.collect_noise_sweep, sections.render_noise_sweep),
     "timing": (sections.collect_timing, sections.render_timing),
@@ -182,21 +183,7 @@ def _wall_times(document: Document, experiments: dict[str, Experiment],
         document.add(Heading(1, "Wall times"))
     document.add(Heading(2, "Measured wall times"))
     if "common-dataset" in collected:
-        data: sections.CommonDataset = collected["common-dataset"]
-        timing = data.dataset_timing
-        rows = [["dataset (PILCO learning run)", sections.seconds(timing["wall_s"]),
-                 sections.seconds(timing["dynamics_s"]), sections.seconds(timing["policy_s"])],
-                ["dynamics (shared Direct fit)", sections.seconds(data.dynamics_job_s),
-                 sections.seconds(data.dynamics_s), "—"]]
-        rows += [[f"policy-{m}", sections.seconds(job.wall_time_s), "—",
-                  sections.seconds(job.policy_s)] for m, job in data.jobs.items()]
-        document.add(Table(["common-dataset job", "wall time (s)", "dynamics learning (s)",
-                            "policy optimisation (s)"], rows))
-        policy_h = float(np.mean([job.policy_s for job in data.jobs.values()])) / 3600
-        document.add(Paragraph(
-            "Paper: \"four hours to train PILCO plus one hour to re-optimise each policy\". "
-            f"Here: {timing['wall_s'] / 3600:.3g} h for the PILCO data-set run and "
-            f"{policy_h:.3g} h per policy optimisation on average."))
+        document.add(*common_dataset.wall_time_blocks(collected["common-dataset"]))
     for name in ("full-rl", "noise-sweep"):
         if name not in collected:
             continue

@@ -59,6 +59,8 @@ class Measured:
         presets: experiment name -> preset, for every experiment given.
         z_min: other method -> min over t = T/2 .. T of the rank-sum z (common-dataset).
         gains: method -> d u / d theta at the goal (N/rad) (common-dataset).
+        datasets: the number of common data sets; with several, ``z_min`` and ``gains`` are
+            the medians over them and ``z_range``, ``gain_range`` their (min, max).
         dataset: episodes, seconds, N, M, P, T of the common data set.
         learnt: (first episode the seed-mean window cost of filtered-pilco fell below 0.2 or
             None, noise factor, seeds, learning episodes run) (full-rl).
@@ -72,6 +74,9 @@ class Measured:
     presets: dict[str, str] = field(default_factory=dict)
     z_min: dict[str, float] | None = None
     gains: dict[str, float] | None = None
+    datasets: int = 1
+    z_range: dict[str, tuple[float, float]] | None = None
+    gain_range: dict[str, tuple[float, float]] | None = None
     dataset: dict[str, float] | None = None
     learnt: tuple[int | None, float, int, int] | None = None
     hours: dict[str, float] | None = None
@@ -187,7 +192,8 @@ def _z_rows(measured: Measured) -> list[Comparison]:
         ours = None if measured.z_min is None else measured.z_min.get(method)
         rows.append(_row(f"min rank-sum z over t = T/2..T, Filtered PILCO vs "
                          f"{method_label(method)}", f"{paper:.2f}",
-                         None if ours is None else f"{ours:.2f}",
+                         None if ours is None else _over_datasets(ours, measured.z_range,
+                                                                  method, measured.datasets, 2),
                          None if ours is None else judge_z(ours, paper),
                          measured.presets.get("common-dataset"), NEED_COMMON_DATASET))
     return rows
@@ -201,10 +207,23 @@ def _gain_rows(measured: Measured) -> list[Comparison]:
     for method, paper in PAPER_GAIN.items():
         ours = None if measured.gains is None else measured.gains.get(method)
         rows.append(_row(f"policy gain d u / d theta at the goal, {method_label(method)} "
-                         "(N/rad)", f"{paper:.1f}", None if ours is None else f"{ours:.1f}",
+                         "(N/rad)", f"{paper:.1f}",
+                         None if ours is None else _over_datasets(ours, measured.gain_range,
+                                                                  method, measured.datasets, 1),
                          None if ours is None else judge_gain(ours, paper),
                          measured.presets.get("common-dataset"), NEED_COMMON_DATASET))
     return rows
+
+
+def _over_datasets(value: float, ranges: dict[str, tuple[float, float]] | None, method: str,
+                   datasets: int, digits: int) -> str:
+    """A common-data-set statistic as the table writes it: with several data sets, their
+    median and range."""
+    if ranges is None or method not in ranges:
+        return f"{value:.{digits}f}"
+    low, high = ranges[method]
+    return (f"{value:.{digits}f} (median of {datasets} data sets; {low:.{digits}f} to "
+            f"{high:.{digits}f})")
 
 
 DATASET_LABELS = {"episodes": "data set: episodes (1 random + 10 PILCO)",

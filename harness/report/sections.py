@@ -10,32 +10,24 @@ from typing import Any
 
 import numpy as np
 
-from algorithms.problem import CONTROL_TIMESTEP
 from harness.report import figures as fig
 from harness.report.document import Document, Heading, Image, Paragraph, Table
 from harness.report.load import (
     Experiment,
-    PolicyJob,
     RunData,
-    read_arrays,
     read_json,
-    read_policy_job,
     read_run,
     read_summaries,
 )
-from harness.report.paper import PAPER_GAIN, PAPER_Z_MIN, Measured
+from harness.report.paper import Measured
 from harness.report.statistics import (
     BALANCED_COST,
+    bootstrap_iqm_interval,
     bootstrap_mean_interval,
-    execution_summary,
     first_below,
-    holm_adjusted,
+    interquartile_mean,
     mean_sd,
-    paired_window_test,
-    policy_gain,
-    ranksum_z,
     success_interval,
-    window_minimum,
     window_start,
 )
 from harness.runs.experiments import PAPER_METHODS
@@ -98,291 +90,6 @@ def _rate_text(successes: int, trials: int) -> str:
 
 def _episode_text(episode: int | None) -> str:
     return "never" if episode is None else str(episode)
-
-
-# -- common-dataset ---------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class CommonDataset:
-    """The common-data-set experiment: the four methods' policy jobs and the data set.
-
-    Attributes:
-        jobs: method -> its policy job (paired executions: same n environments).
-        dataset: episodes, seconds, N, M, P, T of the common data set.
-        dataset_timing: wall time, dynamics and policy seconds of the data-set learning run.
-        dynamics_s: wall time of the shared dynamics job's fit.
-        steps: T.
-    """
-
-    experiment: Experiment
-    jobs: dict[str, PolicyJob]
-    dataset: dict[str, float]
-    dataset_timing: dict[str, float]
-    dynamics_s: float
-    dynamics_job_s: float
-    steps: int
-
-
-def collect_common_dataset(experiment: Experiment) -> CommonDataset:
-    jobs = {method: read_policy_job(experiment, f"policy-{method}") for method in PAPER_METHODS}
-    shapes = {job.latent_cost.shape for job in jobs.values()}
-    if len(shapes) != 1 or len(next(iter(shapes))) != 2:
-        raise ValueError(f"the policy jobs of {experiment.folder} have evaluations of different "
-                         f"shapes {sorted(shapes)}; they must be paired (n, T+1) arrays")
-    steps = next(iter(shapes))[1] - 1
-    what = f"job dataset of {experiment.folder}"
-    config = read_json(experiment.job_dir("dataset") / "config.json", what)
-    summaries = read_summaries(experiment, "dataset")
-    learning = [s for s in summaries if s.get("kind") == "learning"]
-    dynamics_record = experiment.jobs["dynamics"]
-    result = dynamics_record.get("result") or {}
-    inputs = read_arrays(experiment.job_dir("dynamics") / "dynamics.npz",
-                         ("dynamics/model/inputs",), f"job dynamics of {experiment.folder}")
-    dt = float((config.get("problem") or {}).get("dt", CONTROL_TIMESTEP))
-    try:
-        transitions = int(result["transitions"])
-        dataset = {"episodes": int(result["trajectories"]), "seconds": transitions * dt,
-                   "N": transitions, "M": int(inputs["dynamics/model/inputs"].shape[0]),
-                   "P": int(np.asarray(jobs["filtered-pilco"].policy.centers).shape[0]),
-                   "T": steps}
-        dynamics_s = float((result.get("dynamics") or {}).get(
-            "wall_time_s", dynamics_record["wall_time_s"]))
-        dataset_timing = {
-            "wall_s": float(experiment.jobs["dataset"]["wall_time_s"]),
-            "dynamics_s": sum(float(s["timing"]["dynamics_s"]) for s in learning),
-            "policy_s": sum(float(s["timing"]["policy_s"]) for s in learning)}
-    except (KeyError, TypeError) as error:
-        raise ValueError(f"{experiment.folder}: the dataset or dynamics job record lacks "
-                         f"{error}; the report needs it") from error
-    return CommonDataset(experiment, jobs, dataset, dataset_timing, dynamics_s,
-                         float(dynamics_record.get("wall_time_s", 0.0)), steps)
-
-
-@dataclass(frozen=True)
-class CommonDatasetStatistics:
-    """What the common-data-set section reports, computed once from the policy jobs.
-
-    Attributes:
-        t: the timesteps ``0..T``; start: the first timestep of the window ``T/2..T``;
-        n: the executions per method (the same n environments for every method).
-        summaries: method -> :func:`~harness.report.statistics.execution_summary`.
-        z: other method -> rank-sum z per timestep against Filtered PILCO; z_min: its minimum
-            over the window.
-        gains: method -> d u / d theta of its policy at the goal (N/rad).
-        tests: other method -> the paired signed-rank test of the window means against
-            Filtered PILCO; adjusted: its Holm-adjusted p.
-    """
-
-    t: np.ndarray
-    start: int
-    n: int
-    summaries: dict[str, dict[str, float]]
-    z: dict[str, np.ndarray]
-    z_min: dict[str, float]
-    gains: dict[str, float]
-    tests: dict[str, dict[str, float]]
-    adjusted: dict[str, float]
-
-    @property
-    def window(self) -> str:
-        """The window of the statistics, as the text writes it."""
-        return f"t = {self.start}..{len(self.t) - 1}"
-
-
-def _common_dataset_statistics(data: CommonDataset) -> CommonDatasetStatistics:
-    """Every statistic of the section: per-method summaries, the per-timestep rank-sum z and
-    the paired tests against Filtered PILCO, and the policy gains."""
-    jobs = data.jobs
-    filtered = jobs["filtered-pilco"].latent_cost
-    others = {m: job for m, job in jobs.items() if m != "filtered-pilco"}
-    z = {m: ranksum_z(job.latent_cost, filtered) for m, job in others.items()}
-    tests = {m: paired_window_test(job.latent_cost, filtered) for m, job in others.items()}
-    adjusted = dict(zip(tests, holm_adjusted([r["pvalue"] for r in tests.values()]),
-                        strict=True))
-    return CommonDatasetStatistics(
-        t=np.arange(data.steps + 1), start=window_start(data.steps),
-        n=next(iter(jobs.values())).latent_cost.shape[0],
-        summaries={m: execution_summary(job.latent_cost) for m, job in jobs.items()},
-        z=z, z_min={m: window_minimum(values) for m, values in z.items()},
-        gains={m: policy_gain(job.policy, job.goal) for m, job in jobs.items()},
-        tests=tests, adjusted=adjusted)
-
-
-def render_common_dataset(data: CommonDataset, out: Path, document: Document,
-                          measured: Measured) -> Arrays:
-    """The common-data-set section (paper section 6.1): its finding first, then the cost
-    figures and the per-method table, the rank-sum z, the paired test and the policy gains."""
-    stats = _common_dataset_statistics(data)
-    windows = {m: stats.summaries[m]["window_mean"] for m in data.jobs}
-    document.add(Heading(1, "Common data set (paper section 6.1)"),
-                 Paragraph(_common_dataset_intro(data, stats)),
-                 Paragraph(_common_dataset_finding(windows, stats.tests, stats.adjusted,
-                                                   stats.z_min, stats.window)),
-                 *_common_dataset_cost_figures(data, stats, out),
-                 _common_dataset_method_table(data, stats),
-                 *_wilcoxon_blocks(stats, out),
-                 *_paired_test_blocks(stats),
-                 *_policy_gain_blocks(data, stats))
-    _record_common_dataset(data, stats, measured)
-    return _common_dataset_arrays(data, stats)
-
-
-def _common_dataset_intro(data: CommonDataset, stats: CommonDatasetStatistics) -> str:
-    """How the data set was collected and the policies optimised and executed."""
-    dataset = data.dataset
-    return (
-        f"One PILCO learning run of 1 random + {data.experiment.sizes.dataset_episodes} "
-        f"episodes collected the data ({dataset['episodes']:g} episodes, N = "
-        f"{dataset['N']:g} transitions, {dataset['seconds']:.3g} s of interaction); "
-        "one dynamics model was learnt from all of it (Direct method, M = "
-        f"{dataset['M']:g} pseudo-inputs); each method optimised its policy (P = "
-        f"{dataset['P']:g} RBF centres) from the same random start with its own "
-        f"prediction and was executed n = {stats.n} times in the same n environments (paired). "
-        f"Horizon T = {data.steps}; the window of the statistics is {stats.window}.")
-
-
-def _common_dataset_cost_figures(data: CommonDataset, stats: CommonDatasetStatistics,
-                                 out: Path) -> list[Image]:
-    """Paper Fig. 5 (each method's predicted cost) and Fig. 6 (the empirical cost)."""
-    jobs, t, start = data.jobs, stats.t, stats.start
-    path, fig5 = _figure_path(out, "common-dataset_fig5_predicted_cost")
-    fig.band_figure(path, [_method_band(m, i, t, job.predicted_cost_mean,
-                                        np.sqrt(np.maximum(job.predicted_cost_var, 0.0)))
-                           for i, (m, job) in enumerate(jobs.items())],
-                    "Predicted cost per timestep (paper Fig. 5)", "timestep t", "cost", start)
-    path, fig6 = _figure_path(out, "common-dataset_fig6_empirical_cost")
-    fig.band_figure(path, [_method_band(m, i, t, *mean_sd(job.latent_cost))
-                           for i, (m, job) in enumerate(jobs.items())],
-                    "Empirical cost per timestep (paper Fig. 6)", "timestep t", "cost", start)
-    return [Image(fig5, "paper Fig. 5: predicted cost per timestep, mean ± 1 sd of "
-                        "each method's own prediction (Dallaire's MAP prediction has "
-                        "no variance; PILCO and Deisenroth & Peters make the same "
-                        "prediction, so their curves coincide: solid and dotted)"),
-            Image(fig6, f"paper Fig. 6: empirical cost per timestep, mean ± 1 sd "
-                        f"over the n = {stats.n} executions")]
-
-
-def _common_dataset_method_table(data: CommonDataset, stats: CommonDatasetStatistics) -> Table:
-    """Per method: predicted and empirical total cost, window cost, balanced fraction, time."""
-    summaries = stats.summaries
-    return Table(
-        ["method", "predicted total cost", "empirical total cost (mean ± sd)",
-         f"mean empirical cost {stats.window}", f"fraction balanced (< {BALANCED_COST:g})",
-         "policy optimisation (s)", "iterations"],
-        [[fig.method_label(m), fmt(job.predicted_total),
-          pm(summaries[m]["total_mean"], summaries[m]["total_sd"]),
-          fmt(summaries[m]["window_mean"], 3), fmt(summaries[m]["balanced_fraction"]),
-          seconds(job.policy_s), str(job.iterations)] for m, job in data.jobs.items()],
-        "Per method (total cost: the sum of the costs over t = 0..T; balanced: an execution "
-        "whose mean cost over the window is below 0.2; the optimisation time includes JAX "
-        "compilation where the persistent cache did not hold it):")
-
-
-def _wilcoxon_blocks(stats: CommonDatasetStatistics, out: Path) -> list[Any]:
-    """The paper's statistic: the per-timestep rank-sum z, its table and figure."""
-    start, T = stats.start, len(stats.t) - 1
-    path, relative = _figure_path(out, "common-dataset_wilcoxon_z")
-    fig.z_figure(path, stats.t, stats.z, start)
-    return [
-        Heading(2, "Wilcoxon rank-sum test"), Paragraph(
-            "At every timestep t, `scipy.stats.ranksums(other_costs[:, t], "
-            "filtered_costs[:, t]).statistic` over the n executions of each method (positive: "
-            "Filtered PILCO's costs are lower; |z| > 1.96 is significant at 5 %). The table "
-            f"gives its minimum over {stats.window}."),
-        Table(["Filtered PILCO vs", f"min z, {stats.window}", "at t", f"z at t = {T}",
-               "paper min z"],
-              [[fig.method_label(m), fmt(stats.z_min[m]),
-                str(start + int(np.argmin(values[start:]))), fmt(float(values[-1])),
-                fmt(PAPER_Z_MIN.get(m))] for m, values in stats.z.items()]),
-        Image(relative, "Wilcoxon rank-sum z of each method's costs against "
-                        "Filtered PILCO's, per timestep")]
-
-
-def _paired_test_blocks(stats: CommonDatasetStatistics) -> list[Any]:
-    """The test fixed in advance: signed-rank of the paired window means, Holm-corrected."""
-    tests, adjusted = stats.tests, stats.adjusted
-    return [
-        Heading(2, "Pre-specified paired test"), Paragraph(
-            "The per-timestep z above is the paper's statistic; its minimum over a window is "
-            "not a test with a known error rate. The test fixed in advance for each "
-            "comparison: the Wilcoxon signed-rank test (`scipy.stats.wilcoxon`, two-sided) of "
-            f"each execution's mean cost over {stats.window}, paired by execution (the "
-            f"methods ran in the same n = {stats.n} environments), with Holm's correction "
-            f"over the {len(tests)} comparisons (`statsmodels.stats.multitest.multipletests`)."),
-        Table(["Filtered PILCO vs", "median paired difference (other − Filtered PILCO)",
-               "signed-rank statistic", "p", "Holm-adjusted p", "significant at 5 %"],
-              [[fig.method_label(m), fmt(r["median_difference"], 3), fmt(r["statistic"], 1),
-                f"{r['pvalue']:.2g}", f"{adjusted[m]:.2g}",
-                "yes" if adjusted[m] < 0.05 else "no"] for m, r in tests.items()])]
-
-
-def _policy_gain_blocks(data: CommonDataset, stats: CommonDatasetStatistics) -> list[Any]:
-    """Each policy's linearised gain at the goal against the paper's."""
-    jobs = data.jobs
-    same = _same_policy(jobs["pilco"].policy, jobs["deisenroth-peters"].policy)
-    return [
-        Heading(2, "Linearised policy gain at the goal"), Paragraph(
-            "d u / d theta (N/rad) of the deterministic policy `policy_action(policy, x)` at "
-            "the upright goal x = [0, 0, 0, 0], by `jax.grad` (theta = 0 upright; a negative "
-            "gain pushes the cart under a falling pole). PILCO and Deisenroth & Peters "
-            "optimise the same prediction from the same start: their optimised policies are "
-            f"{'identical' if same else 'different (they should be identical)'} here."),
-        Table(["method", "d u / d theta (N/rad)", "paper"],
-              [[fig.method_label(m), fmt(stats.gains[m], 1), fmt(PAPER_GAIN.get(m), 1)]
-               for m in jobs])]
-
-
-def _record_common_dataset(data: CommonDataset, stats: CommonDatasetStatistics,
-                           measured: Measured) -> None:
-    """What the paper-vs-measured table compares: z minima, gains, the data set, hours."""
-    measured.z_min, measured.gains = stats.z_min, stats.gains
-    measured.dataset = dict(data.dataset)
-    policy_s = float(np.mean([job.policy_s for job in data.jobs.values()]))
-    measured.hours = {"dataset": data.dataset_timing["wall_s"] / 3600.0,
-                      "policy": policy_s / 3600}
-
-
-def _common_dataset_arrays(data: CommonDataset, stats: CommonDatasetStatistics) -> Arrays:
-    """The raw arrays of ``data/common-dataset.npz``: each method's costs and gain, and the
-    z and paired test of each comparison."""
-    arrays: Arrays = {"methods": np.array(list(data.jobs)), "t": stats.t,
-                      "window_start": np.array(stats.start)}
-    for m, job in data.jobs.items():
-        arrays[f"{m}/latent_cost"] = job.latent_cost
-        arrays[f"{m}/predicted_cost_mean"] = job.predicted_cost_mean
-        arrays[f"{m}/predicted_cost_var"] = job.predicted_cost_var
-        arrays[f"{m}/predicted_total"] = np.array(job.predicted_total)
-        arrays[f"{m}/policy_gain"] = np.array(stats.gains[m])
-        if m in stats.z:
-            test = stats.tests[m]
-            arrays[f"z/{m}"] = stats.z[m]
-            arrays[f"paired_test/{m}"] = np.array([test["median_difference"],
-                                                   test["statistic"], test["pvalue"],
-                                                   stats.adjusted[m]])
-    return arrays
-
-
-def _common_dataset_finding(windows: dict[str, float], tests: dict[str, dict],
-                            adjusted: dict[str, float], z_min: dict[str, float],
-                            window: str) -> str:
-    """The common data set's finding in numbers, against the paper's claim."""
-    best = min(windows, key=windows.get)
-    costs = ", ".join(f"{fig.method_label(m)} {value:.3f}" for m, value in windows.items())
-    verdicts = []
-    for m, result in tests.items():
-        lower = "lower" if result["median_difference"] > 0 else "not lower"
-        verdicts.append(f"{fig.method_label(m)} p = {adjusted[m]:.2g} (Filtered PILCO {lower})")
-    zs = ", ".join(f"{z_min[m]:.2f}" for m in PAPER_Z_MIN if m in z_min)
-    return (f"**Finding.** Mean cost over {window} (lower is better): {costs}; lowest: "
-            f"{fig.method_label(best)}. Filtered PILCO against each other method (paired "
-            f"signed-rank test, Holm-adjusted): {'; '.join(verdicts)}. The paper: Filtered "
-            f"PILCO significantly best, min rank-sum z 4.99, 8.08, 3.51 against PILCO, "
-            f"Dallaire, Deisenroth & Peters; here {zs}.")
-
-
-def _same_policy(first: Any, second: Any) -> bool:
-    return all(np.array_equal(np.asarray(getattr(first, name)), np.asarray(getattr(second, name)))
-               for name in ("centers", "weights", "lengthscales"))
 
 
 # -- learning runs: full-rl and noise-sweep -----------------------------------------------------
@@ -579,18 +286,22 @@ def _full_rl_success_table(data: FullRL, curves: LearningCurves) -> Table:
     final_empirical = {m: curves.empirical[m][:, -1] for m in data.runs}
     return Table(
         ["method", "seeds below 0.2 at each episode", "final episode: rate (95 % interval)",
-         "final empirical loss: mean (95 % bootstrap interval)"],
+         "final empirical loss: mean (95 % bootstrap interval)",
+         "final empirical loss: interquartile mean (95 % bootstrap interval)"],
         [[fig.method_label(m),
           " ".join(str(int(np.sum(window[m][:, e] < BALANCED_COST)))
                    for e in range(window[m].shape[1])),
           _rate_text(int(np.sum(window[m][:, -1] < BALANCED_COST)), len(group)),
           f"{fmt(float(final_empirical[m].mean()))} "
-          f"({_interval_text(bootstrap_mean_interval(final_empirical[m]))})"]
+          f"({_interval_text(bootstrap_mean_interval(final_empirical[m]))})",
+          f"{fmt(float(interquartile_mean(final_empirical[m])))} "
+          f"({_interval_text(bootstrap_iqm_interval(final_empirical[m]))})"]
          for m, group in data.runs.items()],
         f"Success per episode: the number of seeds whose evaluation's mean cost over "
         f"t = {curves.start}..{curves.steps} is below {BALANCED_COST:g} (Clopper-Pearson "
         f"interval of the final rate; percentile bootstrap over seeds, "
-        f"`scipy.stats.bootstrap`):")
+        f"`scipy.stats.bootstrap`; interquartile mean: the mean of the middle half of the "
+        f"seeds, `scipy.stats.trim_mean(x, 0.25)`, as rliable's IQM):")
 
 
 @dataclass(frozen=True)

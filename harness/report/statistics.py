@@ -155,9 +155,42 @@ def success_interval(successes: int, trials: int) -> tuple[float, float]:
 def bootstrap_mean_interval(values: np.ndarray, seed: int = 0) -> tuple[float, float]:
     """95 % percentile-bootstrap interval of the mean of ``values (S,)``
     (``scipy.stats.bootstrap``, 9999 resamples, seeded); NaN for fewer than 2 values."""
+    return _bootstrap_interval(values, np.mean, seed)
+
+
+def interquartile_mean(values: np.ndarray, axis: int | None = None) -> np.ndarray | float:
+    """The mean of the middle 50 % of ``values`` (``scipy.stats.trim_mean(values, 0.25)``):
+    the aggregate ``rliable`` recommends over seeds (Agarwal et al. 2021), robust to a few
+    outlying runs and less noisy than the median. rliable itself is not a dependency: its
+    pinned ``arch < 8`` does not import with pandas 3, and for one task its IQM and
+    stratified bootstrap are this and :func:`bootstrap_iqm_interval`."""
+    return stats.trim_mean(np.asarray(values, dtype=float), 0.25, axis=axis)
+
+
+def bootstrap_iqm_interval(values: np.ndarray, seed: int = 0) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of the :func:`interquartile_mean` of ``values (S,)``
+    over its runs (``scipy.stats.bootstrap``, 9999 resamples, seeded)."""
+    return _bootstrap_interval(values, interquartile_mean, seed)
+
+
+def _bootstrap_interval(values: np.ndarray, statistic, seed: int) -> tuple[float, float]:
     values = np.asarray(values, dtype=float)
     if values.size < 2 or np.all(values == values[0]):
         return (float("nan"), float("nan")) if values.size < 2 else (float(values[0]),) * 2
-    result = stats.bootstrap((values,), np.mean, confidence_level=0.95, n_resamples=9999,
+    result = stats.bootstrap((values,), statistic, confidence_level=0.95, n_resamples=9999,
                              method="percentile", rng=np.random.default_rng(seed))
     return (float(result.confidence_interval.low), float(result.confidence_interval.high))
+
+
+def mean_interval(values: np.ndarray) -> tuple[float, float]:
+    """95 % Student-t interval of the mean of ``values (S,)``
+    (``scipy.stats.ttest_1samp(...).confidence_interval``): for a handful of independent
+    repeats, such as the common-data-set experiment's data sets; NaN for fewer than 2 values,
+    the value itself where all are equal."""
+    values = np.asarray(values, dtype=float)
+    if values.size < 2:
+        return (float("nan"), float("nan"))
+    if np.all(values == values[0]):
+        return (float(values[0]), float(values[0]))
+    interval = stats.ttest_1samp(values, 0.0).confidence_interval(0.95)
+    return (float(interval.low), float(interval.high))

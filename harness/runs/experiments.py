@@ -11,7 +11,8 @@ Experiments (paper section 6):
 * ``common-dataset`` (6.1): a ``pilco`` learning run of ``1 + 10`` episodes (22 s of data)
   -> one Direct-method dynamics model learnt from all of it -> each of the four methods
   optimises its policy from the same random start with its own prediction and is executed
-  ``evaluation_executions`` times.
+  ``evaluation_executions`` times. One data set per seed (the paper had one; ``--seeds 0-4``
+  gives every statistic a spread over five): :func:`common_dataset_job_id`.
 * ``full-rl`` (6.2): each method learns from its own data for 15 episodes, per seed.
 * ``noise-sweep`` (6.3): ``pilco`` and ``filtered-pilco`` learning runs at ``k`` in
   {1, 2, 4, 8, 16}.
@@ -146,17 +147,23 @@ BENCHMARK_ROWS = (
     BenchmarkRow("learning-policy-restarts", "filtered-pilco", 3.0,
                  {**_learner(), "search": {"restarts": 2, "restart_above": 0.75}},
                  seeds=(4, 8, 5, 3, 9)),
-    # Against the model's errors near the top (docs/findings.md, 2026-12-22, third session):
-    # twice the pseudo-inputs; a pessimistic search (b = 0.5, the predicted cost's sd
-    # penalised, against the optimiser's curse: it favours the hanging pole, whose cost has no
-    # spread, so it was stopped after one seed); an optimistic one (b = -0.2, as PILCO's
-    # exploration term: it seeks the states the model is unsure of). On seeds 1-5, where
-    # ``learning`` learnt 3.
-    BenchmarkRow("learning-inducing-100", "filtered-pilco", 3.0, _learner(num_inducing=100)),
+    # Against the model's errors near the top (docs/findings.md, 2026-12-22): twice the
+    # pseudo-inputs (stopped after two seeds: 2-3x the Direct fit's time, no seed sooner); a
+    # pessimistic search (b = 0.5, the predicted cost's sd penalised, against the optimiser's
+    # curse: it favours the hanging pole, whose cost has no spread; stopped after one seed); an
+    # optimistic one (b = -0.2, as PILCO's exploration term; stopped after three seeds, which
+    # learnt at the same episodes as ``learning``).
+    BenchmarkRow("learning-inducing-100", "filtered-pilco", 3.0, _learner(num_inducing=100),
+                 seed_count=2),
     BenchmarkRow("learning-pessimistic", "filtered-pilco", 3.0,
                  {**_learner(), "search": {"exploration": 0.5}}, seeds=(1,)),
     BenchmarkRow("learning-optimistic", "filtered-pilco", 3.0,
-                 {**_learner(), "search": {"exploration": -0.2}}),
+                 {**_learner(), "search": {"exploration": -0.2}}, seed_count=3),
+    # Against the cart's drift under the learner's cost (docs/findings.md, 2026-12-22): the
+    # cost's pole length between the authors' 0.5 m (sharp in the angle, lenient on a cart
+    # carried off with the pole tilted back over the goal) and the task's 0.2 m.
+    BenchmarkRow("learning-pole-0.35", "filtered-pilco", 3.0,
+                 {**_learner(), "policy_cost_pole_length": 0.35}),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
@@ -164,7 +171,7 @@ BENCHMARK_ROWS = (
 
 BENCHMARK_FIRST = ("learning", "learning-refresh", "learning-restart", "learning-long-fit",
                    "pilco-k1-learning", "learning-inducing-100", "learning-pessimistic",
-                   "learning-optimistic")
+                   "learning-optimistic", "learning-pole-0.35")
 
 EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark",
                "cameras")
@@ -288,24 +295,40 @@ def _learning_job(job_id: str, config: RunConfig) -> Job:
                episodes=config.total_episodes)
 
 
+def common_dataset_job_id(name: str, seed: int) -> str:
+    """The id of the common-data-set job ``name`` (``dataset``, ``dynamics`` or
+    ``policy-<method>``) of the data set of ``seed``: ``<name>-seed<seed>``, except for seed 0,
+    whose jobs keep the names of the one-data-set experiment (so that a folder of seed 0, such
+    as ``make demo``'s, grows by ``--seeds`` without recomputing anything)."""
+    return name if seed == 0 else f"{name}-seed{seed}"
+
+
 def _common_dataset_jobs(spec: ExperimentSpec) -> list[Job]:
-    sizes, seed, learner = spec.sizes, spec.seeds[0], spec.config.learner
+    """Per seed, one data set and its jobs: the PILCO data-set run, the shared Direct fit on
+    all of its data, and each method's policy on that model (paper section 6.1)."""
+    return [job for seed in spec.seeds for job in _one_dataset_jobs(spec, seed)]
+
+
+def _one_dataset_jobs(spec: ExperimentSpec, seed: int) -> list[Job]:
+    sizes, learner = spec.sizes, spec.config.learner
+    name = {key: common_dataset_job_id(key, seed) for key in ("dataset", "dynamics")}
     config = spec.config.run_config("pilco", sizes.noise_factor, sizes.dataset_episodes, seed)
-    dataset = _learning_job("dataset", replace(config, dynamics=replace(
+    dataset = _learning_job(name["dataset"], replace(config, dynamics=replace(
         config.dynamics, workers=sizes.dataset_dynamics_workers)))
     shared_dynamics = replace(learner.dynamics, workers=sizes.dataset_dynamics_workers)
-    dynamics = Job("dynamics", "shared-dynamics",
-                   {"dataset": "dataset", "dynamics": asdict(shared_dynamics),
-                    "seed": seed}, depends_on=("dataset",))
+    dynamics = Job(name["dynamics"], "shared-dynamics",
+                   {"dataset": name["dataset"], "dynamics": asdict(shared_dynamics),
+                    "seed": seed}, depends_on=(name["dataset"],))
     policies = [
-        Job(f"policy-{method}", "policy",
-            {"method": method, "dynamics": "dynamics", "dataset": "dataset", "seed": seed,
-             "noise_factor": sizes.noise_factor, "episode_steps": learner.episode_steps,
+        Job(common_dataset_job_id(f"policy-{method}", seed), "policy",
+            {"method": method, "dynamics": name["dynamics"], "dataset": name["dataset"],
+             "seed": seed, "noise_factor": sizes.noise_factor,
+             "episode_steps": learner.episode_steps,
              "policy": asdict(learner.policy), "search": asdict(learner.search),
              "evaluation_executions": learner.evaluation_executions,
              "policy_cost_width": learner.policy_cost_width,
              "policy_cost_pole_length": learner.policy_cost_pole_length},
-            depends_on=("dynamics",))
+            depends_on=(name["dynamics"],))
         for method in PAPER_METHODS
     ]
     return [dataset, dynamics, *policies]
