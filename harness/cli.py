@@ -381,8 +381,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from algorithms import runtime
 
     # Before numpy or JAX start: one core, one BLAS thread, the compilation cache (see
-    # algorithms.runtime for why).
-    runtime.configure()
+    # algorithms.runtime for why). An experiment's controller mostly waits for its workers,
+    # which claim the cores: it claims none, so that it never holds one a worker needs.
+    runtime.configure(cpu=None if args.command == "experiment" else "auto")
     try:
         _COMMANDS[args.command](args)
     except (ValueError, FileNotFoundError) as error:

@@ -136,3 +136,30 @@ def test_processes_started_side_by_side_pin_themselves_to_different_cores(tmp_pa
         assert third_core == first_core  # the only free one: released when the first ended
     for process in (second, third):
         process.communicate("\n", timeout=60)
+
+
+@pytest.mark.skipif(not MULTICORE, reason="needs two allowed cores")
+def test_an_experiment_worker_pins_itself_to_a_core_no_other_process_holds(tmp_path,
+                                                                           monkeypatch):
+    """A local pool worker of ``fpilco experiment`` claims a free core: with the first allowed
+    core held by another fpilco process (this one, through its lock file), the worker of a
+    one-worker pool pins itself to another core, even with the test session's ``FPILCO_CPU``
+    in its environment. (Pinned by its index in the pool, as before, every experiment's first
+    worker took the first core, so two experiments side by side shared one.)"""
+    import concurrent.futures
+    import fcntl
+    import multiprocessing
+
+    from harness.runs.runner import _init_local_worker
+
+    monkeypatch.setenv("FPILCO_CORE_LOCKS", str(tmp_path))
+    monkeypatch.setenv("FPILCO_CPU", "0")
+    monkeypatch.delenv("FPILCO_CPU_AFFINITY", raising=False)
+    allowed = runtime.allowed_cpus()
+    with open(tmp_path / f"cpu{allowed[0]}.lock", "a") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with concurrent.futures.ProcessPoolExecutor(
+                1, mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_local_worker, initargs=(allowed,)) as pool:
+            core = pool.submit(os.sched_getaffinity, 0).result(timeout=300)
+    assert len(core) == 1 and core <= set(allowed) and core != {allowed[0]}

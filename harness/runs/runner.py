@@ -230,27 +230,30 @@ def _allowed_cpus() -> tuple[int, ...]:
 
 # -- local processes ------------------------------------------------------------------------
 
-def _init_local_worker(counter, cpus: tuple[int, ...]) -> None:
-    with counter.get_lock():
-        index = counter.value
-        counter.value += 1
+def _init_local_worker(cpus: tuple[int, ...]) -> None:
+    """Pin a pool worker to a core that no other fpilco process holds (the flock claim of
+    :func:`algorithms.runtime.configure`), so that the workers of one experiment, of two
+    experiments run side by side and ``fpilco run`` s beside them each get a core of their own
+    while there are free ones. (Pinning by the worker's index in its pool put the first worker
+    of every experiment on the same core.)"""
     from algorithms import runtime
 
     if cpus and os.environ.get("FPILCO_CPU_AFFINITY", "").lower() != "all":
-        # every usable core first (a spawned process inherits the controller's one), so that a
-        # job's own worker processes (the Direct fit's) may use the others
+        # every usable core first (a spawned process inherits the controller's affinity), so
+        # that the claim may pick any of them and a job's own worker processes (the Direct
+        # fit's) may use the others; FPILCO_CPU would pin every worker to one core
         os.sched_setaffinity(0, set(cpus))
-        runtime.configure(cpu=index)
+        os.environ.pop("FPILCO_CPU", None)
+        runtime.configure()
     else:
         runtime.configure(cpu=None)
 
 
 def _local_pool(workers: int):
     context = multiprocessing.get_context("spawn")
-    counter = context.Value("i", 0)
     pool = concurrent.futures.ProcessPoolExecutor(
         max_workers=workers, mp_context=context, initializer=_init_local_worker,
-        initargs=(counter, _allowed_cpus()))
+        initargs=(_allowed_cpus(),))
 
     def submit(job: Job, out: str, plugins: tuple[str, ...]):
         return pool.submit(run_job, job, out, plugins)
