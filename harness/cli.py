@@ -291,17 +291,11 @@ def _add_viewing_arguments(commands) -> None:
 
 
 def _run_simulate(args: argparse.Namespace) -> None:
-    from harness.runs.simulate import simulate_random
+    from harness.runs.simulate import SimulationConfig, simulate_random
 
-    paths = simulate_random(
-        episodes=args.episodes,
-        noise_factor=args.noise,
-        seed=args.seed,
-        out_dir=args.out,
-        steps=args.episode_steps,
-        progress=not args.no_progress,
-        camera=args.camera,
-    )
+    config = SimulationConfig(episodes=args.episodes, noise_factor=args.noise, seed=args.seed,
+                              steps=args.episode_steps, camera=args.camera)
+    paths = simulate_random(config, args.out, progress=not args.no_progress)
     print(f"wrote {len(paths)} episode log(s) to {args.out}")
 
 

@@ -94,10 +94,10 @@ def test_console_exit_code_of_a_clear_error(tmp_path):
 
 
 def test_replay_writes_a_recording_beside_the_log(tmp_path, capsys):
-    from harness.runs.simulate import simulate_random
+    from harness.runs.simulate import SimulationConfig, simulate_random
 
-    [log] = simulate_random(episodes=1, noise_factor=3.0, seed=0, out_dir=tmp_path, steps=5,
-                            progress=False)
+    [log] = simulate_random(SimulationConfig(episodes=1, noise_factor=3.0, seed=0, steps=5),
+                            tmp_path, progress=False)
     assert main(["replay", str(log)]) == 0
     out = tmp_path / "episode_0000.rrd"
     assert f"wrote {out}" in capsys.readouterr().out
@@ -105,10 +105,10 @@ def test_replay_writes_a_recording_beside_the_log(tmp_path, capsys):
 
 
 def test_replay_of_a_truncated_log_is_a_clear_error(tmp_path, capsys):
-    from harness.runs.simulate import simulate_random
+    from harness.runs.simulate import SimulationConfig, simulate_random
 
-    [log] = simulate_random(episodes=1, noise_factor=3.0, seed=0, out_dir=tmp_path, steps=5,
-                            progress=False)
+    [log] = simulate_random(SimulationConfig(episodes=1, noise_factor=3.0, seed=0, steps=5),
+                            tmp_path, progress=False)
     log.write_bytes(log.read_bytes()[:100])
     assert main(["replay", str(log), "--out", str(tmp_path / "never.rrd")]) == 2
     error = capsys.readouterr().err

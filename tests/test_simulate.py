@@ -27,8 +27,9 @@ ARRAY_FIELDS = ("time_ns", "latent_state", "observation", "action", "cost")
 
 def run(out_dir: Path, episodes: int = 3, noise_factor: float = 3.0, seed: int = 0,
         steps: int = STEPS) -> list[Path]:
-    return simulate_random(episodes=episodes, noise_factor=noise_factor, seed=seed,
-                           out_dir=out_dir, steps=steps, progress=False)
+    config = SimulationConfig(episodes=episodes, noise_factor=noise_factor, seed=seed,
+                              steps=steps)
+    return simulate_random(config, out_dir, progress=False)
 
 
 def run_and_read(out_dir: Path, **arguments: float) -> list[Episode]:
@@ -267,8 +268,8 @@ def test_bad_arguments_are_refused_before_anything_is_written(
 
 
 def test_short_episodes_and_the_progress_bar(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    paths = simulate_random(episodes=2, noise_factor=3.0, seed=0, out_dir=tmp_path, steps=5,
-                            progress=True)
+    paths = simulate_random(SimulationConfig(episodes=2, noise_factor=3.0, seed=0, steps=5),
+                            tmp_path, progress=True)
     assert [read_episode(path).num_steps for path in paths] == [5, 5]
     assert "simulate" in capsys.readouterr().err
 

@@ -109,8 +109,9 @@ def render_cameras(data: Cameras, out: Path, document: Document, measured: Any
                         "first episode per seed"], rows))
     if panels:
         path = out / "figures" / "cameras_loss.png"
-        fig.panels_figure(path, panels, "Empirical loss per episode (mean ± 1 SE over seeds)",
-                          "learning episode", "mean total cost of the evaluation")
+        fig.panels_figure(path, panels, fig.Labels(
+            "Empirical loss per episode (mean ± 1 SE over seeds)", "learning episode",
+            "mean total cost of the evaluation"))
         document.add(Image("figures/cameras_loss.png", "the evaluation's mean total cost after "
                            "each learning episode per camera; thin lines: single seeds"))
     if data.unfinished:

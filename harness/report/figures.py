@@ -63,6 +63,16 @@ class Band:
     members: np.ndarray | None = None
 
 
+@dataclass(frozen=True)
+class Labels:
+    """The texts of a figure: ``title`` (of the figure), ``xlabel`` and ``ylabel`` (of its
+    axes, every panel's)."""
+
+    title: str
+    xlabel: str
+    ylabel: str
+
+
 def _new(width: float = 7.0, height: float = 4.2, rows: int = 1, columns: int = 1,
          sharey: bool = False):
     figure = Figure(figsize=(width, height), layout="constrained")
@@ -106,16 +116,17 @@ def _figure_legend(figure: Figure, axes, columns: int) -> None:
                   frameon=False)
 
 
-def band_figure(path: Path, bands: Sequence[Band], title: str, xlabel: str, ylabel: str,
+def band_figure(path: Path, bands: Sequence[Band], labels: Labels,
                 window_from: int | None = None, markers: bool = False) -> Path:
-    """One panel of bands; ``window_from`` shades ``t >= T/2``."""
+    """One panel of bands; ``window_from`` shades ``t >= T/2``, ``markers`` marks every point
+    (for curves of few points, e.g. per episode)."""
     figure, axes = _new(8.4, 4.2)
     ax = axes[0, 0]
     if window_from is not None:
         ax.axvspan(window_from, max(float(np.max(b.x)) for b in bands), color="0.9",
                    label="t = T/2 .. T")
     _draw_bands(ax, bands, markers)
-    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+    ax.set(title=labels.title, xlabel=labels.xlabel, ylabel=labels.ylabel)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.grid(alpha=0.3)
     _legend(ax)
@@ -145,9 +156,9 @@ def z_figure(path: Path, t: np.ndarray, z: dict[str, np.ndarray], window_from: i
     return _save(figure, path)
 
 
-def panels_figure(path: Path, panels: dict[str, Sequence[Band]], title: str, xlabel: str,
-                  ylabel: str) -> Path:
-    """One panel per key (e.g. per noise factor k), sharing the y axis."""
+def panels_figure(path: Path, panels: dict[str, Sequence[Band]], labels: Labels) -> Path:
+    """One panel per key (e.g. per noise factor k, the key its title), sharing the y axis;
+    ``labels.title`` is the figure's."""
     count = len(panels)
     columns = min(count, 3)
     rows = -(-count // columns)
@@ -156,12 +167,12 @@ def panels_figure(path: Path, panels: dict[str, Sequence[Band]], title: str, xla
     for ax, (name, bands) in zip(flat, panels.items(), strict=False):
         _draw_bands(ax, bands, markers=True)
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set(title=name, xlabel=xlabel, ylabel=ylabel)
+        ax.set(title=name, xlabel=labels.xlabel, ylabel=labels.ylabel)
         ax.grid(alpha=0.3)
     for ax in flat[count:]:
         ax.set_visible(False)
     _figure_legend(figure, flat[:count], columns=4)
-    figure.suptitle(title)
+    figure.suptitle(labels.title)
     return _save(figure, path)
 
 

@@ -249,11 +249,13 @@ def _common_dataset_cost_figures(data: CommonDataset, stats: CommonDatasetStatis
     fig.band_figure(path, [_method_band(m, i, t, job.predicted_cost_mean,
                                         np.sqrt(np.maximum(job.predicted_cost_var, 0.0)))
                            for i, (m, job) in enumerate(jobs.items())],
-                    "Predicted cost per timestep (paper Fig. 5)", "timestep t", "cost", start)
+                    fig.Labels("Predicted cost per timestep (paper Fig. 5)", "timestep t",
+                               "cost"), start)
     path, fig6 = _figure_path(out, "common-dataset_fig6_empirical_cost")
     fig.band_figure(path, [_method_band(m, i, t, *mean_sd(job.latent_cost))
                            for i, (m, job) in enumerate(jobs.items())],
-                    "Empirical cost per timestep (paper Fig. 6)", "timestep t", "cost", start)
+                    fig.Labels("Empirical cost per timestep (paper Fig. 6)", "timestep t",
+                               "cost"), start)
     return [Image(fig5, "paper Fig. 5: predicted cost per timestep, mean ± 1 sd of "
                         "each method's own prediction (Dallaire's MAP prediction has "
                         "no variance; PILCO and Deisenroth & Peters make the same "
@@ -527,20 +529,21 @@ def _full_rl_finding(data: FullRL, curves: LearningCurves) -> str:
 def _full_rl_figures(data: FullRL, curves: LearningCurves, out: Path) -> list[Image]:
     """Paper Fig. 7 (predicted loss per episode) and Fig. 8 (empirical loss per episode)."""
     images = []
-    for loss, name, title, caption in (
+    for loss, name, labels, caption in (
             (curves.predicted, "full-rl_fig7_predicted_loss",
-             ("Predicted loss per episode (paper Fig. 7)", "episode", "predicted loss"),
+             fig.Labels("Predicted loss per episode (paper Fig. 7)", "episode", "predicted loss"),
              "paper Fig. 7: predicted loss (the optimised policy's predicted total cost) per "
              "episode, mean ± 1 standard error over seeds; thin lines: each seed"),
             (curves.empirical, "full-rl_fig8_empirical_loss",
-             ("Empirical loss per episode (paper Fig. 8)", "episode", "empirical loss"),
+             fig.Labels("Empirical loss per episode (paper Fig. 8)", "episode",
+                        "empirical loss"),
              "paper Fig. 8: empirical loss (mean over the evaluation's executions) per "
              "episode, mean ± 1 standard error over seeds as the paper's; thin lines: each "
              "seed")):
         path, relative = _figure_path(out, name)
         fig.band_figure(path, [_method_band(m, i, curves.episodes[m], *mean_se(loss[m]),
                                             members=loss[m]) for i, m in enumerate(data.runs)],
-                        *title, markers=True)
+                        labels, markers=True)
         images.append(Image(relative, caption))
     return images
 
@@ -698,8 +701,8 @@ def _sweep_figures(data: NoiseSweep, losses: SweepLosses, out: Path) -> list[Ima
                              for i, m in enumerate(methods) if (m, k) in runs]
               for k in losses.levels}
     path, fig9 = _figure_path(out, "noise-sweep_fig9_empirical_loss")
-    fig.panels_figure(path, panels, "Empirical loss per episode (paper Fig. 9)", "episode",
-                      "empirical loss")
+    fig.panels_figure(path, panels, fig.Labels("Empirical loss per episode (paper Fig. 9)",
+                                               "episode", "empirical loss"))
     path, fig10 = _figure_path(out, "noise-sweep_fig10_final_loss")
     fig.sweep_figure(path, _final_loss_bands(data, losses),
                      "Final-episode loss against noise (paper Fig. 10)")

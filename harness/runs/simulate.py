@@ -239,28 +239,22 @@ def _progress_bar(enabled: bool, total: int) -> Iterator[Any]:
         yield lambda: progress.advance(task)
 
 
-def simulate_random(
-    episodes: int,
-    noise_factor: float,
-    seed: int,
-    out_dir: Path | str,
-    steps: int = 60,
-    progress: bool = True,
-    camera: str = "gaussian",
-) -> list[Path]:
-    """Run the random policy for ``episodes`` episodes and write their logs into ``out_dir``.
+def simulate_random(config: SimulationConfig, out_dir: Path | str,
+                    progress: bool = True) -> list[Path]:
+    """Run the random policy for ``config.episodes`` episodes and write their logs into
+    ``out_dir`` (a rich progress bar on stderr when ``progress``).
 
     Writes ``out_dir/config.json`` and ``out_dir/episode_0000.mcap`` ... (one per episode);
     complete episode files of the same configuration are kept (see the module docstring).
+    ``SimulationConfig`` validates the run's arguments when it is built, so bad arguments are
+    refused before anything is written.
 
     Returns:
-        The paths of all ``episodes`` log files, in episode order.
+        The paths of all ``config.episodes`` log files, in episode order.
 
     Raises:
-        ValueError: bad arguments, or ``out_dir`` holds another configuration's run.
+        ValueError: ``out_dir`` is not a folder, or holds another configuration's run.
     """
-    config = SimulationConfig(episodes=episodes, noise_factor=noise_factor, seed=seed,
-                              steps=steps, camera=camera)
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir} exists and is not a folder")

@@ -124,17 +124,32 @@ class CameraMemory:
     frames: int = 0
 
 
-def observe(camera: Camera, latent: np.ndarray, noise_std: np.ndarray,
-            standard_normal: np.ndarray, events: np.random.Generator, memory: CameraMemory,
-            dt: float) -> tuple[np.ndarray, bool]:
+@dataclass(frozen=True)
+class CameraSetting:
+    """A camera as a task mounts it: what stays fixed across its frames.
+
+    Attributes:
+        camera: the observation model.
+        noise_std: ``(4,)`` the paper's noise standard deviations ``s`` at the task's noise
+            factor.
+        dt: the frame period in seconds (the control period): the finite differences' step.
+    """
+
+    camera: Camera
+    noise_std: np.ndarray
+    dt: float
+
+
+def observe(setting: CameraSetting, latent: np.ndarray, standard_normal: np.ndarray,
+            events: np.random.Generator, memory: CameraMemory) -> tuple[np.ndarray, bool]:
     """One frame: the reading ``(4,)`` and whether it is a new frame (False: lost).
 
     Args:
-        camera: the model; latent: ``(4,)`` state; noise_std: ``(4,)`` the paper's ``s``;
-        standard_normal: ``(4,)`` this frame's draw of the task's noise stream; events: the
-        stream of frame losses and outlier choices; memory: updated in place; dt: the frame
-        period.
+        setting: the camera and its fixed noise scale and frame period; latent: ``(4,)``
+        state; standard_normal: ``(4,)`` this frame's draw of the task's noise stream;
+        events: the stream of frame losses and outlier choices; memory: updated in place.
     """
+    camera, noise_std = setting.camera, setting.noise_std
     first = memory.frames == 0
     memory.frames += 1
     if camera.kind == "dropout" and not first and events.random() < camera.drop_probability:
@@ -144,14 +159,18 @@ def observe(camera: Camera, latent: np.ndarray, noise_std: np.ndarray,
         reading = latent + noise_std * standard_normal * np.where(wide, camera.outlier_scale,
                                                                   1.0)
     elif camera.kind == "finite-difference":
-        reading = _finite_difference(latent, noise_std, standard_normal, events, memory, dt)
+        reading = _finite_difference(setting, latent, standard_normal, events, memory)
     else:  # gaussian, or a delivered dropout frame
         reading = latent + noise_std * standard_normal
     memory.last_reading = reading.copy()
     return reading, True
 
 
-def _finite_difference(latent, noise_std, standard_normal, events, memory, dt):
+def _finite_difference(setting: CameraSetting, latent: np.ndarray, standard_normal: np.ndarray,
+                       events: np.random.Generator, memory: CameraMemory) -> np.ndarray:
+    """The finite-difference camera's reading (module docstring); the first frame of an
+    episode draws its virtual previous frame's noise from ``events``."""
+    noise_std, dt = setting.noise_std, setting.dt
     positions = latent[_POSITIONS] + noise_std[_POSITIONS] * standard_normal[_POSITIONS]
     previous = memory.previous_positions
     if previous is None:  # a virtual frame one step back, with its own noise

@@ -52,6 +52,7 @@ from harness.simulation.cameras import (
     FRAME_VALID_KEY,
     Camera,
     CameraMemory,
+    CameraSetting,
     canonical_camera,
     observe,
 )
@@ -242,6 +243,7 @@ class NoisyCartpoleTask(base.Task):
         self._noise_rng = np.random.default_rng(noise_seed)
         self._noise_std = observation_noise_std(self._config.noise_factor)
         self._camera = Camera.parse(self._config.camera)
+        self._camera_setting = CameraSetting(self._camera, self._noise_std, CONTROL_TIMESTEP)
         self._camera_rng = np.random.default_rng(camera_seed)
         self._camera_memory = CameraMemory()
         self._steps_taken = 0
@@ -288,8 +290,8 @@ class NoisyCartpoleTask(base.Task):
         if self._camera.kind == DEFAULT_CAMERA:  # the paper's camera, as it always was
             return collections.OrderedDict(
                 [(OBSERVATION_KEY, latent + self._noise_std * standard_normal)])
-        reading, valid = observe(self._camera, latent, self._noise_std, standard_normal,
-                                 self._camera_rng, self._camera_memory, CONTROL_TIMESTEP)
+        reading, valid = observe(self._camera_setting, latent, standard_normal,
+                                 self._camera_rng, self._camera_memory)
         observation = collections.OrderedDict([(OBSERVATION_KEY, reading)])
         if self._camera.drops_frames:
             observation[FRAME_VALID_KEY] = np.array(valid)

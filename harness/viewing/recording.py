@@ -143,20 +143,20 @@ def _log_scene_over_time(recording: rr.RecordingStream, episode: Episode, l: flo
             )
 
 
-def _send_series(
-    recording: rr.RecordingStream,
-    entity: str,
-    times: list[rr.TimeColumn],
-    values: np.ndarray,
-    color: tuple[int, int, int],
-    name: str,
-    as_points: bool = False,
-) -> None:
-    style = (
-        rr.SeriesPoints(colors=[color], names=[name], marker_sizes=[2.0])
-        if as_points
-        else rr.SeriesLines(colors=[color], names=[name])
-    )
+def _lines(color: tuple[int, int, int], name: str) -> rr.SeriesLines:
+    """The style of a series drawn as a line (a continuous quantity)."""
+    return rr.SeriesLines(colors=[color], names=[name])
+
+
+def _points(color: tuple[int, int, int], name: str) -> rr.SeriesPoints:
+    """The style of a series drawn as points (noisy readings, frame flags)."""
+    return rr.SeriesPoints(colors=[color], names=[name], marker_sizes=[2.0])
+
+
+def _send_series(recording: rr.RecordingStream, entity: str, times: list[rr.TimeColumn],
+                 values: np.ndarray, style: rr.SeriesLines | rr.SeriesPoints) -> None:
+    """Log ``style`` once (static) and ``values`` as the scalar column of ``entity`` over
+    ``times``."""
     recording.log(entity, style, static=True)
     recording.send_columns(
         entity, indexes=times, columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64))
@@ -169,29 +169,29 @@ def _log_time_series(recording: rr.RecordingStream, episode: Episode) -> None:
         rr.TimeColumn("sim_time", duration=time_ns.astype("timedelta64[ns]")),
         rr.TimeColumn("step", sequence=np.arange(episode.num_states)),
     ]
-    _send_series(recording, "cost", times, episode.cost, COST_COLOR, "cost")
+    _send_series(recording, "cost", times, episode.cost, _lines(COST_COLOR, "cost"))
     if episode.frame_valid is not None:  # a camera that loses frames: 1 delivered, 0 lost
         _send_series(recording, "camera/frame_valid", times,
-                     episode.frame_valid.astype(np.float64), OBSERVED_COLOR, "frame delivered",
-                     as_points=True)
+                     episode.frame_valid.astype(np.float64),
+                     _points(OBSERVED_COLOR, "frame delivered"))
     action = np.asarray(episode.action, dtype=np.float64)
     action_times = [  # the last state has no action
         rr.TimeColumn("sim_time", duration=time_ns[:-1].astype("timedelta64[ns]")),
         rr.TimeColumn("step", sequence=np.arange(episode.num_steps)),
     ]
     for column, name in enumerate(_action_names(action.shape[1])):
-        _send_series(recording, f"action/{name}", action_times, action[:, column], ACTION_COLOR,
-                     name)
+        _send_series(recording, f"action/{name}", action_times, action[:, column],
+                     _lines(ACTION_COLOR, name))
     for dim, name in enumerate(STATE_NAMES):
         _send_series(recording, f"state/{name}/latent", times, episode.latent_state[:, dim],
-                     LATENT_POLE_COLOR, f"{name} latent")
+                     _lines(LATENT_POLE_COLOR, f"{name} latent"))
         _send_series(recording, f"state/{name}/observed", times, episode.observation[:, dim],
-                     OBSERVED_COLOR, f"{name} observed", as_points=True)
+                     _points(OBSERVED_COLOR, f"{name} observed"))
         if episode.has_belief:
             _send_series(recording, f"state/{name}/belief_mean", times,
-                         episode.belief_mean[:, dim], BELIEF_COLOR, f"{name} belief mean")
+                         episode.belief_mean[:, dim], _lines(BELIEF_COLOR, f"{name} belief mean"))
             _send_series(recording, f"belief/variance/{name}", times,
-                         episode.belief_cov[:, dim, dim], BELIEF_COLOR, f"var {name}")
+                         episode.belief_cov[:, dim, dim], _lines(BELIEF_COLOR, f"var {name}"))
 
 
 def recording_id_for(source: Path, position: int, episode: Episode) -> str:
