@@ -232,11 +232,13 @@ def _common_dataset_cost_figures(data: CommonDataset, stats: CommonDatasetStatis
     fig.band_figure(path, [_method_band(m, i, t, job.predicted_cost_mean,
                                         np.sqrt(np.maximum(job.predicted_cost_var, 0.0)))
                            for i, (m, job) in enumerate(jobs.items())],
-                    "Predicted cost per timestep (paper Fig. 5)", "timestep t", "cost", start)
+                    fig.Labels("Predicted cost per timestep (paper Fig. 5)", "timestep t",
+                               "cost"), start)
     path, fig6 = _figure_path(out, "common-dataset_fig6_empirical_cost")
     fig.band_figure(path, [_method_band(m, i, t, *mean_sd(job.latent_cost))
                            for i, (m, job) in enumerate(jobs.items())],
-                    "Empirical cost per timestep (paper Fig. 6)", "timestep t", "cost", start)
+                    fig.Labels("Empirical cost per timestep (paper Fig. 6)", "timestep t",
+                               "cost"), start)
     return [Image(fig5, "paper Fig. 5: predicted cost per timestep, mean ± 1 sd of "
                         "each method's own prediction (Dallaire's MAP prediction has "
                         "no variance; PILCO and Deisenroth & Peters make the same "
