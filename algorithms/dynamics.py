@@ -58,6 +58,7 @@ from algorithms.core.gp import GPModel
 from algorithms.core.noise_estimate import kinematic_noise_std
 from algorithms.core.train import GPTrainConfig
 from algorithms.problem import ANGLE_INDICES, POSITION_VELOCITY_PAIRS, ControlProblem
+from algorithms.validation import integer
 
 
 @jax.tree_util.register_dataclass
@@ -157,8 +158,7 @@ class DynamicsConfig:
                      "pad_multiple", "fresh_fits", "restarts"):
             value = getattr(self, name)
             minimum = 0 if name.endswith("iterations") or name in ("fresh_fits", "restarts") else 1
-            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+            object.__setattr__(self, name, integer(name, value, minimum))
 
     def direct_config(self, iterations: int, obs_noise_std=None) -> DirectConfig:
         """The :class:`DirectConfig` of one Direct fit of ``iterations`` L-BFGS iterations

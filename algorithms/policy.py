@@ -34,6 +34,7 @@ from algorithms.core.gp import se_kernel
 from algorithms.core.linalg import cho_solve, safe_cholesky
 from algorithms.core.policy import RBFPolicy, augment
 from algorithms.problem import ANGLE_INDICES, POLICY_INPUT_INDICES, STATE_NAMES, ControlProblem
+from algorithms.validation import integer
 
 POLICY_INPUTS = ("state", "belief")
 # A BeliefPolicy's inputs as indices into augment([m; s]) = [m (4), s (4), sin m_1, cos m_1]:
@@ -64,9 +65,7 @@ class PolicyConfig:
     pseudo_noise_std: float = 0.01
 
     def __post_init__(self) -> None:
-        if isinstance(self.num_basis, bool) or not isinstance(self.num_basis, int) \
-                or self.num_basis < 1:
-            raise ValueError(f"num_basis must be an integer >= 1, got {self.num_basis!r}")
+        object.__setattr__(self, "num_basis", integer("num_basis", self.num_basis, 1))
         for name in ("target_std", "pseudo_noise_std"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

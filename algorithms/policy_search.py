@@ -42,6 +42,7 @@ from algorithms.policy import (
     rbf_policy,
 )
 from algorithms.problem import ControlProblem
+from algorithms.validation import fresh_seed_sequence, integer
 
 
 @dataclass(frozen=True)
@@ -78,9 +79,7 @@ class PolicySearchConfig:
             raise ValueError(f"exploration must be finite, got {self.exploration!r}")
         object.__setattr__(self, "exploration", float(self.exploration))
         for name, minimum in (("max_iterations", 0), ("history_size", 1), ("restarts", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+            object.__setattr__(self, name, integer(name, getattr(self, name), minimum))
 
 
 @dataclass(frozen=True)
@@ -176,7 +175,7 @@ def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
             return None
 
     results = [search(params0)]
-    fresh = _fresh(seed).spawn(config.restarts) if config.restarts else []
+    fresh = fresh_seed_sequence(seed).spawn(config.restarts) if config.restarts else []
     for child in fresh:
         if not _restart_needed(results, config, problem.horizon + 1):
             break
@@ -236,8 +235,3 @@ def _clipped(params: PolicyParams, lower: PolicyParams, upper: PolicyParams) -> 
                                   params, lower, upper)
 
 
-def _fresh(seed: int | np.random.SeedSequence) -> np.random.SeedSequence:
-    """A new SeedSequence equal to ``seed`` (spawning never changes the caller's)."""
-    if isinstance(seed, np.random.SeedSequence):
-        return np.random.SeedSequence(seed.entropy, spawn_key=seed.spawn_key)
-    return np.random.SeedSequence(seed)

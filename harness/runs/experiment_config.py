@@ -30,6 +30,7 @@ from typing import Any
 from algorithms.dynamics import DynamicsConfig
 from algorithms.policy import PolicyConfig
 from algorithms.policy_search import PolicySearchConfig
+from algorithms.validation import integer
 from harness.runs.config import RunConfig
 from harness.runs.presets import PRESETS, build_run_config, merge, read_config_file
 
@@ -71,9 +72,7 @@ class ExperimentSizes:
     def __post_init__(self) -> None:
         for name in ("dataset_episodes", "rl_episodes", "sweep_episodes",
                      "dataset_dynamics_workers"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"experiment {name} must be an integer >= 1, got {value!r}")
+            object.__setattr__(self, name, integer(f"experiment {name}", getattr(self, name), 1))
         levels = self.noise_levels
         if isinstance(levels, str) or not hasattr(levels, "__iter__"):
             raise ValueError(f"experiment noise_levels must be a list of numbers, got {levels!r}")

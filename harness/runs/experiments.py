@@ -147,21 +147,19 @@ BENCHMARK_ROWS = (
     BenchmarkRow("learning-policy-restarts", "filtered-pilco", 3.0,
                  {**_learner(), "search": {"restarts": 2, "restart_above": 0.75}},
                  seeds=(4, 8, 5, 3, 9)),
-    # Against the model's errors near the top (docs/findings.md, 2026-12-22): twice the
-    # pseudo-inputs (stopped after two seeds: 2-3x the Direct fit's time, no seed sooner); a
-    # pessimistic search (b = 0.5, the predicted cost's sd penalised, against the optimiser's
-    # curse: it favours the hanging pole, whose cost has no spread; stopped after one seed); an
-    # optimistic one (b = -0.2, as PILCO's exploration term; stopped after three seeds, which
-    # learnt at the same episodes as ``learning``).
+    # Against the model's errors near the top: twice the pseudo-inputs, a pessimistic search
+    # (b = 0.5: the predicted cost's sd penalised, against the optimiser's curse) and an
+    # optimistic one (b = -0.2, PILCO's exploration term); each stopped early, for the reasons
+    # in docs/findings.md (2026-12-22).
     BenchmarkRow("learning-inducing-100", "filtered-pilco", 3.0, _learner(num_inducing=100),
                  seed_count=2),
     BenchmarkRow("learning-pessimistic", "filtered-pilco", 3.0,
                  {**_learner(), "search": {"exploration": 0.5}}, seeds=(1,)),
     BenchmarkRow("learning-optimistic", "filtered-pilco", 3.0,
                  {**_learner(), "search": {"exploration": -0.2}}, seed_count=3),
-    # Against the cart's drift under the learner's cost (docs/findings.md, 2026-12-22): the
-    # cost's pole length between the authors' 0.5 m (sharp in the angle, lenient on a cart
-    # carried off with the pole tilted back over the goal) and the task's 0.2 m.
+    # Against the cart's drift under the learner's cost: the cost's pole length between the
+    # authors' 0.5 m (sharp in the angle, lenient on a cart carried off with the pole tilted
+    # back over the goal) and the task's 0.2 m.
     BenchmarkRow("learning-pole-0.35", "filtered-pilco", 3.0,
                  {**_learner(), "policy_cost_pole_length": 0.35}),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),

@@ -46,6 +46,7 @@ from rich.progress import (
 )
 
 from algorithms.problem import CONTROL_RATE_HZ
+from algorithms.validation import integer
 from harness.records.files import (
     differences,
     identity,
@@ -95,12 +96,7 @@ class SimulationConfig:
 
     def __post_init__(self) -> None:
         for name, minimum in (("episodes", 1), ("seed", 0), ("steps", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-                raise ValueError(f"{name} must be an integer, got {value!r}")
-            if value < minimum:
-                raise ValueError(f"{name} must be >= {minimum}, got {value}")
-            object.__setattr__(self, name, int(value))
+            object.__setattr__(self, name, integer(name, getattr(self, name), minimum))
         noise = self.noise_factor
         if isinstance(noise, bool) or not isinstance(noise, numbers.Real):
             raise ValueError(f"noise_factor must be a number, got {noise!r}")

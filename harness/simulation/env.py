@@ -47,6 +47,7 @@ from algorithms.problem import (
     saturating_cost,
 )
 from algorithms.problem import STATE_NAMES as STATE_NAMES
+from algorithms.validation import fresh_seed_sequence, integer
 from harness.simulation.cameras import (
     DEFAULT_CAMERA,
     FRAME_VALID_KEY,
@@ -116,13 +117,7 @@ class TaskConfig:
     def __post_init__(self) -> None:
         _finite_real("noise_factor", self.noise_factor, minimum=0.0)
         object.__setattr__(self, "camera", canonical_camera(self.camera))
-        if isinstance(self.episode_steps, bool) or not isinstance(
-            self.episode_steps, numbers.Integral
-        ):
-            raise ValueError(f"episode_steps must be an integer, got {self.episode_steps!r}")
-        if self.episode_steps < 1:
-            raise ValueError(f"episode_steps must be >= 1, got {self.episode_steps}")
-        object.__setattr__(self, "episode_steps", int(self.episode_steps))
+        object.__setattr__(self, "episode_steps", integer("episode_steps", self.episode_steps, 1))
         object.__setattr__(self, "initial_mean", _state_vector("initial_mean", self.initial_mean))
         if isinstance(self.initial_std, numbers.Real):
             std = _finite_real("initial_std", self.initial_std, minimum=0.0)
@@ -236,7 +231,7 @@ class NoisyCartpoleTask(base.Task):
         self._config = config if config is not None else TaskConfig()
         # The fourth stream (frame losses, outlier choices) leaves the first three as they were.
         initial_state_seed, noise_seed, legacy_seed, camera_seed = (
-            _fresh_seed_sequence(seed).spawn(4))
+            fresh_seed_sequence(seed).spawn(4))
         # dm_control's own RandomState (Task.random) is unused here but seeded all the same.
         super().__init__(random=np.random.RandomState(np.random.MT19937(legacy_seed)))
         self._initial_state_rng = np.random.default_rng(initial_state_seed)
@@ -382,19 +377,6 @@ def _validated_action(action: Any) -> np.ndarray:
     if not np.all(np.isfinite(force)):
         raise ValueError(f"action must be finite, got {force[0]}")
     return force
-
-
-def _fresh_seed_sequence(seed: SeedLike) -> np.random.SeedSequence:
-    """A new SeedSequence equal to ``seed``, so spawning never mutates the caller's object."""
-    if isinstance(seed, np.random.SeedSequence):
-        return np.random.SeedSequence(
-            entropy=seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size
-        )
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-        raise ValueError(f"seed must be an int or np.random.SeedSequence, got {seed!r}")
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    return np.random.SeedSequence(int(seed))
 
 
 def _find_named(root: ElementTree.Element, tag: str, name: str) -> ElementTree.Element:
