@@ -270,6 +270,14 @@ def _add_viewing_arguments(commands) -> None:
     report.add_argument("--out", type=Path, default=None,
                         help="the report folder (default: <first folder>/report)")
 
+    prune = commands.add_parser(
+        "prune", help="shrink finished learning runs of experiments to what the report reads",
+        description="For every finished learning run of the experiment folders: keep its "
+                    "configuration, summaries, job record and an evaluation digest (what the "
+                    "report reads); remove its MCAP logs, checkpoints, evaluations and figures, "
+                    "which a rerun of the job recreates bit for bit (harness/runs/prune.py).")
+    prune.add_argument("folders", type=Path, nargs="+", help="experiment folders")
+
     bench = commands.add_parser("bench", help="performance figures as JSON")
     bench.add_argument("targets", nargs="*", metavar="TARGET",
                        help="env, core and/or belief (default: everything)")
@@ -329,6 +337,15 @@ def _run_report(args: argparse.Namespace) -> None:
     print(f"wrote {out / 'report.md'} and {out / 'report.html'}")
 
 
+def _run_prune(args: argparse.Namespace) -> None:
+    from harness.runs.prune import prune_experiment
+
+    for folder in args.folders:
+        pruned = prune_experiment(folder)
+        print(f"{folder}: pruned {len(pruned)} finished learning run(s)"
+              + (f": {', '.join(pruned)}" if pruned else ""))
+
+
 def _run_bench(args: argparse.Namespace) -> None:
     from harness.bench.run import run_benchmarks
 
@@ -361,6 +378,7 @@ _COMMANDS = {
     "run": _run_run,
     "experiment": _run_experiment,
     "report": _run_report,
+    "prune": _run_prune,
     "bench": _run_bench,
     "replay": _run_replay,
     "render": _run_render,

@@ -335,6 +335,41 @@ def _copy(source: Path, tmp_path: Path) -> Path:
     return target
 
 
+def test_a_pruned_experiment_reports_the_same_arrays_and_resumes_as_done(
+        tmp_path, experiments, report, capsys):
+    """``fpilco prune`` keeps of each finished learning run what the report reads: the
+    report's arrays are those of the whole folder, nothing is left to rerun, a second prune
+    does nothing, and an unfinished run is left whole."""
+    from harness.runs.prune import PRUNED_FOLDERS, prune_experiment
+    from harness.runs.runner import run_experiment
+
+    folder = _copy(experiments["full-rl"], tmp_path)
+    jobs = sorted(p.name for p in (folder / "jobs").iterdir())
+    assert main(["prune", str(folder)]) == 0
+    assert f"pruned {len(jobs)} finished learning run(s): {', '.join(jobs)}" in \
+        capsys.readouterr().out
+    for job in jobs:
+        assert not any((folder / "jobs" / job / name).exists() for name in PRUNED_FOLDERS)
+        assert (folder / "jobs" / job / "evaluation_digest.npz").is_file()
+    out = build_report([folder], tmp_path / "pruned-report")
+    with np.load(out / "data" / "full-rl.npz") as pruned, \
+            np.load(report / "data" / "full-rl.npz") as whole:
+        assert sorted(pruned.files) == sorted(whole.files)
+        for name in whole.files:
+            np.testing.assert_array_equal(pruned[name], whole[name])
+    assert prune_experiment(folder) == []
+    messages = []
+    run_experiment("full-rl", folder, preset="smoke", progress=False, log=messages.append)
+    assert messages == [f"full-rl: all {len(jobs)} jobs already done in {folder}"]
+    unfinished = _copy(experiments["full-rl"], tmp_path / "unfinished")
+    (unfinished / "jobs" / jobs[0] / "job.json").unlink()
+    assert jobs[0] not in prune_experiment(unfinished)
+    assert all((unfinished / "jobs" / jobs[0] / name).exists()
+               for name in ("episodes", "evaluations", "checkpoints"))
+    with pytest.raises(ValueError, match="not an fpilco experiment folder"):
+        prune_experiment(folder / "jobs")
+
+
 def test_bad_folders_are_refused_clearly(tmp_path, experiments):
     out = tmp_path / "out"
     with pytest.raises(ValueError, match="does not exist"):

@@ -110,6 +110,29 @@ def _preset_config(record: dict[str, Any], preset: str) -> bool:
 def load_experiment(folder: Path | str) -> Experiment:
     """Read and check an experiment folder (module docstring for the refusals)."""
     folder = Path(folder)
+    record, spec = load_experiment_record(folder)
+    name = spec.name
+    expected = [job.job_id for job in jobs_of(spec)]
+    missing = [job_id for job_id in expected
+               if not (job_dir(folder, job_id) / JOB_FILE).is_file()]
+    if name == PARTIAL_EXPERIMENT:  # grows over sessions: its report lists what is missing
+        expected = [job_id for job_id in expected if job_id not in missing]
+        missing = []
+    if missing:
+        shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more"
+                                           if len(missing) > 12 else "")
+        raise ValueError(
+            f"experiment {name} in {folder} is incomplete: {len(missing)} of {len(expected)} "
+            f"jobs are not finished (no {JOB_FILE}): {shown}; run "
+            f"`{command_line(record, folder)}` again to finish it")
+    jobs = {job_id: read_json(job_dir(folder, job_id) / JOB_FILE, f"job {job_id}")
+            for job_id in expected}
+    return Experiment(folder, record, spec, jobs)
+
+
+def load_experiment_record(folder: Path) -> tuple[dict[str, Any], ExperimentSpec]:
+    """The checked ``experiment.json`` of ``folder`` and the spec it asks for, finished or
+    not (a foreign or corrupt folder is refused with a ``ValueError``)."""
     if not folder.exists():
         raise ValueError(f"{folder} does not exist")
     if not folder.is_dir():
@@ -138,22 +161,7 @@ def load_experiment(folder: Path | str) -> Experiment:
     spec = ExperimentSpec(name=name, preset=str(record.get("preset", "paper")),
                           seeds=tuple(int(s) for s in record.get("seeds") or (0,)),
                           config=_config(record, path))
-    expected = [job.job_id for job in jobs_of(spec)]
-    missing = [job_id for job_id in expected
-               if not (job_dir(folder, job_id) / JOB_FILE).is_file()]
-    if name == PARTIAL_EXPERIMENT:  # grows over sessions: its report lists what is missing
-        expected = [job_id for job_id in expected if job_id not in missing]
-        missing = []
-    if missing:
-        shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more"
-                                           if len(missing) > 12 else "")
-        raise ValueError(
-            f"experiment {name} in {folder} is incomplete: {len(missing)} of {len(expected)} "
-            f"jobs are not finished (no {JOB_FILE}): {shown}; run "
-            f"`{command_line(record, folder)}` again to finish it")
-    jobs = {job_id: read_json(job_dir(folder, job_id) / JOB_FILE, f"job {job_id}")
-            for job_id in expected}
-    return Experiment(folder, record, spec, jobs)
+    return record, spec
 
 
 def _kind_of(path: Path) -> str | None:
@@ -306,6 +314,44 @@ def read_summaries(experiment: Experiment, job_id: str) -> list[dict[str, Any]]:
     return summaries
 
 
+DIGEST_FILE = "evaluation_digest.npz"
+DIGEST_ARRAYS = ("episodes", "predicted_cost_mean", "predicted_cost_var", "total_cost",
+                 "window_mean", "mean_cost")
+
+
+def evaluation_digest(folder: Path, episodes: list[int], what: str) -> dict[str, np.ndarray]:
+    """What the report reads of a learning run's per-episode evaluations
+    (``evaluations/episode_<i>.npz`` of each of ``episodes``): the episodes, the prediction
+    per timestep ``(E, T+1)``, each execution's loss and window mean cost ``(E, n)`` and the
+    mean cost per timestep ``(E, T+1)``. A pruned run keeps it as ``evaluation_digest.npz``
+    (:func:`harness.runs.prune.prune_experiment`) in place of the evaluations."""
+    columns: dict[str, list] = {key: [] for key in DIGEST_ARRAYS}
+    for index in episodes:
+        path = folder / EVALUATION_FOLDER / f"{episode_file(index)}.npz"
+        arrays = read_arrays(path, EVALUATION_ARRAYS, f"episode {index} of {what}")
+        cost = arrays["latent_cost"]
+        columns["episodes"].append(index)
+        columns["predicted_cost_mean"].append(arrays["predicted_cost_mean"])
+        columns["predicted_cost_var"].append(arrays["predicted_cost_var"])
+        columns["total_cost"].append(cost.sum(axis=1))
+        columns["window_mean"].append(second_half(cost).mean(axis=1))
+        columns["mean_cost"].append(cost.mean(axis=0))
+    return {key: np.asarray(value) for key, value in columns.items()}
+
+
+def _stored_digest(folder: Path, episodes: list[int], what: str) -> dict[str, np.ndarray]:
+    """The run's ``evaluation_digest.npz`` if it was pruned (checked against its episodes),
+    else the digest of its evaluation files."""
+    path = folder / DIGEST_FILE
+    if not path.exists():
+        return evaluation_digest(folder, episodes, what)
+    digest = read_arrays(path, DIGEST_ARRAYS, what)
+    if digest["episodes"].tolist() != episodes:
+        raise ValueError(f"{path} holds episodes {digest['episodes'].tolist()}, its "
+                         f"summary.jsonl {episodes}; the report needs them to agree for {what}")
+    return digest
+
+
 def read_run(experiment: Experiment, job_id: str) -> RunData:
     folder = experiment.job_dir(job_id)
     what = f"learning run {job_id} of {experiment.folder}"
@@ -315,31 +361,21 @@ def read_run(experiment: Experiment, job_id: str) -> RunData:
     if not learning:
         raise ValueError(f"{summary_path} holds no learning episode; the report needs them "
                          f"for {what}")
-    columns: dict[str, list] = {key: [] for key in (
-        "episodes", "predicted_total", "predicted_cost_mean", "predicted_cost_var",
-        "total_cost", "window_mean", "mean_cost", "dynamics_s", "policy_s")}
+    columns: dict[str, list] = {key: [] for key in ("predicted_total", "dynamics_s",
+                                                    "policy_s")}
     for summary in learning:
-        index = int(summary["episode"])
-        path = folder / EVALUATION_FOLDER / f"{episode_file(index)}.npz"
-        arrays = read_arrays(path, EVALUATION_ARRAYS, f"episode {index} of {what}")
-        cost = arrays["latent_cost"]
         try:
             columns["predicted_total"].append(_number(summary["policy"]["predicted_total_cost"]))
             columns["dynamics_s"].append(float(summary["timing"]["dynamics_s"]))
             columns["policy_s"].append(float(summary["timing"]["policy_s"]))
         except (KeyError, TypeError) as error:
-            raise ValueError(f"{summary_path}: episode {index} lacks {error}; the report needs "
-                             f"it for {what}") from error
-        columns["episodes"].append(index)
-        columns["predicted_cost_mean"].append(arrays["predicted_cost_mean"])
-        columns["predicted_cost_var"].append(arrays["predicted_cost_var"])
-        columns["total_cost"].append(cost.sum(axis=1))
-        columns["window_mean"].append(second_half(cost).mean(axis=1))
-        columns["mean_cost"].append(cost.mean(axis=0))
+            raise ValueError(f"{summary_path}: episode {summary.get('episode')} lacks {error}; "
+                             f"the report needs it for {what}") from error
+    digest = _stored_digest(folder, [int(s["episode"]) for s in learning], what)
     record = experiment.jobs[job_id]
     return RunData(job_id=job_id, algorithm=str(config.get("algorithm")),
                    noise_factor=float(config.get("noise_factor", np.nan)),
-                   seed=int(config.get("seed", 0)),
+                   seed=int(config.get("seed", 0)), **digest,
                    **{key: np.asarray(value) for key, value in columns.items()},
                    wall_time_s=float(record.get("wall_time_s", 0.0)))
 
