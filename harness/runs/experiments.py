@@ -159,9 +159,9 @@ BENCHMARK_ROWS = (
                  {**_learner(), "search": {"exploration": -0.2}}, seed_count=3),
     # Against the cart's drift under the learner's cost: the cost's pole length between the
     # authors' 0.5 m (sharp in the angle, lenient on a cart carried off with the pole tilted
-    # back over the goal) and the task's 0.2 m.
+    # back over the goal) and the task's 0.2 m; stopped early (docs/findings.md, 2026-12-22).
     BenchmarkRow("learning-pole-0.35", "filtered-pilco", 3.0,
-                 {**_learner(), "policy_cost_pole_length": 0.35}),
+                 {**_learner(), "policy_cost_pole_length": 0.35}, seed_count=3),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
