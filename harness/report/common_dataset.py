@@ -186,8 +186,8 @@ def render_common_dataset(data: CommonDatasets, out: Path, document: Document,
     document.add(Heading(1, "Common data set (paper section 6.1)"),
                  Paragraph(_common_dataset_intro(data, first_stats)))
     level = 2
-    if len(data.sets) > 1:
-        spread = _spread(stats)
+    spread = _spread(stats) if len(data.sets) > 1 else None
+    if spread is not None:
         document.add(Paragraph(_spread_finding(spread)), *_spread_blocks(spread),
                      Heading(2, f"The data set of seed {first.seed} in detail"))
         level = 3
@@ -202,8 +202,8 @@ def render_common_dataset(data: CommonDatasets, out: Path, document: Document,
     for seed, one in list(data.sets.items())[1:]:
         arrays.update({f"seed{seed}/{key}": value
                        for key, value in _common_dataset_arrays(one, stats[seed]).items()})
-    if len(data.sets) > 1:
-        arrays.update(_spread_arrays(_spread(stats)))
+    if spread is not None:
+        arrays.update(_spread_arrays(spread))
     return arrays
 
 
