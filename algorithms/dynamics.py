@@ -106,6 +106,12 @@ class DynamicsConfig:
         restarts: extra Direct fits per episode, each afresh from an autoregressive GP with
             another seed; the fit with the lowest final loss is kept (0: one fit, the
             authors'). See the module docstring for why.
+        keep: with ``restarts``, ``"best"`` (default) keeps the fit of the lowest final loss;
+            ``"all"`` keeps every fit with a finite loss as an ensemble
+            (:attr:`DynamicsFit.ensemble`), and the policy search minimises the mean of its
+            objective over them (:func:`algorithms.policy_search.optimise_policy`), so that a
+            policy that exploits one model's error is charged by the others. The filters and
+            the recorded prediction use the lowest-loss fit either way.
         snr_limit: the Direct objective's soft cap on each output's signal-to-noise ratios
             (``DirectConfig.snr_limit``; 2000 as the authors' code). A lower cap keeps the
             pseudo-noise from vanishing, which bounds the condition number of the model's
@@ -132,8 +138,11 @@ class DynamicsConfig:
     restarts: int = 0
     snr_limit: float = 2000.0
     obs_noise: Literal["learnt", "estimated", "known"] = "learnt"
+    keep: Literal["best", "all"] = "best"
 
     def __post_init__(self) -> None:
+        if self.keep not in ("best", "all"):
+            raise ValueError(f"keep must be 'best' or 'all', got {self.keep!r}")
         if self.obs_noise not in OBS_NOISE_MODES:
             raise ValueError(f"obs_noise must be one of {', '.join(map(repr, OBS_NOISE_MODES))}, "
                              f"got {self.obs_noise!r}")
@@ -159,6 +168,9 @@ class DynamicsConfig:
             value = getattr(self, name)
             minimum = 0 if name.endswith("iterations") or name in ("fresh_fits", "restarts") else 1
             object.__setattr__(self, name, integer(name, value, minimum))
+        if self.keep == "all" and (self.method != "direct" or self.restarts == 0):
+            raise ValueError("keep='all' keeps the Direct fits of the restarts as an ensemble: "
+                             "it needs method='direct' and restarts >= 1 (--dynamics-restarts)")
 
     def direct_config(self, iterations: int, obs_noise_std=None) -> DirectConfig:
         """The :class:`DirectConfig` of one Direct fit of ``iterations`` L-BFGS iterations
@@ -205,11 +217,19 @@ class DynamicsFit:
         dynamics: the learnt :class:`Dynamics`.
         direct_params: the Direct method's parameters (None for ``"fitc"``).
         report: JSON-able facts of the fit (time, iterations, losses, learnt noise).
+        ensemble: with ``DynamicsConfig.keep="all"``, the :class:`Dynamics` of every fit of
+            the episode with a finite loss, ``dynamics`` first (empty: the one model).
     """
 
     dynamics: Dynamics
     direct_params: DirectParams | None
     report: dict = field(default_factory=dict)
+    ensemble: tuple[Dynamics, ...] = ()
+
+    @property
+    def models(self) -> tuple[Dynamics, ...]:
+        """The models the policy search averages over: the ensemble, else ``dynamics``."""
+        return self.ensemble if self.ensemble else (self.dynamics,)
 
 
 def capacity_for(num_trajectories: int, pad_multiple: int) -> int:
@@ -307,7 +327,7 @@ def _learn_direct(data: TrajectoryData, problem: ControlProblem, config: Dynamic
     losses = [r.final_loss if np.isfinite(r.final_loss) else np.inf for r in results]
     chosen = int(np.argmin(losses))
     result = results[chosen]
-    dynamics = Dynamics(result.model, jnp.asarray(result.Seps), jnp.asarray(result.Sw))
+    dynamics = _dynamics_of(result)
     report = {
         "method": "direct",
         "warm_start": "none" if warm is None or chosen > 0 else config.warm_start,
@@ -329,7 +349,23 @@ def _learn_direct(data: TrajectoryData, problem: ControlProblem, config: Dynamic
     if config.restarts:
         report["fit_losses"] = [float(r.final_loss) for r in results]
         report["chosen_fit"] = chosen
-    return DynamicsFit(dynamics, result.params, report)
+    ensemble = ()
+    if config.keep == "all":
+        shapes = _shapes(dynamics)  # a warm start from a smaller fit cannot be stacked
+        others = [i for i in range(len(results)) if i != chosen and np.isfinite(losses[i])
+                  and _shapes(_dynamics_of(results[i])) == shapes]
+        ensemble = (dynamics, *(_dynamics_of(results[i]) for i in others))
+        report["ensemble_fits"] = [chosen, *others]
+    return DynamicsFit(dynamics, result.params, report, ensemble)
+
+
+def _shapes(dynamics: Dynamics) -> list:
+    return [np.shape(leaf) for leaf in jax.tree_util.tree_leaves(dynamics)]
+
+
+def _dynamics_of(result) -> Dynamics:
+    """The :class:`Dynamics` of one Direct training result."""
+    return Dynamics(result.model, jnp.asarray(result.Seps), jnp.asarray(result.Sw))
 
 
 def _warm_start(config: DynamicsConfig, start: FitStart) -> DirectWarmStart | None:

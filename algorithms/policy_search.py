@@ -23,6 +23,7 @@ already saturates at ``|r| = pi/2``), centres within ``[-100, 100]`` per input.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -133,36 +134,69 @@ def _total_cost(method, problem, pseudo_noise_std, exploration, params, dynamics
     return search_objective(method.predict(policy, dynamics, problem), exploration)
 
 
+def _ensemble_cost(method, problem, pseudo_noise_std, exploration, params, stacked):
+    """The mean of :func:`_total_cost` over models stacked along a leading axis."""
+    costs = jax.vmap(lambda dynamics: _total_cost(method, problem, pseudo_noise_std,
+                                                  exploration, params, dynamics))(stacked)
+    return jnp.mean(costs)
+
+
 # One compilation per (method, problem, pseudo-noise, exploration) and parameter shapes.
 _value_and_grad = jax.jit(jax.value_and_grad(_total_cost, argnums=4),
                           static_argnums=(0, 1, 2, 3))
+_ensemble_value_and_grad = jax.jit(jax.value_and_grad(_ensemble_cost, argnums=4),
+                                   static_argnums=(0, 1, 2, 3))
 
 
-def value_and_gradient(method: Method, params: PolicyParams, dynamics: Dynamics,
-                       problem: ControlProblem, pseudo_noise_std: float = 0.01,
-                       exploration: float = 0.0):
-    """The search objective of ``params`` and its gradient (:func:`search_objective`)."""
-    return _value_and_grad(method, problem, pseudo_noise_std, float(exploration), params,
-                           dynamics)
+def stacked_models(models: Sequence[Dynamics]) -> Dynamics:
+    """``models`` (of equal shapes, as the fits of one episode) stacked along a new leading
+    axis, for the ensemble objective."""
+    return jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *models)
+
+
+def value_and_gradient(method: Method, params: PolicyParams,
+                       dynamics: Dynamics | Sequence[Dynamics], problem: ControlProblem,
+                       pseudo_noise_std: float = 0.01, exploration: float = 0.0):
+    """The search objective of ``params`` and its gradient (:func:`search_objective`); for
+    several models, the mean of their objectives (:func:`optimise_policy`)."""
+    objective, argument = _objective_of(dynamics)
+    return objective(method, problem, pseudo_noise_std, float(exploration), params, argument)
+
+
+def _objective_of(dynamics: Dynamics | Sequence[Dynamics]):
+    """The compiled value-and-gradient for one model or an ensemble, and its model argument
+    (the one model, or the ensemble stacked)."""
+    models = (dynamics,) if isinstance(dynamics, Dynamics) else tuple(dynamics)
+    if not models:
+        raise ValueError("the policy objective needs at least one dynamics model")
+    if len(models) == 1:
+        return _value_and_grad, models[0]
+    return _ensemble_value_and_grad, stacked_models(models)
 
 
 def compile_count() -> int:
     """Compiled versions of the policy objective in this process (for run reports)."""
-    return int(_value_and_grad._cache_size())
+    return int(_value_and_grad._cache_size() + _ensemble_value_and_grad._cache_size())
 
 
-def optimise_policy(method: Method, params0: PolicyParams, dynamics: Dynamics,
-                    problem: ControlProblem, config: PolicySearchConfig = PolicySearchConfig(),
+def optimise_policy(method: Method, params0: PolicyParams,
+                    dynamics: Dynamics | Sequence[Dynamics], problem: ControlProblem,
+                    config: PolicySearchConfig = PolicySearchConfig(),
                     policy_config: PolicyConfig | None = None,
                     seed: int | np.random.SeedSequence = 0) -> PolicySearchResult:
     """Minimise ``method``'s predicted total cost from ``params0`` (and up to
-    ``config.restarts`` fresh starts drawn from ``seed``, :func:`_restart_needed`)."""
+    ``config.restarts`` fresh starts drawn from ``seed``, :func:`_restart_needed`).
+
+    ``dynamics``: one model, or several of equal shapes (an ensemble,
+    ``DynamicsConfig.keep="all"``), whose objectives are averaged: the search then minimises
+    ``(1/K) sum_k J_k(params)``, and every cost it reports is that mean."""
     start_time = time.perf_counter()
     policy_config = PolicyConfig() if policy_config is None else policy_config
     static = (method, problem, policy_config.pseudo_noise_std, config.exploration)
+    objective, argument = _objective_of(dynamics)
 
     def value_and_grad(params):
-        return _value_and_grad(*static, params, dynamics)
+        return objective(*static, params, argument)
 
     lbfgs = LBFGSConfig(max_iterations=config.max_iterations, history_size=config.history_size)
     lower, upper = _safety_box(params0)

@@ -89,6 +89,10 @@ _RUN_OPTIONS: tuple[tuple[str, str, str, dict], ...] = (
     ("dynamics", "--dynamics-restarts", "dynamics.restarts",
      {"type": _non_negative_int,
       "help": "extra fresh Direct fits per episode; the lowest loss is kept (0)"}),
+    ("dynamics", "--dynamics-keep", "dynamics.keep",
+     {"choices": ("best", "all"),
+      "help": "with --dynamics-restarts: keep the lowest-loss fit (best) or every fit, the "
+              "policy search minimising the mean predicted cost over them (all)"}),
     ("dynamics", "--dynamics-obs-noise", "dynamics.obs_noise",
      {"choices": ("learnt", "estimated", "known"),
       "help": "the camera noise: learnt with the dynamics (the paper), estimated from the "

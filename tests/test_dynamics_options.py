@@ -36,6 +36,23 @@ def test_restarts_keep_the_fit_with_the_lowest_loss_and_the_first_is_the_plain_f
     assert fit.report["chosen_fit"] == int(np.argmin(losses))
     assert fit.report["final_loss"] == min(losses)
     assert "fit_losses" not in plain.report
+    assert fit.ensemble == () and fit.models == (fit.dynamics,)
+    kept = learn_dynamics(TrajectoryData(Z, U), problem, replace(SMALL, restarts=2, keep="all"),
+                          FitStart(seed=3))
+    assert kept.report["fit_losses"] == losses  # the same fits, all kept
+    order = kept.report["ensemble_fits"]
+    assert order[0] == fit.report["chosen_fit"] and sorted(order) == [0, 1, 2]
+    assert kept.models[0] is kept.dynamics and len(kept.models) == 3
+    for a, b in zip(kept.models[1:], kept.models[2:], strict=False):
+        assert not np.array_equal(a.model.beta, b.model.beta)  # distinct fits
+    np.testing.assert_array_equal(kept.dynamics.model.beta, fit.dynamics.model.beta)
+
+
+@pytest.mark.parametrize("options", [{"keep": "every"}, {"keep": "all"},
+                                     {"keep": "all", "restarts": 1, "method": "fitc"}])
+def test_an_ensemble_needs_restarts_of_the_direct_fit(options):
+    with pytest.raises(ValueError, match="keep"):
+        DynamicsConfig(**options)
 
 
 def test_a_warm_started_fit_competes_with_fresh_ones(data):

@@ -307,3 +307,40 @@ def test_the_filtered_prediction_of_a_camera_that_loses_frames():
     for bad in (-0.1, 1.5, True):
         with pytest.raises(ValueError, match="frame_loss"):
             replace_field(PROBLEM, frame_loss=bad)
+
+
+def _second_dynamics() -> Dynamics:
+    """Another model of the same shapes as :func:`_dynamics` (another seed, other noises)."""
+    model = random_fitc(seed=9, M=12)
+    Seps = jnp.diag((2 * jnp.array([0.01, 0.01, 0.3, 0.3])) ** 2)
+    return Dynamics(model, Seps, 4e-4 * jnp.eye(4))
+
+
+def test_an_ensemble_search_minimises_the_mean_of_its_models_objectives():
+    """``optimise_policy`` with several models: its objective and gradient are the mean of
+    each model's, and its search's reported costs are that mean's."""
+    from algorithms.policy_search import search_objective, value_and_gradient
+
+    method, models = get_method("filtered-pilco"), (_dynamics(), _second_dynamics())
+    small = PolicyConfig(num_basis=8)
+    params = initial_policy_params(PROBLEM, small, 7)
+    each = [value_and_gradient(method, params, model, PROBLEM) for model in models]
+    each = [(float(v), g) for v, g in each]
+    assert each[0][0] != pytest.approx(each[1][0], rel=1e-3)  # the models differ
+    value, grad = value_and_gradient(method, params, models, PROBLEM)
+    np.testing.assert_allclose(value, (each[0][0] + each[1][0]) / 2, rtol=1e-10)
+    for got, a, b in zip(jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(each[0][1]),
+                         jax.tree_util.tree_leaves(each[1][1]), strict=True):
+        np.testing.assert_allclose(got, (np.asarray(a) + np.asarray(b)) / 2, rtol=1e-8,
+                                   atol=1e-10)
+    config = PolicySearchConfig(max_iterations=8)
+    result = optimise_policy(method, params, models, PROBLEM, config, small)
+    mean = np.mean([float(search_objective(predict(method, result.params, model, PROBLEM)))
+                    for model in models])
+    assert result.predicted_cost == pytest.approx(mean, rel=1e-10)
+    assert result.predicted_cost < result.initial_cost
+    single = optimise_policy(method, params, models[0], PROBLEM, config, small)
+    alone = optimise_policy(method, params, models[:1], PROBLEM, config, small)
+    assert alone.predicted_cost == single.predicted_cost  # a one-model sequence is the model
+    with pytest.raises(ValueError, match="at least one"):
+        optimise_policy(method, params, (), PROBLEM, config, small)

@@ -25,6 +25,8 @@ OFF_DEFAULT = {
     "--dynamics-inducing": ("13", 13),
     "--dynamics-iterations": ("11", 11), "--dynamics-warm-iterations": ("6", 6),
     "--dynamics-angle-inputs": ("trig", "trig"), "--dynamics-restarts": ("2", 2),
+    # an ensemble of the restarts' fits needs restarts
+    "--dynamics-keep": (["all", "--dynamics-restarts", "1"], "all"),
     "--dynamics-obs-noise": ("known", "known"), "--dynamics-snr-limit": ("77", 77.0),
     "--dynamics-warm-start": ("none", "none"), "--dynamics-fresh-fits": ("3", 3),
     "--dynamics-workers": ("2", 2), "--policy-basis": ("12", 12),

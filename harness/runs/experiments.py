@@ -162,6 +162,10 @@ BENCHMARK_ROWS = (
     # back over the goal) and the task's 0.2 m; stopped early (docs/findings.md, 2026-12-22).
     BenchmarkRow("learning-pole-0.35", "filtered-pilco", 3.0,
                  {**_learner(), "policy_cost_pole_length": 0.35}, seed_count=3),
+    # Against the policy search's exploitation of one model's errors: two independent Direct
+    # fits per episode (the warm start or a fresh one, and a fresh one of another seed), both
+    # kept, the search minimising the mean predicted cost under the two.
+    BenchmarkRow("learning-ensemble", "filtered-pilco", 3.0, _learner(restarts=1, keep="all")),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
@@ -169,7 +173,7 @@ BENCHMARK_ROWS = (
 
 BENCHMARK_FIRST = ("learning", "learning-refresh", "learning-restart", "learning-long-fit",
                    "pilco-k1-learning", "learning-inducing-100", "learning-pessimistic",
-                   "learning-optimistic", "learning-pole-0.35")
+                   "learning-optimistic", "learning-pole-0.35", "learning-ensemble")
 
 EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark",
                "cameras")

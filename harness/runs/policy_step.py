@@ -75,12 +75,12 @@ class PolicyStepSeeds:
 
 def policy_step(learner: Learner, start: PolicyParams, fit: DynamicsFit, checkpoint: Path,
                 episode: int, seeds: PolicyStepSeeds) -> PolicyStepResult:
-    """Search from ``start`` under the model of ``fit``, save ``checkpoint`` (for
-    ``episode``: the fit's dynamics and Direct parameters, and the policy found) and execute
-    its controller once per execution seed (module docstring)."""
+    """Search from ``start`` under the model(s) of ``fit`` (``DynamicsFit.models``), save
+    ``checkpoint`` (for ``episode``: the fit's dynamics and Direct parameters, and the policy
+    found) and execute its controller once per execution seed (module docstring)."""
     method, problem, dynamics = learner.method, learner.problem, fit.dynamics
-    search = optimise_policy(method, start, dynamics, problem, learner.search, learner.policy,
-                             seeds.restarts)
+    search = optimise_policy(method, start, fit.models, problem, learner.search,
+                             learner.policy, seeds.restarts)
     prediction = recorded_prediction(learner, search.params, dynamics)
     write_checkpoint(checkpoint, CheckpointContent(
         episode=episode, method=method.name, controller=method.controller.name,
