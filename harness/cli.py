@@ -273,6 +273,9 @@ def _add_viewing_arguments(commands) -> None:
                         help="experiment folders (fpilco experiment --out ...)")
     report.add_argument("--out", type=Path, default=None,
                         help="the report folder (default: <first folder>/report)")
+    report.add_argument("--partial", action="store_true",
+                        help="an interim report of an unfinished full-rl folder: its seeds "
+                             "whose jobs are all finished")
 
     prune = commands.add_parser(
         "prune", help="shrink finished learning runs of experiments to what the report reads",
@@ -337,7 +340,7 @@ def _run_experiment(args: argparse.Namespace) -> None:
 def _run_report(args: argparse.Namespace) -> None:
     from harness.report.build import build_report
 
-    out = build_report(args.folders, args.out)
+    out = build_report(args.folders, args.out, args.partial)
     print(f"wrote {out / 'report.md'} and {out / 'report.html'}")
 
 

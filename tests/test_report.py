@@ -370,6 +370,35 @@ def test_a_pruned_experiment_reports_the_same_arrays_and_resumes_as_done(
         prune_experiment(folder / "jobs")
 
 
+def test_an_interim_report_of_full_rl_holds_its_finished_seeds_only(
+        tmp_path, experiments, report):
+    """A full-RL folder grown to seeds 0 and 1 whose seed-1 jobs are not all done: the report
+    refuses it (naming ``--partial``); with ``partial`` it is seed 0's report, arrays equal to
+    the one-seed folder's, and says it is interim and which seeds it holds."""
+    folder = _copy(experiments["full-rl"], tmp_path)
+    record_file = folder / "experiment.json"
+    record = json.loads(record_file.read_text())
+    record["seeds"] = [0, 1]  # as `--seeds 0,1` grows it, before seed 1's jobs ran
+    record_file.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match=r"incomplete: 4 of 8 .*--partial"):
+        build_report([folder], tmp_path / "refused")
+    out = build_report([folder], tmp_path / "interim", partial=True)
+    markdown = (out / "report.md").read_text()
+    assert "0 (interim: 1 of 2 seeds finished)" in markdown
+    assert "**Interim report: 1 of the experiment's 2 seeds**" in markdown
+    assert "4 jobs of the other seeds are left out" in markdown
+    with np.load(out / "data" / "full-rl.npz") as interim, \
+            np.load(report / "data" / "full-rl.npz") as whole:
+        assert sorted(interim.files) == sorted(whole.files)
+        for name in whole.files:
+            np.testing.assert_array_equal(interim[name], whole[name])
+    no_seed = _copy(experiments["full-rl"], tmp_path / "none")
+    (no_seed / "jobs" / "pilco-seed0" / "job.json").unlink()
+    with pytest.raises(ValueError, match="no seed whose jobs are all finished"):
+        build_report([no_seed], tmp_path / "none-report", partial=True)
+    assert "Interim" not in (report / "report.md").read_text()
+
+
 def test_bad_folders_are_refused_clearly(tmp_path, experiments):
     out = tmp_path / "out"
     with pytest.raises(ValueError, match="does not exist"):

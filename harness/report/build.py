@@ -35,7 +35,8 @@ SECTIONS: dict[str, tuple[Callable[[Experiment], Any], Callable[..., dict[str, n
 }
 
 
-def build_report(folders: Sequence[Path | str], out: Path | str | None = None) -> Path:
+def build_report(folders: Sequence[Path | str], out: Path | str | None = None,
+                 partial: bool = False) -> Path:
     """Write the report of the experiment ``folders`` into ``out`` (default
     ``<first folder>/report``); returns ``out``. The report folder::
 
@@ -43,6 +44,9 @@ def build_report(folders: Sequence[Path | str], out: Path | str | None = None) -
         report.html               the same content, images embedded, no external resources
         figures/<name>.png        every figure
         data/<experiment>.npz     the raw arrays each statistic is computed from
+
+    With ``partial``, an unfinished full-RL folder gives an interim report of its seeds whose
+    jobs are all finished (``load_experiment``), and the report says so.
 
     Raises:
         ValueError: no folder; a folder that is not a finished fpilco experiment, or lacks a
@@ -53,7 +57,7 @@ def build_report(folders: Sequence[Path | str], out: Path | str | None = None) -
         raise ValueError("give at least one experiment folder")
     experiments: dict[str, Experiment] = {}
     for folder in folders:
-        experiment = load_experiment(folder)
+        experiment = load_experiment(folder, partial)
         if experiment.name in experiments:
             raise ValueError(f"{experiments[experiment.name].folder} and {folder} both hold a "
                              f"{experiment.name} experiment; give one folder per experiment")
@@ -91,6 +95,15 @@ def build_report(folders: Sequence[Path | str], out: Path | str | None = None) -
 
 # -- header -----------------------------------------------------------------------------------
 
+def _seeds_text(experiment: Experiment) -> str:
+    """The seeds of the header's table; an interim report's also names those left out."""
+    seeds = ", ".join(map(str, experiment.seeds))
+    if not experiment.unfinished:
+        return seeds
+    return (f"{seeds} (interim: {len(experiment.seeds)} of {len(experiment.spec.seeds)} "
+            f"seeds finished)")
+
+
 def _header(document: Document, experiments: list[Experiment]) -> None:
     presets = {e.preset for e in experiments}
     if "smoke" in presets:
@@ -102,7 +115,7 @@ def _header(document: Document, experiments: list[Experiment]) -> None:
         document.add(Paragraph(f"Preset: **{', '.join(sorted(presets))}**."))
     document.add(Table(
         ["experiment", "folder", "preset", "seeds", "jobs", "created"],
-        [[e.name, f"`{e.folder}`", e.preset, ", ".join(map(str, e.spec.seeds)), str(len(e.jobs)),
+        [[e.name, f"`{e.folder}`", e.preset, _seeds_text(e), str(len(e.jobs)),
           str(e.record.get("created", "—"))] for e in experiments]))
     document.add(Paragraph("Commands:"), Code("\n".join(e.command() for e in experiments)))
     machine = _machine()

@@ -33,6 +33,9 @@ from harness.runs.learn import EVALUATION_FOLDER, SUMMARY_FILE, episode_file
 EVALUATION_ARRAYS = ("latent_cost", "predicted_cost_mean", "predicted_cost_var")
 # The experiment whose report may be built before all of its jobs are done.
 PARTIAL_EXPERIMENT = "learning-benchmark"
+# The experiments whose report may be built from their whole finished seeds when asked
+# (``partial=True``, ``fpilco report --partial``): an interim report of a run over sessions.
+SEED_PARTIAL_EXPERIMENTS = ("full-rl",)
 
 
 @dataclass(frozen=True)
@@ -45,12 +48,22 @@ class Experiment:
         spec: what was asked (name, preset, seeds, learner and sizes), rebuilt from the
             record (older formats migrated).
         jobs: job id -> ``job.json`` content, in the experiment's job order.
+        unfinished: the jobs of an interim report (``load_experiment(partial=True)``) left
+            out, finished or not, because a job of their seed is not finished (empty: all).
+        unfinished_seeds: those jobs' seeds.
     """
 
     folder: Path
     record: dict[str, Any]
     spec: ExperimentSpec
     jobs: dict[str, dict[str, Any]]
+    unfinished: tuple[str, ...] = ()
+    unfinished_seeds: tuple[int, ...] = ()
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        """The seeds in this report: the experiment's, less an interim report's unfinished."""
+        return tuple(seed for seed in self.spec.seeds if seed not in self.unfinished_seeds)
 
     @property
     def name(self) -> str:
@@ -107,27 +120,42 @@ def _preset_config(record: dict[str, Any], preset: str) -> bool:
         return True  # nothing better to say than the preset
 
 
-def load_experiment(folder: Path | str) -> Experiment:
-    """Read and check an experiment folder (module docstring for the refusals)."""
+def load_experiment(folder: Path | str, partial: bool = False) -> Experiment:
+    """Read and check an experiment folder (module docstring for the refusals). With
+    ``partial``, an unfinished experiment of :data:`SEED_PARTIAL_EXPERIMENTS` is read as its
+    seeds whose every job is finished (an interim report; ``ValueError`` while none is)."""
     folder = Path(folder)
     record, spec = load_experiment_record(folder)
     name = spec.name
-    expected = [job.job_id for job in jobs_of(spec)]
+    jobs = jobs_of(spec)
+    expected = [job.job_id for job in jobs]
     missing = [job_id for job_id in expected
                if not (job_dir(folder, job_id) / JOB_FILE).is_file()]
+    left_out: list[str] = []
+    open_seeds: set[int] = set()
     if name == PARTIAL_EXPERIMENT:  # grows over sessions: its report lists what is missing
         expected = [job_id for job_id in expected if job_id not in missing]
+        missing = []
+    elif partial and missing and name in SEED_PARTIAL_EXPERIMENTS:
+        open_seeds = {int(job.params["run"]["seed"]) for job in jobs if job.job_id in missing}
+        left_out = [job.job_id for job in jobs if int(job.params["run"]["seed"]) in open_seeds]
+        expected = [job_id for job_id in expected if job_id not in left_out]
+        if not expected:
+            raise ValueError(f"experiment {name} in {folder} has no seed whose jobs are all "
+                             f"finished yet; run `{command_line(record, folder)}` further")
         missing = []
     if missing:
         shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more"
                                            if len(missing) > 12 else "")
+        hint = (" (or `fpilco report --partial` for its finished seeds)"
+                if name in SEED_PARTIAL_EXPERIMENTS else "")
         raise ValueError(
             f"experiment {name} in {folder} is incomplete: {len(missing)} of {len(expected)} "
             f"jobs are not finished (no {JOB_FILE}): {shown}; run "
-            f"`{command_line(record, folder)}` again to finish it")
+            f"`{command_line(record, folder)}` again to finish it{hint}")
     jobs = {job_id: read_json(job_dir(folder, job_id) / JOB_FILE, f"job {job_id}")
             for job_id in expected}
-    return Experiment(folder, record, spec, jobs)
+    return Experiment(folder, record, spec, jobs, tuple(left_out), tuple(sorted(open_seeds)))
 
 
 def load_experiment_record(folder: Path) -> tuple[dict[str, Any], ExperimentSpec]:

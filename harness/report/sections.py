@@ -205,8 +205,14 @@ def render_full_rl(data: FullRL, out: Path, document: Document, measured: Measur
 
 def _full_rl_intro(data: FullRL, curves: LearningCurves) -> str:
     """What was run: noise factor, episodes, seeds, executions; what the bands show."""
-    seeds = curves.seeds
-    return (
+    seeds, experiment = curves.seeds, data.experiment
+    interim = ""
+    if experiment.unfinished:
+        interim = (f"**Interim report: {len(seeds)} of the experiment's "
+                   f"{len(experiment.spec.seeds)} seeds** (the seeds whose four jobs are all "
+                   f"finished; {len(experiment.unfinished)} jobs of the other seeds are left "
+                   f"out until `{experiment.command()}` finishes them). ")
+    return interim + (
         f"Each method learnt from its own data at noise factor k = {curves.noise:g}: 1 random "
         f"episode, then {curves.learning_episodes} learning episodes, for {len(seeds)} "
         f"seed(s) ({', '.join(map(str, seeds))}); each episode's controller was evaluated on "
