@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from algorithms.core.calibration import CalibrationConfig, calibrated_process_noise
 from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_init import (
     DirectStart,
@@ -112,6 +113,12 @@ class DynamicsConfig:
             objective over them (:func:`algorithms.policy_search.optimise_policy`), so that a
             policy that exploits one model's error is charged by the others. The filters and
             the recorded prediction use the lowest-loss fit either way.
+        process_noise: ``"learnt"`` (default: the Direct fit's ``Sigma_w``) or
+            ``"calibrated"``: after each Direct fit, process noise is added to the velocities
+            until the model's open-loop prediction of every episode from its first frame,
+            with its actions, predicts the observed positions with normalised squared errors
+            of mean 1 (:mod:`algorithms.core.calibration`); the Direct parameters a warm
+            start continues keep the fit's own ``Sigma_w``.
         snr_limit: the Direct objective's soft cap on each output's signal-to-noise ratios
             (``DirectConfig.snr_limit``; 2000 as the authors' code). A lower cap keeps the
             pseudo-noise from vanishing, which bounds the condition number of the model's
@@ -139,10 +146,17 @@ class DynamicsConfig:
     snr_limit: float = 2000.0
     obs_noise: Literal["learnt", "estimated", "known"] = "learnt"
     keep: Literal["best", "all"] = "best"
+    process_noise: Literal["learnt", "calibrated"] = "learnt"
 
     def __post_init__(self) -> None:
         if self.keep not in ("best", "all"):
             raise ValueError(f"keep must be 'best' or 'all', got {self.keep!r}")
+        if self.process_noise not in ("learnt", "calibrated"):
+            raise ValueError(f"process_noise must be 'learnt' or 'calibrated', got "
+                             f"{self.process_noise!r}")
+        if self.process_noise == "calibrated" and self.method != "direct":
+            raise ValueError("process_noise='calibrated' calibrates the Direct fit's process "
+                             "noise: it needs method='direct'")
         if self.obs_noise not in OBS_NOISE_MODES:
             raise ValueError(f"obs_noise must be one of {', '.join(map(repr, OBS_NOISE_MODES))}, "
                              f"got {self.obs_noise!r}")
@@ -327,7 +341,8 @@ def _learn_direct(data: TrajectoryData, problem: ControlProblem, config: Dynamic
     losses = [r.final_loss if np.isfinite(r.final_loss) else np.inf for r in results]
     chosen = int(np.argmin(losses))
     result = results[chosen]
-    dynamics = _dynamics_of(result)
+    calibrate = _calibration(config, data, problem)
+    dynamics = calibrate(_dynamics_of(result))
     report = {
         "method": "direct",
         "warm_start": "none" if warm is None or chosen > 0 else config.warm_start,
@@ -345,6 +360,9 @@ def _learn_direct(data: TrajectoryData, problem: ControlProblem, config: Dynamic
     }
     if config.obs_noise != "learnt":
         report["obs_noise"] = config.obs_noise
+    if config.process_noise == "calibrated":
+        report["calibrated_process_noise_std"] = np.sqrt(
+            np.diag(np.asarray(dynamics.process_noise_cov))).tolist()
     report.update(_frame_facts(valid))
     if config.restarts:
         report["fit_losses"] = [float(r.final_loss) for r in results]
@@ -354,9 +372,27 @@ def _learn_direct(data: TrajectoryData, problem: ControlProblem, config: Dynamic
         shapes = _shapes(dynamics)  # a warm start from a smaller fit cannot be stacked
         others = [i for i in range(len(results)) if i != chosen and np.isfinite(losses[i])
                   and _shapes(_dynamics_of(results[i])) == shapes]
-        ensemble = (dynamics, *(_dynamics_of(results[i]) for i in others))
+        ensemble = (dynamics, *(calibrate(_dynamics_of(results[i])) for i in others))
         report["ensemble_fits"] = [chosen, *others]
     return DynamicsFit(dynamics, result.params, report, ensemble)
+
+
+def _calibration(config: DynamicsConfig, data: TrajectoryData, problem: ControlProblem):
+    """The map from a fit's :class:`Dynamics` to the one the run uses: itself, or with its
+    process noise calibrated on ``data`` (``DynamicsConfig.process_noise``)."""
+    if config.process_noise == "learnt":
+        return lambda dynamics: dynamics
+    steps = data.observations.shape[1] - 1
+    calibration = CalibrationConfig(horizon=steps, stride=steps, bisections=12)
+
+    def calibrated(dynamics: Dynamics) -> Dynamics:
+        Sw, _ = calibrated_process_noise(
+            dynamics.model, data.observations, data.actions, problem.mu0, problem.V0,
+            dynamics.obs_noise_cov, dynamics.process_noise_cov, POSITION_VELOCITY_PAIRS,
+            calibration, data.frame_valid)
+        return replace(dynamics, process_noise_cov=jnp.asarray(Sw))
+
+    return calibrated
 
 
 def _shapes(dynamics: Dynamics) -> list:

@@ -48,6 +48,54 @@ def test_restarts_keep_the_fit_with_the_lowest_loss_and_the_first_is_the_plain_f
     np.testing.assert_array_equal(kept.dynamics.model.beta, fit.dynamics.model.beta)
 
 
+def test_a_calibrated_fit_adds_velocity_process_noise_only(data):
+    """``process_noise="calibrated"``: the same Direct fit (its parameters, for the warm start,
+    untouched), with the process noise of the velocities at least the fit's and that of the
+    positions the fit's; the model's open-loop predictions then have mean normalised error 1
+    where noise was added."""
+    from algorithms.core.calibration import (
+        CalibrationConfig,
+        calibrated_process_noise,
+        mean_position_errors,
+    )
+    from algorithms.problem import POSITION_VELOCITY_PAIRS
+
+    Z, U = data
+    problem = ControlProblem(horizon=12)
+    plain = learn_dynamics(TrajectoryData(Z, U), problem, SMALL, FitStart(seed=3))
+    fit = learn_dynamics(TrajectoryData(Z, U), problem, replace(SMALL, process_noise="calibrated"),
+                         FitStart(seed=3))
+    assert fit.report["final_loss"] == plain.report["final_loss"]
+    for a, b in zip(np.asarray(fit.direct_params.log_process_noise_std),
+                    np.asarray(plain.direct_params.log_process_noise_std), strict=True):
+        assert a == b
+    learnt = np.diag(np.asarray(plain.dynamics.process_noise_cov))
+    calibrated = np.diag(np.asarray(fit.dynamics.process_noise_cov))
+    np.testing.assert_array_equal(calibrated[:2], learnt[:2])
+    assert np.all(calibrated[2:] >= learnt[2:])
+    assert fit.report["calibrated_process_noise_std"] == np.sqrt(calibrated).tolist()
+    whole = CalibrationConfig(horizon=Z.shape[1] - 1, stride=Z.shape[1] - 1)
+    errors = mean_position_errors(fit.dynamics.model, Z, U, problem.mu0, problem.V0,
+                                  fit.dynamics.obs_noise_cov, fit.dynamics.process_noise_cov,
+                                  POSITION_VELOCITY_PAIRS, whole)
+    raised = calibrated[2:] > learnt[2:]
+    np.testing.assert_allclose(errors[raised], 1.0, rtol=1e-2)
+    assert np.all(errors[~raised] <= 1.0)
+    # the wiring: the fit's dynamics are the calibration of the plain fit's
+    expected, _ = calibrated_process_noise(
+        plain.dynamics.model, Z, U, problem.mu0, problem.V0, plain.dynamics.obs_noise_cov,
+        plain.dynamics.process_noise_cov, POSITION_VELOCITY_PAIRS,
+        CalibrationConfig(horizon=Z.shape[1] - 1, stride=Z.shape[1] - 1, bisections=12))
+    np.testing.assert_array_equal(np.asarray(fit.dynamics.process_noise_cov), expected)
+    overconfident = replace(plain.dynamics, process_noise_cov=1e-10 * np.eye(4))
+    _, added = calibrated_process_noise(
+        overconfident.model, Z, U, problem.mu0, problem.V0, overconfident.obs_noise_cov,
+        overconfident.process_noise_cov, POSITION_VELOCITY_PAIRS, whole)
+    assert np.any(added > 0)  # without process noise the fit is overconfident (the pole)
+    with pytest.raises(ValueError, match="process_noise"):
+        DynamicsConfig(process_noise="calibrated", method="fitc", obs_noise="learnt")
+
+
 @pytest.mark.parametrize("options", [{"keep": "every"}, {"keep": "all"},
                                      {"keep": "all", "restarts": 1, "method": "fitc"}])
 def test_an_ensemble_needs_restarts_of_the_direct_fit(options):

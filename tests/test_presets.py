@@ -27,6 +27,7 @@ OFF_DEFAULT = {
     "--dynamics-angle-inputs": ("trig", "trig"), "--dynamics-restarts": ("2", 2),
     # an ensemble of the restarts' fits needs restarts
     "--dynamics-keep": (["all", "--dynamics-restarts", "1"], "all"),
+    "--dynamics-process-noise": ("calibrated", "calibrated"),
     "--dynamics-obs-noise": ("known", "known"), "--dynamics-snr-limit": ("77", 77.0),
     "--dynamics-warm-start": ("none", "none"), "--dynamics-fresh-fits": ("3", 3),
     "--dynamics-workers": ("2", 2), "--policy-basis": ("12", 12),

@@ -166,6 +166,11 @@ BENCHMARK_ROWS = (
     # fits per episode (the warm start or a fresh one, and a fresh one of another seed), both
     # kept, the search minimising the mean predicted cost under the two.
     BenchmarkRow("learning-ensemble", "filtered-pilco", 3.0, _learner(restarts=1, keep="all")),
+    # Against the Direct fit's overconfidence (its one-step errors in the true velocities are
+    # 3-12 of its predicted sd, docs/findings.md, 2026-12-22 fifth session): velocity process
+    # noise calibrated on the open-loop predictions of the episodes.
+    BenchmarkRow("learning-calibrated", "filtered-pilco", 3.0,
+                 _learner(process_noise="calibrated")),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
@@ -173,7 +178,8 @@ BENCHMARK_ROWS = (
 
 BENCHMARK_FIRST = ("learning", "learning-refresh", "learning-restart", "learning-long-fit",
                    "pilco-k1-learning", "learning-inducing-100", "learning-pessimistic",
-                   "learning-optimistic", "learning-pole-0.35", "learning-ensemble")
+                   "learning-optimistic", "learning-pole-0.35", "learning-ensemble",
+                   "learning-calibrated")
 
 EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark",
                "cameras")
