@@ -117,8 +117,12 @@ class DynamicsConfig:
             ``"calibrated"``: after each Direct fit, process noise is added to the velocities
             until the model's open-loop prediction of every episode from its first frame,
             with its actions, predicts the observed positions with normalised squared errors
-            of mean 1 (:mod:`algorithms.core.calibration`); the Direct parameters a warm
-            start continues keep the fit's own ``Sigma_w``.
+            of mean 1 (:mod:`algorithms.core.calibration`); ``"floor:F"`` (``F >= 0``):
+            each velocity's process-noise sd is at least ``F`` times its camera-noise sd (a
+            margin for the model's errors in the velocities, which a one-step likelihood under
+            heavy velocity noise does not resolve: ``docs/findings.md``, 2026-12-22 fifth
+            session). Either way the Direct parameters a warm start continues keep the fit's
+            own ``Sigma_w``.
         snr_limit: the Direct objective's soft cap on each output's signal-to-noise ratios
             (``DirectConfig.snr_limit``; 2000 as the authors' code). A lower cap keeps the
             pseudo-noise from vanishing, which bounds the condition number of the model's
@@ -146,17 +150,15 @@ class DynamicsConfig:
     snr_limit: float = 2000.0
     obs_noise: Literal["learnt", "estimated", "known"] = "learnt"
     keep: Literal["best", "all"] = "best"
-    process_noise: Literal["learnt", "calibrated"] = "learnt"
+    process_noise: str = "learnt"
 
     def __post_init__(self) -> None:
         if self.keep not in ("best", "all"):
             raise ValueError(f"keep must be 'best' or 'all', got {self.keep!r}")
-        if self.process_noise not in ("learnt", "calibrated"):
-            raise ValueError(f"process_noise must be 'learnt' or 'calibrated', got "
-                             f"{self.process_noise!r}")
-        if self.process_noise == "calibrated" and self.method != "direct":
-            raise ValueError("process_noise='calibrated' calibrates the Direct fit's process "
-                             "noise: it needs method='direct'")
+        process_noise_floor(self.process_noise)  # a bad spec is refused here
+        if self.process_noise != "learnt" and self.method != "direct":
+            raise ValueError(f"process_noise={self.process_noise!r} changes the Direct fit's "
+                             "process noise: it needs method='direct'")
         if self.obs_noise not in OBS_NOISE_MODES:
             raise ValueError(f"obs_noise must be one of {', '.join(map(repr, OBS_NOISE_MODES))}, "
                              f"got {self.obs_noise!r}")
@@ -360,7 +362,7 @@ def _learn_direct(data: TrajectoryData, problem: ControlProblem, config: Dynamic
     }
     if config.obs_noise != "learnt":
         report["obs_noise"] = config.obs_noise
-    if config.process_noise == "calibrated":
+    if config.process_noise != "learnt":
         report["calibrated_process_noise_std"] = np.sqrt(
             np.diag(np.asarray(dynamics.process_noise_cov))).tolist()
     report.update(_frame_facts(valid))
@@ -382,6 +384,9 @@ def _calibration(config: DynamicsConfig, data: TrajectoryData, problem: ControlP
     process noise calibrated on ``data`` (``DynamicsConfig.process_noise``)."""
     if config.process_noise == "learnt":
         return lambda dynamics: dynamics
+    floor = process_noise_floor(config.process_noise)
+    if floor is not None:
+        return lambda dynamics: _with_velocity_floor(dynamics, floor)
     steps = data.observations.shape[1] - 1
     calibration = CalibrationConfig(horizon=steps, stride=steps, bisections=12)
 
@@ -393,6 +398,32 @@ def _calibration(config: DynamicsConfig, data: TrajectoryData, problem: ControlP
         return replace(dynamics, process_noise_cov=jnp.asarray(Sw))
 
     return calibrated
+
+
+def process_noise_floor(spec: str) -> float | None:
+    """The ``F`` of a ``"floor:F"`` process-noise spec (None for ``"learnt"`` and
+    ``"calibrated"``); ``ValueError`` for anything else."""
+    if spec in ("learnt", "calibrated"):
+        return None
+    name, _, value = str(spec).partition(":")
+    try:
+        floor = float(value) if name == "floor" else math.nan
+    except ValueError:
+        floor = math.nan
+    if not (math.isfinite(floor) and floor >= 0):
+        raise ValueError(f"process_noise must be 'learnt', 'calibrated' or 'floor:F' with a "
+                         f"finite F >= 0, got {spec!r}")
+    return floor
+
+
+def _with_velocity_floor(dynamics: Dynamics, floor: float) -> Dynamics:
+    """``dynamics`` with each velocity's process-noise variance at least
+    ``(floor * camera-noise sd)^2``."""
+    Sw = np.array(dynamics.process_noise_cov, dtype=np.float64)
+    Seps = np.asarray(dynamics.obs_noise_cov)
+    for _, velocity in POSITION_VELOCITY_PAIRS:
+        Sw[velocity, velocity] = max(Sw[velocity, velocity], floor**2 * Seps[velocity, velocity])
+    return replace(dynamics, process_noise_cov=jnp.asarray(Sw))
 
 
 def _shapes(dynamics: Dynamics) -> list:

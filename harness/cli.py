@@ -90,10 +90,11 @@ _RUN_OPTIONS: tuple[tuple[str, str, str, dict], ...] = (
      {"type": _non_negative_int,
       "help": "extra fresh Direct fits per episode; the lowest loss is kept (0)"}),
     ("dynamics", "--dynamics-process-noise", "dynamics.process_noise",
-     {"choices": ("learnt", "calibrated"),
-      "help": "the process noise of the Direct fit (learnt), or with noise added to the "
+     {"metavar": "learnt|calibrated|floor:F",
+      "help": "the process noise of the Direct fit (learnt), with noise added to the "
               "velocities until the model's open-loop predictions of the episodes are "
-              "calibrated (calibrated; algorithms/core/calibration.py)"}),
+              "calibrated (calibrated), or each velocity's at least F times its camera "
+              "noise (floor:F)"}),
     ("dynamics", "--dynamics-keep", "dynamics.keep",
      {"choices": ("best", "all"),
       "help": "with --dynamics-restarts: keep the lowest-loss fit (best) or every fit, the "

@@ -96,6 +96,35 @@ def test_a_calibrated_fit_adds_velocity_process_noise_only(data):
         DynamicsConfig(process_noise="calibrated", method="fitc", obs_noise="learnt")
 
 
+def test_a_velocity_floor_raises_the_velocities_process_noise_to_a_fraction_of_the_camera(data):
+    """``process_noise="floor:F"``: each velocity's process-noise variance is the fit's or
+    ``F^2`` times its camera-noise variance, whichever is larger; the positions' and the Direct
+    parameters are the fit's."""
+    Z, U = data
+    problem = ControlProblem(horizon=12)
+    plain = learn_dynamics(TrajectoryData(Z, U), problem, SMALL, FitStart(seed=3))
+    fit = learn_dynamics(TrajectoryData(Z, U), problem, replace(SMALL, process_noise="floor:2"),
+                         FitStart(seed=3))
+    learnt = np.diag(np.asarray(plain.dynamics.process_noise_cov))
+    camera = np.diag(np.asarray(plain.dynamics.obs_noise_cov))
+    floored = np.diag(np.asarray(fit.dynamics.process_noise_cov))
+    np.testing.assert_array_equal(floored[:2], learnt[:2])
+    np.testing.assert_array_equal(floored[2:], np.maximum(learnt[2:], 4.0 * camera[2:]))
+    assert np.all(floored[2:] > learnt[2:])  # twice the camera noise binds
+    np.testing.assert_array_equal(np.asarray(fit.direct_params.log_process_noise_std),
+                                  np.asarray(plain.direct_params.log_process_noise_std))
+    zero = learn_dynamics(TrajectoryData(Z, U), problem, replace(SMALL, process_noise="floor:0"),
+                          FitStart(seed=3))
+    np.testing.assert_array_equal(np.asarray(zero.dynamics.process_noise_cov),
+                                  np.asarray(plain.dynamics.process_noise_cov))
+
+
+@pytest.mark.parametrize("spec", ["floor", "floor:-1", "floor:nan", "floor:x", "ceiling:1", ""])
+def test_a_bad_process_noise_spec_is_refused(spec):
+    with pytest.raises(ValueError, match="process_noise must be"):
+        DynamicsConfig(process_noise=spec)
+
+
 @pytest.mark.parametrize("options", [{"keep": "every"}, {"keep": "all"},
                                      {"keep": "all", "restarts": 1, "method": "fitc"}])
 def test_an_ensemble_needs_restarts_of_the_direct_fit(options):

@@ -170,7 +170,11 @@ BENCHMARK_ROWS = (
     # 3-12 of its predicted sd, docs/findings.md, 2026-12-22 fifth session): velocity process
     # noise calibrated on the open-loop predictions of the episodes.
     BenchmarkRow("learning-calibrated", "filtered-pilco", 3.0,
-                 _learner(process_noise="calibrated")),
+                 _learner(process_noise="calibrated"), seed_count=3),
+    # A margin instead: each velocity's process-noise sd at least 0.4 of its camera noise's
+    # (the measured one-step errors were 0.2-0.5 of it).
+    BenchmarkRow("learning-velocity-floor", "filtered-pilco", 3.0,
+                 _learner(process_noise="floor:0.4")),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
@@ -179,7 +183,7 @@ BENCHMARK_ROWS = (
 BENCHMARK_FIRST = ("learning", "learning-refresh", "learning-restart", "learning-long-fit",
                    "pilco-k1-learning", "learning-inducing-100", "learning-pessimistic",
                    "learning-optimistic", "learning-pole-0.35", "learning-ensemble",
-                   "learning-calibrated")
+                   "learning-calibrated", "learning-velocity-floor")
 
 EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark",
                "cameras")
