@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from algorithms.core.calibration import CalibrationConfig, calibrated_process_noise
+from algorithms.core.calibration import CalibrationConfig, Episodes, calibrated_process_noise
 from algorithms.core.direct_config import DirectConfig
 from algorithms.core.direct_init import (
     DirectStart,
@@ -389,12 +389,13 @@ def _calibration(config: DynamicsConfig, data: TrajectoryData, problem: ControlP
         return lambda dynamics: _with_velocity_floor(dynamics, floor)
     steps = data.observations.shape[1] - 1
     calibration = CalibrationConfig(horizon=steps, stride=steps, bisections=12)
+    episodes = Episodes(data.observations, data.actions, problem.mu0, problem.V0,
+                        data.frame_valid)
 
     def calibrated(dynamics: Dynamics) -> Dynamics:
-        Sw, _ = calibrated_process_noise(
-            dynamics.model, data.observations, data.actions, problem.mu0, problem.V0,
-            dynamics.obs_noise_cov, dynamics.process_noise_cov, POSITION_VELOCITY_PAIRS,
-            calibration, data.frame_valid)
+        Sw, _ = calibrated_process_noise(dynamics.model, dynamics.obs_noise_cov,
+                                         dynamics.process_noise_cov, episodes,
+                                         POSITION_VELOCITY_PAIRS, calibration)
         return replace(dynamics, process_noise_cov=jnp.asarray(Sw))
 
     return calibrated

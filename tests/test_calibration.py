@@ -8,6 +8,7 @@ import pytest
 
 from algorithms.core.calibration import (
     CalibrationConfig,
+    Episodes,
     calibrated_process_noise,
     mean_position_errors,
 )
@@ -41,7 +42,7 @@ def _data(seed: int, trajectories: int = 40, steps: int = 60):
         noise[:, 2:] = rng.normal(size=(trajectories, 2)) * TRUE_S
         X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + noise
     Z = X + rng.normal(size=X.shape) * np.sqrt(np.diag(SEPS))
-    return Z, U
+    return Episodes(Z, U, M0, S0)
 
 
 def _true_sw() -> np.ndarray:
@@ -49,49 +50,51 @@ def _true_sw() -> np.ndarray:
 
 
 def test_the_errors_at_the_true_process_noise_have_mean_one():
-    Z, U = _data(seed=11)
-    errors = mean_position_errors(_linear_model(), Z, U, M0, S0, SEPS, _true_sw(), PAIRS,
+    episodes = _data(seed=11)
+    errors = mean_position_errors(_linear_model(), SEPS, _true_sw(), episodes, PAIRS,
                                   CalibrationConfig())
     np.testing.assert_allclose(errors, 1.0, atol=0.12)
-    overconfident = mean_position_errors(_linear_model(), Z, U, M0, S0, SEPS, 1e-10 * np.eye(4),
+    overconfident = mean_position_errors(_linear_model(), SEPS, 1e-10 * np.eye(4), episodes,
                                          PAIRS, CalibrationConfig())
     assert np.all(overconfident > 1.5)
 
 
 def test_calibration_recovers_the_velocities_process_noise():
-    Z, U = _data(seed=12)
-    Sw, added = calibrated_process_noise(_linear_model(), Z, U, M0, S0, SEPS, 1e-10 * np.eye(4),
+    episodes = _data(seed=12)
+    Sw, added = calibrated_process_noise(_linear_model(), SEPS, 1e-10 * np.eye(4), episodes,
                                          PAIRS)
     np.testing.assert_allclose(added, TRUE_S, rtol=0.15)
     np.testing.assert_allclose(np.sqrt(np.diag(Sw))[2:], added, rtol=1e-3)
     np.testing.assert_allclose(np.diag(Sw)[:2], 1e-10)
-    after = mean_position_errors(_linear_model(), Z, U, M0, S0, SEPS, Sw, PAIRS,
+    after = mean_position_errors(_linear_model(), SEPS, Sw, episodes, PAIRS,
                                  CalibrationConfig())
     np.testing.assert_allclose(after, 1.0, atol=1e-3)
 
 
 def test_a_model_noisy_enough_is_left_as_it_is():
-    Z, U = _data(seed=13)
+    episodes = _data(seed=13)
     noisy = 4.0 * _true_sw() + 1e-10 * np.eye(4)
-    Sw, added = calibrated_process_noise(_linear_model(), Z, U, M0, S0, SEPS, noisy, PAIRS)
+    Sw, added = calibrated_process_noise(_linear_model(), SEPS, noisy, episodes, PAIRS)
     assert np.all(added == 0.0)
     np.testing.assert_array_equal(Sw, noisy)
 
 
 def test_lost_frames_are_left_out_and_bad_sizes_refused():
-    Z, U = _data(seed=14, trajectories=6)
+    episodes = _data(seed=14, trajectories=6)
+    Z, U = episodes.observations, episodes.actions
     valid = np.ones(Z.shape[:2], bool)
     valid[:, 7] = False
     corrupted = Z.copy()
     corrupted[:, 7] = 1e3  # a lost frame's reading must not count
     config = CalibrationConfig()
-    np.testing.assert_allclose(
-        mean_position_errors(_linear_model(), corrupted, U, M0, S0, SEPS, _true_sw(), PAIRS,
-                             config, valid),
-        mean_position_errors(_linear_model(), Z, U, M0, S0, SEPS, _true_sw(), PAIRS, config,
-                             valid), rtol=1e-12)
+
+    def errors(observations, actions, flags):
+        return mean_position_errors(_linear_model(), SEPS, _true_sw(),
+                                    Episodes(observations, actions, M0, S0, flags), PAIRS,
+                                    config)
+
+    np.testing.assert_allclose(errors(corrupted, U, valid), errors(Z, U, valid), rtol=1e-12)
     with pytest.raises(ValueError, match="too short"):
-        mean_position_errors(_linear_model(), Z[:, :8], U[:, :7], M0, S0, SEPS, _true_sw(),
-                             PAIRS, config)
+        errors(Z[:, :8], U[:, :7], None)
     with pytest.raises(ValueError, match="bracket"):
         CalibrationConfig(bracket=(1.0, 0.5))

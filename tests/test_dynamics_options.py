@@ -55,6 +55,7 @@ def test_a_calibrated_fit_adds_velocity_process_noise_only(data):
     where noise was added."""
     from algorithms.core.calibration import (
         CalibrationConfig,
+        Episodes,
         calibrated_process_noise,
         mean_position_errors,
     )
@@ -75,22 +76,23 @@ def test_a_calibrated_fit_adds_velocity_process_noise_only(data):
     assert np.all(calibrated[2:] >= learnt[2:])
     assert fit.report["calibrated_process_noise_std"] == np.sqrt(calibrated).tolist()
     whole = CalibrationConfig(horizon=Z.shape[1] - 1, stride=Z.shape[1] - 1)
-    errors = mean_position_errors(fit.dynamics.model, Z, U, problem.mu0, problem.V0,
-                                  fit.dynamics.obs_noise_cov, fit.dynamics.process_noise_cov,
+    episodes = Episodes(Z, U, problem.mu0, problem.V0)
+    errors = mean_position_errors(fit.dynamics.model, fit.dynamics.obs_noise_cov,
+                                  fit.dynamics.process_noise_cov, episodes,
                                   POSITION_VELOCITY_PAIRS, whole)
     raised = calibrated[2:] > learnt[2:]
     np.testing.assert_allclose(errors[raised], 1.0, rtol=1e-2)
     assert np.all(errors[~raised] <= 1.0)
     # the wiring: the fit's dynamics are the calibration of the plain fit's
     expected, _ = calibrated_process_noise(
-        plain.dynamics.model, Z, U, problem.mu0, problem.V0, plain.dynamics.obs_noise_cov,
-        plain.dynamics.process_noise_cov, POSITION_VELOCITY_PAIRS,
+        plain.dynamics.model, plain.dynamics.obs_noise_cov, plain.dynamics.process_noise_cov,
+        episodes, POSITION_VELOCITY_PAIRS,
         CalibrationConfig(horizon=Z.shape[1] - 1, stride=Z.shape[1] - 1, bisections=12))
     np.testing.assert_array_equal(np.asarray(fit.dynamics.process_noise_cov), expected)
     overconfident = replace(plain.dynamics, process_noise_cov=1e-10 * np.eye(4))
     _, added = calibrated_process_noise(
-        overconfident.model, Z, U, problem.mu0, problem.V0, overconfident.obs_noise_cov,
-        overconfident.process_noise_cov, POSITION_VELOCITY_PAIRS, whole)
+        overconfident.model, overconfident.obs_noise_cov, overconfident.process_noise_cov,
+        episodes, POSITION_VELOCITY_PAIRS, whole)
     assert np.any(added > 0)  # without process noise the fit is overconfident (the pole)
     with pytest.raises(ValueError, match="process_noise"):
         DynamicsConfig(process_noise="calibrated", method="fitc", obs_noise="learnt")

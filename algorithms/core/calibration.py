@@ -65,27 +65,44 @@ class CalibrationConfig:
             raise ValueError(f"bracket must be 0 < low < high, got {self.bracket!r}")
 
 
-def open_loop_errors(model: GPModel, Z, U, m0, S0, Seps, Sw, config: CalibrationConfig,
-                     valid=None) -> jax.Array:
+@dataclass(frozen=True)
+class Episodes:
+    """The data a calibration judges a model on.
+
+    Attributes:
+        observations: ``(R, T+1, D)`` the camera's readings. actions: ``(R, T, F)``.
+        m0, S0: ``(D,)``, ``(D, D)`` the prior on the first state.
+        valid: ``(R, T+1)`` bool, the delivered frames (None: all); a lost frame is
+            predicted through and its errors are left out.
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    m0: np.ndarray
+    S0: np.ndarray
+    valid: np.ndarray | None = None
+
+
+def open_loop_errors(model: GPModel, Seps, Sw, episodes: Episodes,
+                     config: CalibrationConfig) -> jax.Array:
     """Normalised squared errors (module docstring) of every observed dimension.
 
     Args:
-        model: the dynamics GP on ``[x; u]``. Z: ``(R, T+1, D)`` observations. U:
-            ``(R, T, F)`` actions. m0, S0: the prior on ``x_0``. Seps, Sw: ``(D, D)``.
+        model: the dynamics GP on ``[x; u]``. Seps, Sw: ``(D, D)`` camera and process noise.
+        episodes: the observations, actions and prior (:class:`Episodes`).
         config: horizon and stride of the starts.
-        valid: ``(R, T+1)`` bool, the delivered frames (None: all); a lost frame is predicted
-            through and its errors are left out (NaN).
     Returns: ``(R, starts, H, D)`` errors, NaN where the frame was lost.
     """
-    Z = jnp.asarray(Z, jnp.float64)
-    U = jnp.asarray(U, jnp.float64)
-    valid = jnp.ones(Z.shape[:2], bool) if valid is None else jnp.asarray(valid, bool)
+    Z = jnp.asarray(episodes.observations, jnp.float64)
+    U = jnp.asarray(episodes.actions, jnp.float64)
+    valid = (jnp.ones(Z.shape[:2], bool) if episodes.valid is None
+             else jnp.asarray(episodes.valid, bool))
     starts = np.arange(0, Z.shape[1] - config.horizon, config.stride)
     if starts.size == 0:
         raise ValueError(f"trajectories of {Z.shape[1]} frames are too short for open-loop "
                          f"predictions of {config.horizon} steps")
-    return _errors(model, Z, U, valid, jnp.asarray(m0), jnp.asarray(S0), jnp.asarray(Seps),
-                   jnp.asarray(Sw), jnp.asarray(starts), config.horizon)
+    return _errors(model, Z, U, valid, jnp.asarray(episodes.m0), jnp.asarray(episodes.S0),
+                   jnp.asarray(Seps), jnp.asarray(Sw), jnp.asarray(starts), config.horizon)
 
 
 @partial(jax.jit, static_argnums=(9,))
@@ -126,15 +143,17 @@ def _filtered(model, z, u, ok, m0, S0, Seps, Sw):
     return means, covs
 
 
-def mean_position_errors(model, Z, U, m0, S0, Seps, Sw, pairs, config, valid=None) -> np.ndarray:
+def mean_position_errors(model: GPModel, Seps, Sw, episodes: Episodes,
+                         pairs: tuple[tuple[int, int], ...], config: CalibrationConfig
+                         ) -> np.ndarray:
     """The mean normalised squared error of each pair's position ``(len(pairs),)``."""
-    errors = np.asarray(open_loop_errors(model, Z, U, m0, S0, Seps, Sw, config, valid))
+    errors = np.asarray(open_loop_errors(model, Seps, Sw, episodes, config))
     return np.array([np.nanmean(errors[..., position]) for position, _ in pairs])
 
 
-def calibrated_process_noise(model: GPModel, Z, U, m0, S0, Seps, Sw,
+def calibrated_process_noise(model: GPModel, Seps, Sw, episodes: Episodes,
                              pairs: tuple[tuple[int, int], ...],
-                             config: CalibrationConfig = CalibrationConfig(), valid=None
+                             config: CalibrationConfig = CalibrationConfig()
                              ) -> tuple[np.ndarray, np.ndarray]:
     """``Sw`` with process noise added to the velocities (module docstring).
 
@@ -152,8 +171,8 @@ def calibrated_process_noise(model: GPModel, Z, U, m0, S0, Seps, Sw,
         return out
 
     def mean_error(values, index):
-        return mean_position_errors(model, Z, U, m0, S0, Seps, with_added(values), pairs,
-                                    config, valid)[index]
+        return mean_position_errors(model, Seps, with_added(values), episodes, pairs,
+                                    config)[index]
 
     for _ in range(config.rounds):
         for index in range(len(pairs)):
