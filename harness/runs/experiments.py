@@ -174,7 +174,7 @@ BENCHMARK_ROWS = (
     # A margin instead: each velocity's process-noise sd at least 0.4 of its camera noise's
     # (the measured one-step errors were 0.2-0.5 of it).
     BenchmarkRow("learning-velocity-floor", "filtered-pilco", 3.0,
-                 _learner(process_noise="floor:0.4")),
+                 _learner(process_noise="floor:0.4"), seed_count=3),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
