@@ -98,3 +98,6 @@ def test_lost_frames_are_left_out_and_bad_sizes_refused():
         errors(Z[:, :8], U[:, :7], None)
     with pytest.raises(ValueError, match="bracket"):
         CalibrationConfig(bracket=(1.0, 0.5))
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="horizon must be an integer"):
+            CalibrationConfig(horizon=bad)

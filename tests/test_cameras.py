@@ -87,7 +87,10 @@ def test_dropout_loses_frames_at_its_rate_and_marks_them(probability):
         np.testing.assert_array_equal(Z[r, t], Z[r, t - 1])
     delivered = Z[valid] - X[valid]
     assert np.all(np.isfinite(Z)) and not np.any(np.all(Z == 0, axis=-1))
-    np.testing.assert_allclose(np.std(delivered, axis=0), observation_noise_std(K), rtol=0.1)
+    # 4 standard errors of a sample sd (``sd / sqrt(2 n)``); a fixed 0.1 failed 1 run in 150
+    # at P = 0.6, where about 500 frames are delivered (3.3 standard errors)
+    np.testing.assert_allclose(np.std(delivered, axis=0), observation_noise_std(K),
+                               rtol=4 / np.sqrt(2 * len(delivered)))
     assert make_env(camera=f"dropout:{probability}").observation_spec()[FRAME_VALID_KEY].shape \
         == ()
 

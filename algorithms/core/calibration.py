@@ -36,7 +36,6 @@ import numpy as np
 
 from algorithms.core.belief import filter_predict, filter_update
 from algorithms.core.gp import GPModel
-from algorithms.validation import integer
 
 
 @dataclass(frozen=True)
@@ -59,7 +58,10 @@ class CalibrationConfig:
 
     def __post_init__(self) -> None:
         for name in ("horizon", "stride", "rounds", "bisections"):
-            object.__setattr__(self, name, integer(name, getattr(self, name), 1))
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            object.__setattr__(self, name, int(value))
         low, high = self.bracket
         if not 0 < low < high:
             raise ValueError(f"bracket must be 0 < low < high, got {self.bracket!r}")
