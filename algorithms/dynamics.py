@@ -371,10 +371,11 @@ def _learn_direct(data: TrajectoryData, problem: ControlProblem, config: Dynamic
         report["chosen_fit"] = chosen
     ensemble = ()
     if config.keep == "all":
+        fitted = {i: _dynamics_of(results[i]) for i in range(len(results))
+                  if i != chosen and np.isfinite(losses[i])}
         shapes = _shapes(dynamics)  # a warm start from a smaller fit cannot be stacked
-        others = [i for i in range(len(results)) if i != chosen and np.isfinite(losses[i])
-                  and _shapes(_dynamics_of(results[i])) == shapes]
-        ensemble = (dynamics, *(calibrate(_dynamics_of(results[i])) for i in others))
+        others = [i for i, model in fitted.items() if _shapes(model) == shapes]
+        ensemble = (dynamics, *(calibrate(fitted[i]) for i in others))
         report["ensemble_fits"] = [chosen, *others]
     return DynamicsFit(dynamics, result.params, report, ensemble)
 
