@@ -58,7 +58,7 @@ from algorithms.core.frames import checked_frame_flags
 from algorithms.core.gp import GPModel
 from algorithms.core.noise_estimate import kinematic_noise_std
 from algorithms.core.train import GPTrainConfig
-from algorithms.problem import ANGLE_INDICES, POSITION_VELOCITY_PAIRS, ControlProblem
+from algorithms.problem import ANGLE_INDICES, POSITION_VELOCITY_PAIRS, STATE_NAMES, ControlProblem
 from algorithms.validation import integer
 
 
@@ -104,6 +104,11 @@ class DynamicsConfig:
             the prior's, so no output but the angle itself depends linearly on the angle: the
             whole model is periodic, and a learnt slope in the raw angle cannot bias the
             prediction of an upright pole reached one turn on).
+        angle_lengthscale: with ``angle_inputs`` ``"trig"`` or ``"periodic"``, whether the
+            kernel's length-scales of an angle's sine and cosine are ``"separate"`` (default)
+            or ``"shared"`` (one length-scale per angle, as the authors' ``gpa`` ties them:
+            the periodic kernel, a function of the angular distance alone,
+            ``DirectConfig.shared_lengthscales``). Direct fits only.
         restarts: extra Direct fits per episode, each afresh from an autoregressive GP with
             another seed; the fit with the lowest final loss is kept (0: one fit, the
             authors'). See the module docstring for why.
@@ -151,6 +156,7 @@ class DynamicsConfig:
     obs_noise: Literal["learnt", "estimated", "known"] = "learnt"
     keep: Literal["best", "all"] = "best"
     process_noise: str = "learnt"
+    angle_lengthscale: Literal["separate", "shared"] = "separate"
 
     def __post_init__(self) -> None:
         if self.keep not in ("best", "all"):
@@ -174,6 +180,14 @@ class DynamicsConfig:
         if self.angle_inputs not in ("raw", "trig", "periodic"):
             raise ValueError(f"angle_inputs must be 'raw', 'trig' or 'periodic', got "
                              f"{self.angle_inputs!r}")
+        if self.angle_lengthscale not in ("separate", "shared"):
+            raise ValueError(f"angle_lengthscale must be 'separate' or 'shared', got "
+                             f"{self.angle_lengthscale!r}")
+        if self.angle_lengthscale == "shared" and (self.angle_inputs == "raw"
+                                                   or self.method != "direct"):
+            raise ValueError("angle_lengthscale='shared' ties the length-scales of the angle's "
+                             "sine and cosine in the Direct fit: it needs method='direct' and "
+                             "angle_inputs 'trig' or 'periodic'")
         if self.method not in ("direct", "fitc"):
             raise ValueError(f"dynamics method must be 'direct' or 'fitc', got {self.method!r}")
         if self.warm_start not in ("refresh", "continue", "none"):
@@ -197,6 +211,7 @@ class DynamicsConfig:
         return DirectConfig(max_iterations=iterations, ar_config=self.ar_config(),
                             workers=self.workers, angle_inputs=self.kernel_angles,
                             held_mean_columns=self.held_mean_columns,
+                            shared_lengthscales=self.shared_lengthscales,
                             obs_noise_std=(None if self.obs_noise == "learnt"
                                            else tuple(np.asarray(obs_noise_std, float))),
                             **self.direct_barrier())
@@ -219,6 +234,17 @@ class DynamicsConfig:
         """The input columns of the linear mean held at the prior's
         (``DirectConfig.held_mean_columns``): the angle's with ``"periodic"``."""
         return ANGLE_INDICES if self.angle_inputs == "periodic" else ()
+
+    @property
+    def shared_lengthscales(self) -> tuple[tuple[int, int], ...]:
+        """The kernel-input columns of each angle's sine and cosine with
+        ``angle_lengthscale="shared"`` (``DirectConfig.shared_lengthscales``; the kernel
+        inputs are the state without its angles, then each angle's sine and cosine, then the
+        action: :func:`~algorithms.core.trig.kernel_input_index`)."""
+        if self.angle_lengthscale != "shared":
+            return ()
+        others = len(STATE_NAMES) - len(self.kernel_angles)
+        return tuple((others + 2 * j, others + 2 * j + 1) for j in range(len(self.kernel_angles)))
 
     def ar_config(self) -> GPTrainConfig:
         return GPTrainConfig(kind="fitc", num_inducing=self.num_inducing, restarts=1,

@@ -86,6 +86,11 @@ _RUN_OPTIONS: tuple[tuple[str, str, str, dict], ...] = (
       "help": "the dynamics GP's kernel sees the pole angle itself (raw, the paper) or its "
               "sine and cosine (trig, as the authors' code); periodic: trig, and no "
               "linear-mean term in the raw angle"}),
+    ("dynamics", "--dynamics-angle-lengthscale", "dynamics.angle_lengthscale",
+     {"choices": ("separate", "shared"),
+      "help": "with trig or periodic angle inputs: separate length-scales for the angle's "
+              "sine and cosine (default) or one shared (the periodic kernel, as the "
+              "authors' gpa)"}),
     ("dynamics", "--dynamics-restarts", "dynamics.restarts",
      {"type": _non_negative_int,
       "help": "extra fresh Direct fits per episode; the lowest loss is kept (0)"}),

@@ -310,6 +310,46 @@ def test_coordinate_units_change_the_coordinates_not_the_objective():
         _training_coordinates(params, pseudo_inputs, config, {"phi": scales["phi"]})
 
 
+def test_shared_lengthscales_are_one_parameter_per_pair():
+    """``DirectConfig.shared_lengthscales``: a pair of kernel columns starts at the mean of its
+    two log length-scales and moves as one; the objective there is the plain objective of the
+    tied parameters and the pair's gradient is the sum of the two columns' (chain rule), the
+    second coordinate having none."""
+    rng = np.random.default_rng(11)
+    D, F, N, T, R = 2, 1, 6, 7, 2
+    params, pseudo_inputs = _random_model_params(rng, D, F, N)
+    Z = rng.standard_normal((R, T, D))
+    U = rng.uniform(-1.0, 1.0, (R, T - 1, F))
+    data = DirectData(Z, U, np.zeros(D), np.eye(D)).as_arrays()
+    config = DirectConfig(shared_lengthscales=((0, 2),))
+    free, fixed = _training_coordinates(params, pseudo_inputs, config)
+    tied, _ = _split_coordinates(free, fixed)
+    log_ell = np.asarray(params.log_lengthscales)
+    mean = 0.5 * (log_ell[:, 0] + log_ell[:, 2])
+    np.testing.assert_array_equal(np.asarray(tied.log_lengthscales)[:, 0], mean)
+    np.testing.assert_array_equal(np.asarray(tied.log_lengthscales)[:, 2], mean)
+    np.testing.assert_array_equal(np.asarray(tied.log_lengthscales)[:, 1], log_ell[:, 1])
+    settings = DirectLossSettings()
+    value, grad = _loss_and_gradient(free, fixed, data, settings=settings)
+    # the same point in the coordinates without sharing (its length-scales already tied)
+    plain_free, plain_fixed = _training_coordinates(tied, pseudo_inputs, DirectConfig())
+    plain_value, plain_grad = _loss_and_gradient(plain_free, plain_fixed, data,
+                                                 settings=settings)
+    assert float(value) == pytest.approx(float(plain_value), rel=1e-10)
+    g, g_plain = np.asarray(grad["log_lengthscales"]), np.asarray(plain_grad["log_lengthscales"])
+    np.testing.assert_array_equal(g[:, 2], 0.0)
+    np.testing.assert_allclose(g[:, 0], g_plain[:, 0] + g_plain[:, 2], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(g[:, 1], g_plain[:, 1], rtol=1e-6, atol=1e-9)
+    with pytest.raises(ValueError, match="outside"):
+        _training_coordinates(params, pseudo_inputs, DirectConfig(shared_lengthscales=((0, 3),)))
+
+
+@pytest.mark.parametrize("pairs", [((0, 0),), ((0, 1), (1, 2)), ((-1, 0),)])
+def test_shared_lengthscales_must_be_disjoint_pairs(pairs):
+    with pytest.raises(ValueError, match="shared_lengthscales"):
+        DirectConfig(shared_lengthscales=pairs)
+
+
 def test_direct_model_noise_var_is_the_pseudo_noise():
     """``noise_var`` of a Direct model is the GP's own noise on its pseudo-targets,
     ``sigma_bar^2``; the process and observation noise are ``noise_covariances``."""

@@ -294,3 +294,33 @@ def test_the_fits_leave_the_readings_of_lost_frames_out():
     assert plain.report["final_loss"] != fitc["final_loss"]  # without flags the garbage enters
     with pytest.raises(ValueError, match="bool array"):
         learn_dynamics(TrajectoryData(Z, U, valid[:, 1:]), problem, SMALL)
+
+
+def test_shared_angle_lengthscales_tie_the_sine_and_cosine_columns(data):
+    """``angle_lengthscale="shared"``: the fit's model has one length-scale for the pole
+    angle's sine and cosine (kernel columns 3 and 4 of ``[x, xdot, thetadot, sin, cos, u]``),
+    in fresh and warm-started fits alike; separate ones (the default) differ."""
+    Z, U = data
+    problem = ControlProblem(horizon=12)
+    shared = replace(SMALL, angle_inputs="periodic", angle_lengthscale="shared")
+    assert shared.shared_lengthscales == ((3, 4),)
+    assert replace(SMALL, angle_inputs="periodic").shared_lengthscales == ()
+    fit = learn_dynamics(TrajectoryData(Z[:2], U[:2]), problem, shared, FitStart(seed=3))
+    warm = learn_dynamics(TrajectoryData(Z, U), problem, shared,
+                          FitStart(previous=fit, seed=3, fit_index=1))
+    assert warm.report["warm_start"] == "continue"
+    for one in (fit, warm):
+        ell = np.asarray(one.dynamics.model.lengthscales)
+        np.testing.assert_array_equal(ell[:, 3], ell[:, 4])
+    separate = learn_dynamics(TrajectoryData(Z[:2], U[:2]), problem,
+                              replace(SMALL, angle_inputs="periodic"), FitStart(seed=3))
+    ell = np.asarray(separate.dynamics.model.lengthscales)
+    assert np.all(ell[:, 3] != ell[:, 4])
+
+
+@pytest.mark.parametrize("options", [{"angle_inputs": "raw"}, {"method": "fitc",
+                                                              "angle_inputs": "trig"},
+                                     {"angle_inputs": "trig", "angle_lengthscale": "tied"}])
+def test_shared_angle_lengthscales_need_trig_inputs_and_the_direct_fit(options):
+    with pytest.raises(ValueError, match="angle_lengthscale"):
+        DynamicsConfig(**{"angle_lengthscale": "shared", **options})

@@ -24,7 +24,8 @@ OFF_DEFAULT = {
     "--dynamics-method": (["fitc", "--dynamics-obs-noise", "learnt"], "fitc"),
     "--dynamics-inducing": ("13", 13),
     "--dynamics-iterations": ("11", 11), "--dynamics-warm-iterations": ("6", 6),
-    "--dynamics-angle-inputs": ("trig", "trig"), "--dynamics-restarts": ("2", 2),
+    "--dynamics-angle-inputs": ("trig", "trig"),
+    "--dynamics-angle-lengthscale": ("shared", "shared"), "--dynamics-restarts": ("2", 2),
     # an ensemble of the restarts' fits needs restarts
     "--dynamics-keep": (["all", "--dynamics-restarts", "1"], "all"),
     "--dynamics-process-noise": ("calibrated", "calibrated"),

@@ -45,6 +45,14 @@ class DirectConfig:
             initial value while the rest is learnt. Holding an angle's column at the prior's
             (``x_{t+1}`` keeps the angle, nothing else depends on it linearly) together with
             ``angle_inputs`` makes the learnt dynamics periodic in that angle.
+        shared_lengthscales: pairs ``(i, j)`` of kernel-input columns (an angle's sine and
+            cosine, :func:`~algorithms.core.trig.kernel_input_index`) that share one
+            length-scale, as the authors' ``gpa`` ties them: the kernel is then a function of
+            the angular distance alone, ``exp(-2 sin^2((theta - theta') / 2) / ell^2)`` (the
+            periodic kernel), so an upright pole is as far from a hanging one as the
+            length-scale says. Separate ones let a cosine seen only near -1 (a hanging pole)
+            take a long length-scale and carry what was learnt at the bottom to the top. The
+            fit starts both at the mean of their logarithms.
         obs_noise_std: ``(D,)`` the camera noise ``sigma_eps`` when it is known (a calibrated
             sensor): held at these values, not learnt; a fresh fit then starts the process
             noise at half the AR GP's noise variance, as the authors' split. None (default):
@@ -64,6 +72,7 @@ class DirectConfig:
     workers: int = 1
     angle_inputs: tuple[int, ...] = ()
     held_mean_columns: tuple[int, ...] = ()
+    shared_lengthscales: tuple[tuple[int, int], ...] = ()
     obs_noise_std: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
@@ -76,6 +85,13 @@ class DirectConfig:
         object.__setattr__(self, "angle_inputs", tuple(int(i) for i in self.angle_inputs))
         object.__setattr__(self, "held_mean_columns",
                            tuple(sorted({int(i) for i in self.held_mean_columns})))
+        pairs = tuple((int(i), int(j)) for i, j in self.shared_lengthscales)
+        if any(i < 0 or j < 0 or i == j for i, j in pairs) or \
+                len({k for pair in pairs for k in pair}) != 2 * len(pairs):
+            raise ValueError(f"shared_lengthscales must be pairs of distinct kernel-input "
+                             f"columns >= 0, each column in one pair, got "
+                             f"{self.shared_lengthscales!r}")
+        object.__setattr__(self, "shared_lengthscales", pairs)
         if any(i < 0 for i in self.held_mean_columns):
             raise ValueError(f"held_mean_columns must be input indices >= 0, got "
                              f"{self.held_mean_columns}")

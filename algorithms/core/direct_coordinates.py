@@ -103,8 +103,31 @@ def _training_coordinates(
         held = np.zeros(np.shape(params.phi))
         held[:, columns] = 1.0
         fixed["held_phi"] = {"mask": jnp.asarray(held), "values": jnp.asarray(params.phi)}
+    if config.shared_lengthscales:
+        free["log_lengthscales"], fixed["shared_lengthscales"] = _shared_lengthscales(
+            free["log_lengthscales"], config.shared_lengthscales)
     free = {name: value / fixed["coordinate_scales"][name] for name, value in free.items()}
     return free, fixed
+
+
+def _shared_lengthscales(log_lengthscales, pairs) -> tuple[jax.Array, jax.Array]:
+    """The start of length-scales that share pairs of columns (``DirectConfig.
+    shared_lengthscales``): each pair at the mean of its two logarithms; and the ``(k, k)``
+    matrix ``A`` with ``log_ell @ A`` the length-scales used, in which the second column of each
+    pair copies the first (so the second's coordinate has no effect and a zero gradient). A
+    matrix of zeros and ones rather than indices, since every ``fixed`` value travels as a
+    float array (the worker pipes)."""
+    log_ell = jnp.asarray(log_lengthscales)
+    k = log_ell.shape[1]
+    first, second = (np.array(column) for column in zip(*pairs, strict=True))
+    if max(first.max(), second.max()) >= k:
+        raise ValueError(f"shared_lengthscales {pairs} outside the {k} kernel inputs")
+    mean = 0.5 * (log_ell[:, first] + log_ell[:, second])
+    log_ell = log_ell.at[:, first].set(mean).at[:, second].set(mean)
+    copy = np.eye(k)
+    copy[second, second] = 0.0
+    copy[first, second] = 1.0
+    return log_ell, jnp.asarray(copy)
 
 
 def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array]:
@@ -114,7 +137,10 @@ def _split_coordinates(free: dict, fixed: dict) -> tuple[DirectParams, jax.Array
     values = dict(fixed)
     scales = values.pop("coordinate_scales")
     held = values.pop("held_phi", None)
+    shared = values.pop("shared_lengthscales", None)
     values.update({name: value * scales[name] for name, value in free.items()})
+    if shared is not None:  # DirectConfig.shared_lengthscales: one value per pair
+        values["log_lengthscales"] = values["log_lengthscales"] @ shared
     if held is not None:  # DirectConfig.held_mean_columns: those entries keep their start
         values["phi"] = held["mask"] * held["values"] + (1.0 - held["mask"]) * values["phi"]
     inputs = values.pop("pseudo_inputs")

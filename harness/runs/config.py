@@ -177,7 +177,7 @@ FORMAT_1_VALUES: dict[str, Any] = {
                  "ar_iterations": 300, "workers": 1, "pad_multiple": 4, "prior_mean": "euler",
                  "angle_inputs": "raw", "restarts": 0, "snr_limit": 2000.0,
                  "obs_noise": "learnt", "keep": "best",
-                 "process_noise": "learnt"},
+                 "process_noise": "learnt", "angle_lengthscale": "separate"},
 }
 
 # The options format 2 removed, (table, key) -> the one value any record held (no preset,

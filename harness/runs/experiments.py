@@ -175,12 +175,19 @@ BENCHMARK_ROWS = (
     # (the measured one-step errors were 0.2-0.5 of it).
     BenchmarkRow("learning-velocity-floor", "filtered-pilco", 3.0,
                  _learner(process_noise="floor:0.4"), seed_count=3),
+    # Against the model's confidence at the top learnt from data at the bottom: one length-scale
+    # for the angle's sine and cosine (the periodic kernel, as the authors' gpa ties them), so
+    # that a cosine seen only near -1 cannot take a long length-scale and make the upright
+    # pole look like the hanging one (docs/findings.md, 2026-12-22 sixth session).
+    BenchmarkRow("learning-shared-lengthscale", "filtered-pilco", 3.0,
+                 _learner(angle_lengthscale="shared")),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
 )
 
-BENCHMARK_FIRST = ("learning", "learning-refresh", "learning-restart", "learning-long-fit",
+BENCHMARK_FIRST = ("learning", "learning-shared-lengthscale", "learning-refresh",
+                   "learning-restart", "learning-long-fit",
                    "pilco-k1-learning", "learning-inducing-100", "learning-pessimistic",
                    "learning-optimistic", "learning-pole-0.35", "learning-ensemble",
                    "learning-calibrated", "learning-velocity-floor")
