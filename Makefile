@@ -25,7 +25,7 @@ demo: $(STAMP)
 	@echo "report: runs/common-dataset/report/report.md (and report.html)"
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 --dist worksteal -q tests
+	$(BIN)/python -m pytest -n 2 --dist worksteal -q --durations=25 tests
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -178,9 +178,10 @@ BENCHMARK_ROWS = (
     # Against the model's confidence at the top learnt from data at the bottom: one length-scale
     # for the angle's sine and cosine (the periodic kernel, as the authors' gpa ties them), so
     # that a cosine seen only near -1 cannot take a long length-scale and make the upright
-    # pole look like the hanging one (docs/findings.md, 2026-12-22 sixth session).
+    # pole look like the hanging one; stopped early (docs/findings.md, 2026-12-22 sixth
+    # session).
     BenchmarkRow("learning-shared-lengthscale", "filtered-pilco", 3.0,
-                 _learner(angle_lengthscale="shared")),
+                 _learner(angle_lengthscale="shared"), seed_count=4),
     BenchmarkRow("known-noise", "filtered-pilco", 3.0, _learner(obs_noise="known")),
     BenchmarkRow("tuned", "filtered-pilco", 3.0, _learner(obs_noise="known", restarts=1)),
     BenchmarkRow("pilco-k1-learning", "pilco", 1.0, _learner(), seed_count=None),
