@@ -166,6 +166,11 @@ BENCHMARK_ROWS = (
     # fits per episode (the warm start or a fresh one, and a fresh one of another seed), both
     # kept, the search minimising the mean predicted cost under the two.
     BenchmarkRow("learning-ensemble", "filtered-pilco", 3.0, _learner(restarts=1, keep="all")),
+    # The same at about one model's cost: each of the two fits with half the Direct iterations,
+    # the search with half the iterations (two models cost it 1.9x per iteration).
+    BenchmarkRow("learning-ensemble-half", "filtered-pilco", 3.0,
+                 {**_learner(restarts=1, keep="all", iterations=75, warm_iterations=38),
+                  "search": {"max_iterations": 150}}),
     # Against the Direct fit's overconfidence (its one-step errors in the true velocities are
     # 3-12 of its predicted sd, docs/findings.md, 2026-12-22 fifth session): velocity process
     # noise calibrated on the open-loop predictions of the episodes.
@@ -191,6 +196,7 @@ BENCHMARK_FIRST = ("learning", "learning-shared-lengthscale", "learning-refresh"
                    "learning-restart", "learning-long-fit",
                    "pilco-k1-learning", "learning-inducing-100", "learning-pessimistic",
                    "learning-optimistic", "learning-pole-0.35", "learning-ensemble",
+                   "learning-ensemble-half",
                    "learning-calibrated", "learning-velocity-floor")
 
 EXPERIMENTS = ("common-dataset", "full-rl", "noise-sweep", "timing", "learning-benchmark",
