@@ -170,7 +170,7 @@ BENCHMARK_ROWS = (
     # the search with half the iterations (two models cost it 1.9x per iteration).
     BenchmarkRow("learning-ensemble-half", "filtered-pilco", 3.0,
                  {**_learner(restarts=1, keep="all", iterations=75, warm_iterations=38),
-                  "search": {"max_iterations": 150}}),
+                  "search": {"max_iterations": 150}}, seed_count=None),
     # Against the Direct fit's overconfidence (its one-step errors in the true velocities are
     # 3-12 of its predicted sd, docs/findings.md, 2026-12-22 fifth session): velocity process
     # noise calibrated on the open-loop predictions of the episodes.
