@@ -126,9 +126,11 @@ def test_sigterm_to_the_controller_stops_its_workers_and_keeps_finished_jobs(tmp
 
 def test_the_ray_executor_gives_the_local_executors_numbers(tmp_path, smoke_experiment):
     pytest.importorskip("ray")
-    reference = smoke_experiment("noise-sweep")
+    # the common-data-set experiment: a chain of dependent jobs (data set, shared dynamics,
+    # four policies) in 6 jobs, where the noise sweep's 10 independent runs took 4 minutes
+    reference = smoke_experiment("common-dataset")
     out = tmp_path / "ray"
-    run_experiment("noise-sweep", out, preset="smoke", workers=2, executor="ray",
+    run_experiment("common-dataset", out, preset="smoke", workers=2, executor="ray",
                    progress=False, log=lambda _: None)
     assert _job_records(out) == _job_records(reference)
     ours, theirs = _arrays(out), _arrays(reference)
